@@ -1,0 +1,38 @@
+cmake_minimum_required(VERSION 3.18)
+project(soacosim LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+add_compile_options(-Wall -Wextra)
+
+find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+
+# Eigen 3.4 comes from the cmeel-eigen wheel (a build requirement), not from the system.
+execute_process(COMMAND "${Python_EXECUTABLE}" -m cmeel cmake
+                OUTPUT_VARIABLE CMEEL_PREFIX OUTPUT_STRIP_TRAILING_WHITESPACE)
+list(APPEND CMAKE_PREFIX_PATH "${CMEEL_PREFIX}")
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+
+execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+                OUTPUT_VARIABLE nanobind_ROOT OUTPUT_STRIP_TRAILING_WHITESPACE)
+find_package(nanobind CONFIG REQUIRED)
+
+# The SOA core: one static library shared by the Python bindings and the FMU.
+add_library(soa_core STATIC plant/cpp/soa.cpp)
+target_include_directories(soa_core PUBLIC plant/cpp)
+target_link_libraries(soa_core PUBLIC Eigen3::Eigen)
+target_compile_options(soa_core PRIVATE -O3)
+
+nanobind_add_module(_soa NB_STATIC plant/cpp/bindings.cpp)
+target_link_libraries(_soa PRIVATE soa_core)
+target_compile_options(_soa PRIVATE -O3)
+install(TARGETS _soa LIBRARY DESTINATION plant)
+
+# The FMU binary (fmu/CMakeLists.txt), when present.
+if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/fmu/CMakeLists.txt")
+  add_subdirectory(fmu)
+endif()

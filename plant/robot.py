@@ -1,0 +1,496 @@
+"""The robot model: an immutable serial-chain description and its SOA dynamics.
+
+`Robot` is the Model of the Model/Data split seen from Python: its parameters never
+change after construction (`scaled`, `with_masses`, `with_payload` return new robots),
+and each query is one call into the C++ core (plant/cpp/soa.cpp), which owns the
+preallocated workspace.
+
+Conventions (thesis chapter 3): spatial vectors are [angular; linear] in base (world)
+axes; the Jacobian maps qd to the flange twist [omega; v_flange_origin]; `f_tip` is
+the wrench the flange exerts on its environment, [torque about the flange origin;
+force], in world axes (eq. 3.42: tau = M qdd + C + J^T F_t).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _soa
+
+REVOLUTE, PRISMATIC = "revolute", "prismatic"
+_TRIANGLE_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits: position (n, 2) [lower, upper], velocity (n,), torque (n,)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    torque: np.ndarray
+
+
+@dataclass(frozen=True)
+class Payload:
+    """A rigid load on the flange: mass, CoM and inertia about the CoM in flange axes."""
+
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+
+
+def _array(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: not a numeric array ({exc})") from None
+    if arr.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} is not finite: {arr.tolist()}")
+    return arr
+
+
+def check_inertia(mass: float, inertia: np.ndarray, what: str) -> None:
+    """Raise ValueError unless (mass, inertia about the CoM) is physically consistent."""
+    if not np.isfinite(mass) or mass < 0.0:
+        raise ValueError(f"{what}: mass must be finite and >= 0, got {mass}")
+    if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-12):
+        raise ValueError(f"{what}: inertia is not symmetric: {inertia.tolist()}")
+    if mass == 0.0:
+        if np.any(np.abs(inertia) > 0.0):
+            raise ValueError(f"{what}: a massless link must have zero inertia")
+        return
+    moments = np.linalg.eigvalsh(inertia)
+    if moments[0] <= 0.0:
+        raise ValueError(
+            f"{what}: inertia is not positive definite (principal moments {moments.tolist()})"
+        )
+    scale = moments[-1]
+    if moments[0] + moments[1] < moments[2] - _TRIANGLE_TOL * scale:
+        raise ValueError(
+            f"{what}: inertia violates the triangle inequality "
+            f"(principal moments {moments.tolist()})"
+        )
+
+
+def rotation_rpy(rpy: Any) -> np.ndarray:
+    """URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def rpy_from_rotation(R: np.ndarray) -> np.ndarray:
+    """Inverse of rotation_rpy (pitch in [-pi/2, pi/2])."""
+    pitch = np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0]))
+    if np.hypot(R[0, 0], R[1, 0]) < 1e-12:  # gimbal lock: put everything in roll
+        return np.array([np.arctan2(-R[1, 2], R[1, 1]), pitch, 0.0])
+    return np.array([np.arctan2(R[2, 1], R[2, 2]), pitch, np.arctan2(R[1, 0], R[0, 0])])
+
+
+class Robot:
+    """A serial chain of revolute and prismatic joints with SOA dynamics.
+
+    Build one with `Robot.irb6620()`, `Robot.from_urdf(path)` or the constructor.
+    All arrays are per joint/link, base to tip; frames: joint k's frame is placed in
+    body k-1's frame by (`joint_rotation[k]`, `joint_origin[k]`), and body k's frame is
+    the joint frame moved by q_k about/along `axis[k]`.
+    """
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        link_names: list[str],
+        joint_names: list[str],
+        joint_types: list[str],
+        joint_origin: Any,
+        joint_rotation: Any,
+        axis: Any,
+        mass: Any,
+        com: Any,
+        inertia: Any,
+        tip_origin: Any = (0.0, 0.0, 0.0),
+        tip_rotation: Any = None,
+        gravity: Any = (0.0, 0.0, -9.81),
+        payload: Payload | None = None,
+        viscous: Any = None,
+        coulomb: Any = None,
+        armature: Any = None,
+        position_limits: Any = None,
+        velocity_limits: Any = None,
+        torque_limits: Any = None,
+        provenance: dict[str, str] | None = None,
+    ) -> None:
+        n = len(joint_types)
+        if n < 1:
+            raise ValueError("a robot needs at least one joint")
+        if len(link_names) != n or len(joint_names) != n:
+            raise ValueError(
+                f"link_names ({len(link_names)}) and joint_names ({len(joint_names)}) "
+                f"must each have {n} entries, one per joint"
+            )
+        for k, t in enumerate(joint_types):
+            if t not in (REVOLUTE, PRISMATIC):
+                raise ValueError(
+                    f"joint '{joint_names[k]}': type must be 'revolute' or 'prismatic', got {t!r}"
+                )
+        self.name = name
+        self._link_names = list(link_names)
+        self._joint_names = list(joint_names)
+        self._joint_types = list(joint_types)
+        self._joint_origin = _array(joint_origin, (n, 3), "joint_origin")
+        self._joint_rotation = _array(joint_rotation, (n, 3, 3), "joint_rotation")
+        axis = _array(axis, (n, 3), "axis")
+        norms = np.linalg.norm(axis, axis=1)
+        for k in range(n):
+            if norms[k] < 1e-12:
+                raise ValueError(f"joint '{joint_names[k]}': axis has zero length")
+            R = self._joint_rotation[k]
+            if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+                raise ValueError(f"joint '{joint_names[k]}': joint_rotation is not a rotation")
+        self._axis = axis / norms[:, None]
+        self._mass = _array(mass, (n,), "mass")
+        self._com = _array(com, (n, 3), "com")
+        self._inertia = _array(inertia, (n, 3, 3), "inertia")
+        for k in range(n):
+            check_inertia(self._mass[k], self._inertia[k], f"link '{link_names[k]}'")
+        self._tip_origin = _array(tip_origin, (3,), "tip_origin")
+        self._tip_rotation = (
+            np.eye(3) if tip_rotation is None else _array(tip_rotation, (3, 3), "tip_rotation")
+        )
+        if not np.allclose(self._tip_rotation @ self._tip_rotation.T, np.eye(3), atol=1e-9):
+            raise ValueError("tip_rotation is not a rotation")
+        self._gravity = _array(gravity, (3,), "gravity")
+        if payload is None:
+            payload = Payload(0.0, np.zeros(3), np.zeros((3, 3)))
+        payload = Payload(
+            float(payload.mass),
+            _array(payload.com, (3,), "payload com"),
+            _array(payload.inertia, (3, 3), "payload inertia"),
+        )
+        check_inertia(payload.mass, payload.inertia, "payload")
+        self._payload = payload
+
+        def per_joint(value: Any, what: str, default: float) -> np.ndarray:
+            if value is None:
+                return np.full(n, default)
+            arr = _array(np.broadcast_to(np.asarray(value, dtype=float), (n,)), (n,), what)
+            return arr
+
+        self._viscous = per_joint(viscous, "viscous", 0.0)
+        self._coulomb = per_joint(coulomb, "coulomb", 0.0)
+        self._armature = per_joint(armature, "armature", 0.0)
+        for what, arr in (("viscous", self._viscous), ("coulomb", self._coulomb),
+                          ("armature", self._armature)):
+            bad = np.flatnonzero(arr < 0.0)
+            if bad.size:
+                raise ValueError(
+                    f"joint '{joint_names[bad[0]]}': {what} must be >= 0, got {arr[bad[0]]}"
+                )
+        if position_limits is None:
+            position_limits = np.tile([-np.inf, np.inf], (n, 1))
+        pos = np.array(position_limits, dtype=float)
+        if pos.shape != (n, 2) or np.any(np.isnan(pos)):
+            raise ValueError(f"position_limits must have shape ({n}, 2) without NaN")
+        for k in range(n):
+            if pos[k, 0] > pos[k, 1]:
+                raise ValueError(
+                    f"joint '{joint_names[k]}': lower position limit {pos[k, 0]} "
+                    f"is above the upper {pos[k, 1]}"
+                )
+        vel = per_joint(np.inf if velocity_limits is None else velocity_limits,
+                        "velocity_limits", np.inf) if velocity_limits is not None else np.full(
+            n, np.inf)
+        tor = np.full(n, np.inf) if torque_limits is None else np.array(
+            np.broadcast_to(np.asarray(torque_limits, dtype=float), (n,)))
+        for what, arr in (("velocity_limits", vel), ("torque_limits", tor)):
+            if np.any(np.isnan(arr)) or np.any(arr <= 0.0):
+                raise ValueError(f"{what} must be > 0 (inf for none), got {arr.tolist()}")
+        self._limits = JointLimits(pos, vel, tor)
+        for arr in (pos, vel, tor):
+            arr.setflags(write=False)
+        self.provenance = dict(provenance or {})
+        self._core = _soa.Core(self.description())
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def irb6620(cls) -> Robot:
+        """The ABB IRB 6620-150/2.2 (plant/data/irb6620.json; inertias are an estimate)."""
+        text = resources.files("plant").joinpath("data/irb6620.json").read_text()
+        return cls.from_dict(json.loads(text))
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> Robot:
+        """Build from the JSON layout of plant/data/irb6620.json."""
+        links = doc["links"]
+        flange = doc.get("flange", {})
+        return cls(
+            name=doc.get("name", "robot"),
+            link_names=[link["name"] for link in links],
+            joint_names=[link["joint"] for link in links],
+            joint_types=[link.get("type", REVOLUTE) for link in links],
+            joint_origin=[link["origin_xyz"] for link in links],
+            joint_rotation=[rotation_rpy(link.get("origin_rpy", (0, 0, 0))) for link in links],
+            axis=[link["axis"] for link in links],
+            mass=[link["mass"] for link in links],
+            com=[link["com"] for link in links],
+            inertia=[link["inertia_com"] for link in links],
+            tip_origin=flange.get("origin_xyz", (0, 0, 0)),
+            tip_rotation=flange.get("rotation"),
+            gravity=doc.get("gravity", (0, 0, -9.81)),
+            viscous=[link.get("viscous", 0.0) for link in links],
+            coulomb=[link.get("coulomb", 0.0) for link in links],
+            armature=[link.get("armature", 0.0) for link in links],
+            position_limits=[link.get("position_limit", (-np.inf, np.inf)) for link in links],
+            velocity_limits=[link.get("velocity_limit", np.inf) for link in links],
+            torque_limits=[link.get("torque_limit", np.inf) for link in links],
+            provenance=doc.get("provenance"),
+        )
+
+    @classmethod
+    def from_urdf(cls, path: str | Path, *, tip_link: str | None = None) -> Robot:
+        """A serial chain from a URDF file; fixed joints are merged into their parent."""
+        from .urdf import read_urdf
+
+        return read_urdf(cls, Path(path), tip_link=tip_link)
+
+    def to_urdf(self, path: str | Path) -> Path:
+        """Write this robot as URDF (payload as a fixed link on the flange)."""
+        from .urdf import write_urdf
+
+        return write_urdf(self, Path(path))
+
+    def _replace(self, **changes: Any) -> Robot:
+        kwargs = dict(
+            name=self.name,
+            link_names=self._link_names,
+            joint_names=self._joint_names,
+            joint_types=self._joint_types,
+            joint_origin=self._joint_origin,
+            joint_rotation=self._joint_rotation,
+            axis=self._axis,
+            mass=self._mass,
+            com=self._com,
+            inertia=self._inertia,
+            tip_origin=self._tip_origin,
+            tip_rotation=self._tip_rotation,
+            gravity=self._gravity,
+            payload=self._payload,
+            viscous=self._viscous,
+            coulomb=self._coulomb,
+            armature=self._armature,
+            position_limits=self._limits.position,
+            velocity_limits=self._limits.velocity,
+            torque_limits=self._limits.torque,
+            provenance=self.provenance,
+        )
+        kwargs.update(changes)
+        return Robot(**kwargs)
+
+    def scaled(self, mass_factor: float) -> Robot:
+        """Every link mass and inertia, and the payload, times `mass_factor` (CoMs kept)."""
+        f = float(mass_factor)
+        if not np.isfinite(f) or f <= 0.0:
+            raise ValueError(f"mass_factor must be finite and > 0, got {mass_factor}")
+        p = self._payload
+        return self._replace(
+            mass=self._mass * f,
+            inertia=self._inertia * f,
+            payload=Payload(p.mass * f, p.com, p.inertia * f),
+        )
+
+    def with_masses(self, masses: Any) -> Robot:
+        """New link masses; each inertia scales with its mass, CoMs kept (the model of the
+        masses-only regressor)."""
+        m = _array(masses, (self.dof,), "masses")
+        for k in range(self.dof):
+            if m[k] < 0.0:
+                raise ValueError(f"link '{self._link_names[k]}': mass must be >= 0, got {m[k]}")
+            if self._mass[k] == 0.0 and m[k] != 0.0:
+                raise ValueError(
+                    f"link '{self._link_names[k]}': massless link has no inertia to scale"
+                )
+        ratio = np.divide(m, self._mass, out=np.zeros(self.dof), where=self._mass > 0.0)
+        return self._replace(mass=m, inertia=self._inertia * ratio[:, None, None])
+
+    def with_payload(self, mass: float, com: Any = (0.0, 0.0, 0.0), inertia: Any = None) -> Robot:
+        """A payload on the flange: CoM in flange axes, inertia about its CoM."""
+        inertia = np.zeros((3, 3)) if inertia is None else inertia
+        return self._replace(payload=Payload(float(mass), np.asarray(com, float),
+                                             np.asarray(inertia, float)))
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def dof(self) -> int:
+        return len(self._joint_types)
+
+    @property
+    def link_names(self) -> list[str]:
+        return list(self._link_names)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self._joint_names)
+
+    @property
+    def joint_types(self) -> list[str]:
+        return list(self._joint_types)
+
+    @property
+    def joint_limits(self) -> JointLimits:
+        return self._limits
+
+    @property
+    def masses(self) -> np.ndarray:
+        """Link masses (payload excluded)."""
+        return self._mass.copy()
+
+    @property
+    def mass_parameters(self) -> np.ndarray:
+        """The vector m of tau = mass_regressor(...) @ m: link masses, then the payload
+        mass when there is a payload."""
+        if self._payload.mass > 0.0:
+            return np.append(self._mass, self._payload.mass)
+        return self._mass.copy()
+
+    @property
+    def payload(self) -> Payload:
+        return self._payload
+
+    @property
+    def gravity(self) -> np.ndarray:
+        return self._gravity.copy()
+
+    @property
+    def friction(self) -> tuple[np.ndarray, np.ndarray]:
+        """(viscous, coulomb) per joint."""
+        return self._viscous.copy(), self._coulomb.copy()
+
+    @property
+    def armature(self) -> np.ndarray:
+        return self._armature.copy()
+
+    def link(self, k: int) -> dict[str, Any]:
+        """Link k's parameters: name, joint, type, origin, rotation, axis, mass, com, inertia."""
+        return {
+            "name": self._link_names[k],
+            "joint": self._joint_names[k],
+            "type": self._joint_types[k],
+            "origin": self._joint_origin[k].copy(),
+            "rotation": self._joint_rotation[k].copy(),
+            "axis": self._axis[k].copy(),
+            "mass": float(self._mass[k]),
+            "com": self._com[k].copy(),
+            "inertia": self._inertia[k].copy(),
+        }
+
+    @property
+    def tip_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rotation, origin) of the flange in the last body frame."""
+        return self._tip_rotation.copy(), self._tip_origin.copy()
+
+    def description(self) -> dict[str, Any]:
+        """Flat float arrays of every model parameter, as the C++ core and the FMU read them."""
+        n = self.dof
+        return {
+            "dof": n,
+            "type": np.array([0.0 if t == REVOLUTE else 1.0 for t in self._joint_types]),
+            "R_joint": np.ascontiguousarray(self._joint_rotation.reshape(-1)),
+            "p_joint": np.ascontiguousarray(self._joint_origin.reshape(-1)),
+            "axis": np.ascontiguousarray(self._axis.reshape(-1)),
+            "mass": self._mass.copy(),
+            "com": np.ascontiguousarray(self._com.reshape(-1)),
+            "I_com": np.ascontiguousarray(self._inertia.reshape(-1)),
+            "R_tip": np.ascontiguousarray(self._tip_rotation.reshape(-1)),
+            "p_tip": self._tip_origin.copy(),
+            "gravity": self._gravity.copy(),
+            "payload_mass": np.array([self._payload.mass]),
+            "payload_com": self._payload.com.copy(),
+            "payload_I_com": np.ascontiguousarray(self._payload.inertia.reshape(-1)),
+            "viscous": self._viscous.copy(),
+            "coulomb": self._coulomb.copy(),
+            "armature": self._armature.copy(),
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"Robot({self.name!r}, dof={self.dof}, moving mass "
+            f"{self._mass.sum() + self._payload.mass:.1f} kg)"
+        )
+
+    # ------------------------------------------------------------------ queries
+    # Each is one C++ call; the C++ side checks shapes and finiteness. Pass `out` (a
+    # preallocated float64 array of the result's shape) to avoid an allocation.
+    def forward_kinematics(self, q: Any) -> np.ndarray:
+        """(n+1, 4, 4): the pose of every body frame, then the flange, in the base frame."""
+        return self._core.forward_kinematics(q)
+
+    def tip_pose(self, q: Any) -> np.ndarray:
+        """(4, 4): the flange pose in the base frame."""
+        return self._core.tip_pose(q)
+
+    def jacobian(self, q: Any, out: np.ndarray | None = None) -> np.ndarray:
+        """(6, n): J = phi_t phi H (eq. 3.22); J qd = [omega; v] of the flange origin."""
+        return self._core.jacobian(q, out)
+
+    def tip_twist(self, q: Any, qd: Any) -> np.ndarray:
+        """(6,): the flange twist [omega; v] (eq. 3.18), world axes."""
+        return self._core.tip_twist(q, qd)
+
+    def inverse_dynamics(
+        self, q: Any, qd: Any, qdd: Any, f_tip: Any = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """tau = M qdd + C + J^T f_tip (eq. 3.42), friction and armature included."""
+        return self._core.inverse_dynamics(q, qd, qdd, f_tip, out)
+
+    def forward_dynamics(
+        self, q: Any, qd: Any, tau: Any, f_tip: Any = None, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """qdd from the O(n) articulated-body recursion (never inverts M)."""
+        return self._core.forward_dynamics(q, qd, tau, f_tip, out)
+
+    def mass_matrix(self, q: Any, out: np.ndarray | None = None) -> np.ndarray:
+        """(n, n): the generalized mass matrix (eq. 3.43), armature on the diagonal."""
+        return self._core.mass_matrix(q, out)
+
+    def bias_forces(self, q: Any, qd: Any, out: np.ndarray | None = None) -> np.ndarray:
+        """C(q, qd) of eq. 3.44: Coriolis, centrifugal, gravity and friction torques."""
+        return self._core.bias_forces(q, qd, out)
+
+    def gravity_torques(self, q: Any, out: np.ndarray | None = None) -> np.ndarray:
+        """The joint torques that hold the robot still at q."""
+        return self._core.gravity_torques(q, out)
+
+    def mass_regressor(
+        self, q: Any, qd: Any, qdd: Any, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(n, len(mass_parameters)) W with W @ mass_parameters = rigid-body tau."""
+        return self._core.mass_regressor(q, qd, qdd, out)
+
+    def regressor(self, q: Any, qd: Any, qdd: Any, out: np.ndarray | None = None) -> np.ndarray:
+        """(n, 10 n) Y with Y @ inertial_parameters = rigid-body tau."""
+        return self._core.regressor(q, qd, qdd, out)
+
+    @property
+    def inertial_parameters(self) -> np.ndarray:
+        """pi (10 n): per link [m, m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] about the body origin,
+        body axes, payload merged into the last link."""
+        return self._core.inertial_parameters()
+
+    def energy(self, q: Any, qd: Any) -> tuple[float, float]:
+        """(kinetic, potential) energy; potential is zero with every CoM at the base origin."""
+        return self._core.energy(q, qd)
