@@ -1,0 +1,261 @@
+"""An FMI 2.0 co-simulation FMU as a diagram block (through fmpy's FMU2Slave).
+
+Ports come from modelDescription.xml: scalar variables named `base[i]` (1-based) form a
+vector port `base`; an output's direct feedthrough comes from <ModelStructure>. The FMU
+advances with its own internal solver in `update` (fmi2DoStep over the block's step).
+Hot path: raw ctypes calls on preallocated buffers, one fmi2GetReal per schedule call.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import difflib
+import re
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from .block import Port
+
+_INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+class FMUError(RuntimeError):
+    """An FMI call failed; the message names the block, the call and the time."""
+
+
+def _group(variables: Sequence[Any]) -> dict[str, list[Any]]:
+    """Group scalar variables into vector ports by their `name[i]` base, in index order."""
+    groups: dict[str, list[tuple[int, Any]]] = {}
+    for v in variables:
+        m = _INDEXED.match(v.name)
+        base, idx = (m.group(1), int(m.group(2))) if m else (v.name, 1)
+        groups.setdefault(base, []).append((idx, v))
+    out: dict[str, list[Any]] = {}
+    for base, items in groups.items():
+        items.sort(key=lambda iv: iv[0])
+        if [i for i, _ in items] != list(range(1, len(items) + 1)):
+            raise ValueError(f"FMU variables {base}[...] are not indexed 1..{len(items)}")
+        out[base] = [v for _, v in items]
+    return out
+
+
+class FMUBlock:
+    """A co-simulation FMU in a diagram.
+
+    `inputs`: the input ports to expose (default: all); the others keep their start
+    values. `parameters`: name -> value; a vector value for a base name `x` sets
+    `x[1]`, `x[2]`, ... Unknown names raise ValueError with the closest matches.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        name: str = "plant",
+        inputs: Sequence[str] | None = None,
+        parameters: Mapping[str, Any] | None = None,
+        sample_time: float = 0.0,
+    ) -> None:
+        self.name = name
+        self.path = Path(path)
+        if not self.path.exists():
+            raise ValueError(f"block {name!r}: FMU file {self.path} does not exist")
+        self.md = read_model_description(str(self.path))
+        if self.md.coSimulation is None:
+            raise ValueError(f"block {name!r}: {self.path.name} has no co-simulation interface")
+        self.sample_time = float(sample_time)
+        self._by_name = {v.name: v for v in self.md.modelVariables}
+        in_groups = _group([v for v in self.md.modelVariables if v.causality == "input"])
+        out_groups = _group([v for v in self.md.modelVariables if v.causality == "output"])
+        if inputs is not None:
+            for p in inputs:
+                if p not in in_groups:
+                    raise ValueError(
+                        f"block {name!r}: the FMU has no input {p!r} (inputs: "
+                        f"{', '.join(in_groups)})"
+                    )
+            in_groups = {p: in_groups[p] for p in inputs}
+        self._in_groups = in_groups
+        input_of = {id(v): base for base, vs in in_groups.items() for v in vs}
+        feed: dict[str, set[str]] = {base: set() for base in out_groups}
+        all_inputs = set(in_groups)
+        unknown_of = {id(u.variable): u for u in self.md.outputs}
+        for base, vs in out_groups.items():
+            for v in vs:
+                u = unknown_of.get(id(v))
+                if u is None or u.dependencies is None:  # FMI: absent = depends on all
+                    feed[base] |= all_inputs
+                else:
+                    feed[base] |= {input_of[id(d)] for d in u.dependencies if id(d) in input_of}
+        # State-only outputs first so each schedule call reads one contiguous range.
+        order = sorted(out_groups, key=lambda b: bool(feed[b]))
+        self.input_ports = tuple(
+            Port(b, len(vs), unit=vs[0].unit or "", description=vs[0].description or "")
+            for b, vs in in_groups.items()
+        )
+        self.output_ports = tuple(
+            Port(b, len(out_groups[b]), tuple(sorted(feed[b])), out_groups[b][0].unit or "",
+                 out_groups[b][0].description or "")
+            for b in order
+        )
+        self._feed_ports = {b for b in order if feed[b]}
+        self.parameters: dict[str, Any] = {}
+        self._param_values: list[tuple[int, float]] = []
+        for key, value in (parameters or {}).items():
+            self._add_parameter(key, value)
+        # Output buffer: all output ports back to back; ports are numpy views into it.
+        out_vars = [v for b in order for v in out_groups[b]]
+        self._out_vr = (ctypes.c_uint * len(out_vars))(*[v.valueReference for v in out_vars])
+        self._out_buf = (ctypes.c_double * len(out_vars))()
+        flat = np.ctypeslib.as_array(self._out_buf)
+        self._out: dict[str, np.ndarray] = {}
+        self._range: dict[str, tuple[int, int]] = {}
+        i = 0
+        for b in order:
+            w = len(out_groups[b])
+            self._out[b] = flat[i:i + w]
+            self._range[b] = (i, i + w)
+            i += w
+        self._in_vr = {
+            b: (ctypes.c_uint * len(vs))(*[v.valueReference for v in vs])
+            for b, vs in in_groups.items()
+        }
+        self._in_bound: dict[str, tuple[np.ndarray, Any]] = {}
+        self._fmu: FMU2Slave | None = None
+        self._unzipdir: str | None = None
+        self._step = 0.0
+        self._t = 0.0
+
+    def _add_parameter(self, key: str, value: Any) -> None:
+        values = np.atleast_1d(np.asarray(value, dtype=float))
+        names = [key] if key in self._by_name else [f"{key}[{i + 1}]" for i in range(values.size)]
+        if values.size == 1 and key not in self._by_name and f"{key}[2]" in self._by_name:
+            raise ValueError(f"block {self.name!r}: parameter {key!r} is a vector; give all "
+                             "its values")
+        for n in names:
+            if n not in self._by_name:
+                close = difflib.get_close_matches(key, list(self._by_name), n=4)
+                hint = f" (did you mean {', '.join(close)}?)" if close else ""
+                raise ValueError(f"block {self.name!r}: the FMU has no parameter {n!r}{hint}")
+            v = self._by_name[n]
+            if v.causality not in ("parameter", "input"):
+                raise ValueError(f"block {self.name!r}: {n!r} is not a parameter "
+                                 f"(causality {v.causality})")
+        if len(names) != values.size:
+            raise ValueError(f"block {self.name!r}: parameter {key!r} takes {len(names)} "
+                             f"values, got {values.size}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"block {self.name!r}: parameter {key!r} is not finite: "
+                             f"{values.tolist()}")
+        self.parameters[key] = value
+        self._param_values.extend(
+            (self._by_name[n].valueReference, float(x)) for n, x in zip(names, values, strict=True)
+        )
+
+    # ------------------------------------------------------------------ lifecycle
+    def bind_step(self, step: float) -> None:
+        """Called by the master: the communication step of this block."""
+        self._step = float(step)
+
+    def _check(self, status: int, call: str) -> None:
+        if status > 1:  # fmi2Warning
+            raise FMUError(f"block {self.name!r}: {call} failed with status {status} "
+                           f"at t = {self._t:.6g} s")
+
+    def reset(self, t0: float) -> None:
+        self._t = float(t0)
+        if self._fmu is None:
+            self._unzipdir = extract(str(self.path))
+            self._fmu = FMU2Slave(
+                guid=self.md.guid,
+                unzipDirectory=self._unzipdir,
+                modelIdentifier=self.md.coSimulation.modelIdentifier,
+                instanceName=self.name,
+            )
+            self._fmu.instantiate()
+            fns = self._fmu._functions  # raw ctypes entry points: no per-call Python layer
+            self._c_get = fns["fmi2GetReal"]
+            self._c_set = fns["fmi2SetReal"]
+            self._c_step = fns["fmi2DoStep"]
+        else:
+            self._fmu.reset()
+        fmu = self._fmu
+        fmu.setupExperiment(startTime=t0)
+        fmu.enterInitializationMode()
+        if self._param_values:
+            vrs, vals = zip(*self._param_values, strict=True)
+            fmu.setReal(list(vrs), list(vals))
+        fmu.exitInitializationMode()
+        self._in_bound.clear()
+
+    def close(self) -> None:
+        if self._fmu is not None:
+            try:
+                self._fmu.terminate()
+            finally:
+                self._fmu.freeInstance()
+                self._fmu = None
+        if self._unzipdir:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            self._unzipdir = None
+
+    def __del__(self) -> None:  # pragma: no cover - best effort at interpreter exit
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # ------------------------------------------------------------------ stepping
+    def _set_inputs(self, inputs: Mapping[str, np.ndarray]) -> None:
+        comp = self._fmu.component
+        for b, vr in self._in_vr.items():
+            arr = inputs[b]
+            bound = self._in_bound.get(b)
+            if bound is None or bound[0] is not arr:
+                if arr.dtype != np.float64 or not arr.flags.c_contiguous:
+                    raise ValueError(f"block {self.name!r}: input {b!r} must be a contiguous "
+                                     "float64 array")
+                bound = (arr, arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+                self._in_bound[b] = bound
+            self._check(self._c_set(comp, vr, len(vr), bound[1]), f"fmi2SetReal({b})")
+
+    def _get(self, lo: int, hi: int) -> None:
+        vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * lo), ctypes.POINTER(ctypes.c_uint))
+        buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo), ctypes.POINTER(ctypes.c_double))
+        self._check(self._c_get(self._fmu.component, vr, hi - lo, buf), "fmi2GetReal")
+
+    def partial_outputs(self, t: float, inputs: Mapping[str, np.ndarray],
+                        ports: Sequence[str]) -> Mapping[str, np.ndarray]:
+        """Settle only `ports` (the master's per-port schedule)."""
+        self._t = t
+        if any(p in self._feed_ports for p in ports):
+            self._set_inputs(inputs)
+        lo = min(self._range[p][0] for p in ports)
+        hi = max(self._range[p][1] for p in ports)
+        self._get(lo, hi)
+        return self._out
+
+    def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        self._t = t
+        if self._feed_ports:
+            self._set_inputs(inputs)
+        self._get(0, len(self._out_buf))
+        return self._out
+
+    def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        self._t = t
+        self._set_inputs(inputs)
+        self._check(self._c_step(self._fmu.component, t, self._step, 1), "fmi2DoStep")
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> Any:
+        return self._fmu.getFMUstate()
+
+    def set_state(self, state: Any) -> None:
+        self._fmu.setFMUstate(state)
