@@ -1,0 +1,144 @@
+"""The `soacosim` command line: run, thesis, diagram, fmu, analyze."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+EPILOG = """examples:
+  soacosim thesis --out results/thesis --jobs 2     # the chapter-6 study, 14 runs + report
+  soacosim run joint_actc_x1.5 --out results/one --plot
+  soacosim diagram joint_ctc_x1 --dot > ctc.dot
+  soacosim fmu build --robot irb6620 --out IRB6620.fmu
+  soacosim analyze --kp 100 --kv 20 --ts 0.001 --delay 1 --out results/analysis
+Shipped scenarios are found by name (see `soacosim run --list`)."""
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .master import SimulationError
+    from .runner import run_scenario
+    from .scenario import load, shipped
+
+    if args.list:
+        for p in shipped():
+            print(p.stem)
+        return 0
+    if not args.scenario or not args.out:
+        print("soacosim run: SCENARIO and --out DIR are required (or --list)", file=sys.stderr)
+        return 2
+    sc = load(args.scenario)
+    try:
+        _, rec = run_scenario(sc, args.out, plot=args.plot, progress=not args.quiet)
+    except SimulationError as exc:
+        print(f"soacosim run: {exc}\npartial log written to {args.out}", file=sys.stderr)
+        return 1
+    print(json.dumps({k: v for k, v in rec.items() if k != "final_masses"}, indent=1))
+    print(f"results in {args.out}/ (result.csv, result.mat, metadata.json, summary.json"
+          + (", figures" if args.plot else "") + ")")
+    return 0
+
+
+def _cmd_thesis(args: argparse.Namespace) -> int:
+    from .thesis import run_study
+
+    t0 = time.perf_counter()
+    out = run_study(args.out, jobs=args.jobs, plot=not args.no_plots,
+                    recommended=not args.thesis_only)
+    print(f"\n{'scenario':28s} {'RMS error [rad]':>16s} {'max error [rad]':>16s} "
+          f"{'tip RMS [m]':>12s} {'saturation':>10s}")
+    for r in out["records"] + out["recommended"]:
+        tip = f"{r['tip_rms_error_m']:.3e}" if r["tip_rms_error_m"] is not None else "-"
+        print(f"{r['scenario']:28s} {r['rms_error_rad']:16.3e} {r['max_error_rad']:16.3e} "
+              f"{tip:>12s} {r['saturation_ratio']:10.3f}")
+    print()
+    for name, ok in out["checks"].items():
+        print(f"{'PASS' if ok else 'FAIL'}  {name}")
+    print(f"\nsimulations {out['simulation_wall_time_s']:.1f} s, total "
+          f"{time.perf_counter() - t0:.1f} s; summary.json, summary.png and report.md in "
+          f"{args.out}/")
+    return 0 if all(out["checks"].values()) else 1
+
+
+def _cmd_diagram(args: argparse.Namespace) -> int:
+    from .scenario import build_diagram, load
+
+    d, ctx = build_diagram(load(args.scenario))
+    print(d.to_dot() if args.dot else d)
+    d.blocks["plant"].close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="soacosim",
+        description="Co-simulation of serial robots: an SOA plant FMU with computed-torque "
+                    "and adaptive controllers (thesis: Yildiz 2014, chapter 6).",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("run", help="run one scenario",
+                       description="Run one scenario (a TOML file or a shipped name) and write "
+                                   "result.csv, result.mat, metadata.json and summary.json.")
+    p.add_argument("scenario", nargs="?", help="scenario file or shipped scenario name")
+    p.add_argument("--out", help="output directory")
+    p.add_argument("--plot", action="store_true", help="also write the run's figures (PNG)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("thesis", help="the thesis chapter-6 study (14 runs + report)",
+                       description="Run the 14 thesis cases (joint sines x1, x1.5, x2, x0.5 "
+                                   "and the ellipse x1, x1.5, x2; CTC and ACTC each) in "
+                                   "parallel, plus the recommended-gain ACTC runs, and write "
+                                   "summary.json, summary.png, report.md and per-run results.")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--thesis-only", action="store_true",
+                   help="only the 14 thesis cases, without the recommended-gain runs")
+    p.set_defaults(func=_cmd_thesis)
+
+    p = sub.add_parser("diagram", help="print a scenario's block diagram",
+                       description="Print the diagram of a scenario (blocks, ports, "
+                                   "connections, evaluation order) or its Graphviz DOT.")
+    p.add_argument("scenario", help="scenario file or shipped scenario name")
+    p.add_argument("--dot", action="store_true", help="print Graphviz DOT instead")
+    p.set_defaults(func=_cmd_diagram)
+
+    try:
+        from fmu.cli import register as register_fmu
+    except ImportError:  # pragma: no cover - fmu package without CLI
+        register_fmu = None
+    if register_fmu is not None:
+        register_fmu(sub)
+    try:
+        from .analysis import register as register_analysis
+    except ImportError:  # pragma: no cover
+        register_analysis = None
+    if register_analysis is not None:
+        register_analysis(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .scenario import ScenarioError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except ScenarioError as exc:
+        print(f"soacosim: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"soacosim: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
