@@ -1,0 +1,485 @@
+"""Adaptive computed-torque control (thesis chapter 5; Craig, Hsu & Sastry 1987) and
+the Slotine-Li adaptive controller (Slotine & Li 1987), both estimating link masses.
+
+Both use the masses-only regressor of the SOA core: with each link's inertia scaling
+with its mass and its CoM fixed, tau_rigid = W(q, qd, qdd) m exactly (gravity
+included), m = the link masses (then the payload mass, when the model has a payload).
+The thesis's eq. 5.27, W = tau phi#, is rank one and not a regressor (notes §3); the
+update laws here use the true W.
+
+Discrete time: the estimates are integrated by explicit Euler at the block's
+`sample_time` (default 1 ms, the thesis's 1 kHz), projected onto [m_min, m_max] after
+each step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg import lapack
+
+from plant.robot import Robot
+
+from ._ports import BlockBase, Port, as_vector, finite
+from .ctc import pd_gains
+
+THESIS_GAMMA = 500.0  # thesis §6.5: Gamma = 500 I
+
+
+def lyapunov_P(kp: Any, kv: Any, Q: Any = None, dof: int | None = None) -> np.ndarray:
+    """P of A^T P + P A = -Q (eq. 5.16/5.36), A = [[0, I], [-K_p, -K_v]] (eq. 5.32).
+
+    Default Q = diag(k_p/2 I, (k_v - 1/2) I): eq. 5.33 with its sign typo corrected
+    (it prints k_v + 1/2; notes §3), for which P is the thesis's closed form eq. 5.29,
+    P = 1/4 [[(2 k_p + k_v) I, I], [I, 2 I]]. Solved numerically, so any SPD Q works.
+    """
+    kp_v, kv_v = pd_gains(kp, kv, dof, "lyapunov_P")
+    n = kp_v.size
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :n] = -np.diag(kp_v)
+    A[n:, n:] = -np.diag(kv_v)
+    if Q is None:
+        if np.any(kv_v <= 0.5):
+            raise ValueError(
+                f"default Q = diag(kp/2, kv - 1/2) needs kv > 1/2, got kv = {kv_v.tolist()}; "
+                f"pass Q explicitly"
+            )
+        Qm = np.diag(np.concatenate([0.5 * kp_v, kv_v - 0.5]))
+    else:
+        Qm = np.array(Q, dtype=float)
+        if Qm.shape != (2 * n, 2 * n) or not np.all(np.isfinite(Qm)):
+            raise ValueError(f"Q must be a finite ({2 * n}, {2 * n}) matrix, got {Qm.shape}")
+        if not np.allclose(Qm, Qm.T) or np.linalg.eigvalsh(Qm)[0] <= 0.0:
+            raise ValueError("Q must be symmetric positive definite")
+    # scipy solves A X + X A^H = Q; with A -> A^T and Q -> -Q this is A^T P + P A = -Q.
+    P = scipy.linalg.solve_continuous_lyapunov(A.T, -Qm)
+    P = 0.5 * (P + P.T)
+    if np.linalg.eigvalsh(P)[0] <= 0.0:
+        raise ValueError("the Lyapunov solution P is not positive definite")
+    return P
+
+
+def _gamma(gamma: Any, r: int, who: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(diagonal, None) or (None, matrix) for an SPD adaptation gain Gamma (eq. 5.11)."""
+    g = np.array(gamma, dtype=float)
+    if not np.all(np.isfinite(g)):
+        raise ValueError(f"{who}: gamma is not finite: {g.tolist()}")
+    if g.ndim == 0:
+        g = np.full(r, float(g))
+    if g.ndim == 1:
+        if g.size != r:
+            raise ValueError(f"{who}: gamma needs {r} entries (one per estimate), got {g.size}")
+        bad = np.flatnonzero(g <= 0.0)
+        if bad.size:
+            raise ValueError(f"{who}: Gamma must be positive definite; gamma[{bad[0]}] = "
+                             f"{g[bad[0]]}")
+        return g, None
+    if g.shape != (r, r):
+        raise ValueError(f"{who}: gamma must be a scalar, ({r},) or ({r}, {r}), got {g.shape}")
+    if not np.allclose(g, g.T):
+        raise ValueError(f"{who}: Gamma must be symmetric")
+    lo = np.linalg.eigvalsh(g)[0]
+    if lo <= 0.0:
+        raise ValueError(f"{who}: Gamma must be positive definite (smallest eigenvalue {lo})")
+    return None, g
+
+
+def slotine_li_regressor(model: Robot, q: Any, qd: Any, qd_r: Any, qdd_r: Any) -> np.ndarray:
+    """Y with Y m = M(q) qdd_r + C(q, qd) qd_r + g(q) (Christoffel C, rigid body only),
+    from two masses-only regressor calls (see `SlotineLi`)."""
+    qd, qd_r, qdd_r = (np.asarray(x, dtype=float) for x in (qd, qd_r, qdd_r))
+    k = 1.0 / (2.0 * math.sqrt(2.0))
+    Y = 2.0 * model.mass_regressor(q, k * (qd + qd_r), 0.5 * qdd_r)
+    Y -= model.mass_regressor(q, 0.5 * (qd - qd_r), np.zeros_like(qd))
+    return Y
+
+
+class _MassEstimator(BlockBase):
+    """Shared parameter handling: estimates, bounds, gain, projection, sigma-modification."""
+
+    def _init_estimator(self, model: Robot, gamma: Any, m_min: Any, m_max: Any, sigma: float,
+                        adapt_payload: bool, name: str) -> None:
+        if not isinstance(model, Robot):
+            raise ValueError(f"{name}: model must be a plant.Robot, got {type(model).__name__}")
+        n = model.dof
+        theta0 = model.mass_parameters
+        c = theta0.size
+        has_payload = c == n + 1
+        if adapt_payload and not has_payload:
+            raise ValueError(f"{name}: adapt_payload needs a model with a payload "
+                             f"(Robot.with_payload(mass, ...) with mass > 0)")
+        r = n + (1 if adapt_payload else 0)
+        bad = np.flatnonzero(theta0[:r] <= 0.0)
+        if bad.size:
+            raise ValueError(f"{name}: link {bad[0]} of the model has mass {theta0[bad[0]]}; "
+                             f"every adapted mass must start > 0")
+        lo = as_vector(m_min, r, f"{name}: m_min")
+        hi = as_vector(m_max, r, f"{name}: m_max", allow_inf=True)
+        for k in range(r):
+            if lo[k] <= 0.0:
+                raise ValueError(
+                    f"{name}: m_min[{k}] = {lo[k]} must be > 0 (keeps M_hat positive definite)"
+                )
+            if lo[k] > hi[k]:
+                raise ValueError(f"{name}: m_min[{k}] = {lo[k]} > m_max[{k}] = {hi[k]}")
+            if not lo[k] <= theta0[k] <= hi[k]:
+                raise ValueError(f"{name}: the model's mass parameter {k} = {theta0[k]:.6g} is "
+                                 f"outside [m_min, m_max] = [{lo[k]:.6g}, {hi[k]:.6g}]")
+        sigma = float(sigma)
+        if not (math.isfinite(sigma) and sigma >= 0.0):
+            raise ValueError(f"{name}: sigma must be finite and >= 0, got {sigma}")
+        self._gdiag, self._gmat = _gamma(gamma, r, name)
+        self.model = model
+        self.dof, self._r, self._c = n, r, c
+        self._theta0 = theta0
+        self._theta = theta0.copy()
+        self._th_r = self._theta[:r]            # view: the adapted entries
+        self._lo, self._hi, self._sigma = lo, hi, sigma
+        self._rate = np.empty(r)
+        self._tmp_r = np.empty(r)
+        self._W = np.empty((n, c))
+        self._WTr = self._W.T[:r]               # view: W^T rows of the adapted entries
+        visc, coul = model.friction
+        self._arm = model.armature
+        self._visc, self._coul = visc, coul
+        self._known = bool(np.any(self._arm) or np.any(visc) or np.any(coul))
+        self._sgn = np.empty(n)
+        self._mreg = model.mass_regressor
+
+    @staticmethod
+    def gamma_scaled(nominal_masses: Any, gamma: float = 5.0) -> np.ndarray:
+        """Per-parameter gains Gamma_i = gamma m_i^2 (notes §3): the estimate of link i
+        then moves its mass *ratio* m_hat_i / m_i at a rate independent of m_i, instead
+        of ~1/m_i^2 with a scalar Gamma (8000x between the IRB 6620's column and flange).
+        gamma ~ 3-10 suits 1 kHz. Returns the diagonal."""
+        m = as_vector(nominal_masses, None, "gamma_scaled: nominal_masses")
+        if np.any(m <= 0.0) or not (math.isfinite(gamma) and gamma > 0.0):
+            raise ValueError("gamma_scaled: masses and gamma must be > 0")
+        return gamma * m * m
+
+    def _known_terms(self, tau: np.ndarray, qd: np.ndarray, acc: np.ndarray) -> None:
+        """Add what the mass regressor leaves out: armature * acc + viscous qd +
+        coulomb sign(qd), taken from the model as known."""
+        np.sign(qd, out=self._sgn)
+        self._sgn *= self._coul
+        tau += self._sgn
+        np.multiply(self._visc, qd, out=self._sgn)
+        tau += self._sgn
+        np.multiply(self._arm, acc, out=self._sgn)
+        tau += self._sgn
+
+    def _prepare_gains(self) -> None:
+        """Fold the Euler step into the gains once (after sample_time is known)."""
+        dt = self.sample_time
+        self._gdt = None if self._gdiag is None else self._gdiag * dt
+        self._gmdt = None if self._gmat is None else self._gmat * dt
+        self._sdt = self._sigma * dt
+        self._th0r = self._theta0[: self._r].copy()
+
+    def _step_estimates(self, g: np.ndarray) -> None:
+        """theta += dt (Gamma g - sigma (theta - theta0)), then projection onto
+        [m_min, m_max] (explicit Euler at the sample time)."""
+        rate, th = self._rate, self._th_r
+        if self._gdt is not None:
+            np.multiply(self._gdt, g, out=rate)
+        else:
+            np.dot(self._gmdt, g, out=rate)
+        if self._sdt > 0.0:
+            # sigma-modification: leak toward the model's values, bounding drift
+            np.subtract(th, self._th0r, out=self._tmp_r)
+            self._tmp_r *= self._sdt
+            rate -= self._tmp_r
+        th += rate
+        np.maximum(th, self._lo, out=th)
+        np.minimum(th, self._hi, out=th)
+
+    @property
+    def estimates(self) -> np.ndarray:
+        """The current mass estimates (links, then payload when adapted)."""
+        return self._th_r.copy()
+
+    def reset(self, t0: float) -> None:
+        self._theta[:] = self._theta0
+        self._t_cache = math.nan
+
+
+class AdaptiveCTC(_MassEstimator):
+    """Adaptive computed-torque control, eqs. 5.24-5.36 (Craig, Hsu & Sastry 1987).
+
+    Torque (eq. 5.24, masses replaced by their estimates; exact for the masses-only
+    regressor):  u = qdd_d + K_v e_dot + K_p e,  tau = W(q, qd, u) m_hat (+ the model's
+    armature and friction as known terms) = M_hat(q) u + C_hat(q, qd).
+
+    Update (eq. 5.19, sign as printed, e = q_d - q):
+        m_hat_dot = Gamma W(q, qd, qdd)^T M_hat(q)^-1 B^T P psi - sigma (m_hat - m_0),
+    psi = [e; e_dot], B^T P psi = P21 e + P22 e_dot, P from the Lyapunov equation (see
+    `lyapunov_P`), W the true masses-only regressor at the measured acceleration qdd.
+
+    The block's input `qdd` is the plant's measured acceleration. tau does not read it
+    (no direct feedthrough, so no algebraic loop through the plant's qdd output, which
+    depends directly on tau); only `update` does. Wire the plant's qdd output to it:
+    depending on the master's order it is the acceleration of the current sample or,
+    with a Jacobi master or an FMU that reports qdd of the previous step, one sample
+    old — a delay the 1 kHz update tolerates (notes §3).
+
+    M_hat(q) = sum_i (m_hat_i / m_i) M_i(q) with M_i the mass matrix of the model with
+    only link i (or the payload) present, one O(n) core call each at construction-built
+    models; m_min > 0 keeps it positive definite: every M_i is positive semidefinite
+    and M_hat >= min_i(m_hat_i / m_i) M(q) > 0 with M(q) the model's own mass matrix.
+
+    Gamma: a scalar (thesis: `THESIS_GAMMA` = 500, Gamma = 500 I), a diagonal vector
+    or an SPD matrix; recommended `AdaptiveCTC.gamma_scaled(model.masses, gamma=5)`.
+    Start the plant on the trajectory (qd(0) = qd_d(0)): a velocity error at t = 0
+    kicks the estimates (notes §3).
+    """
+
+    def __init__(self, model: Robot, kp: Any, kv: Any, gamma: Any, m_min: Any, m_max: Any,
+                 sigma: float = 0.0, adapt_payload: bool = False, *, Q: Any = None,
+                 sample_time: float = 1e-3, name: str = "actc") -> None:
+        n = model.dof if isinstance(model, Robot) else None
+        self.kp, self.kv = pd_gains(kp, kv, n, name)
+        self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
+        if not float(sample_time) > 0.0:
+            raise ValueError(f"{name}: the Euler update needs sample_time > 0, got "
+                             f"{sample_time}")
+        self.P = lyapunov_P(self.kp, self.kv, Q)
+        self._P21 = np.ascontiguousarray(self.P[n:, :n])
+        self._P22 = np.ascontiguousarray(self.P[n:, n:])
+        r = self._r
+        ins = (
+            Port("q_d", n, (), "rad", "desired positions"),
+            Port("qd_d", n, (), "rad/s", "desired velocities"),
+            Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
+            Port("q", n, (), "rad", "measured positions"),
+            Port("qd", n, (), "rad/s", "measured velocities"),
+            Port("qdd", n, (), "rad/s^2", "measured accelerations (read by update only)"),
+        )
+        outs = (
+            Port("tau", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "N m", "joint torques"),
+            Port("m_hat", r, (), "kg", "mass estimates (links, then payload if adapted)"),
+        )
+        self._init_block(name, ins, outs, sample_time, {
+            "kp": self.kp.copy(), "kv": self.kv.copy(), "gamma": gamma, "m_min": self._lo.copy(),
+            "m_max": self._hi.copy(), "sigma": self._sigma, "adapt_payload": adapt_payload,
+            "P": self.P.copy(), "model": model.name, "model_masses": self._theta0.copy(),
+        })
+        self._tau, self._mhat = self._out["tau"], self._out["m_hat"]
+        # psi = [e; e_dot] (eq. 5.8) and G psi = [K_p e + K_v e_dot; P21 e + P22 e_dot]
+        self._psi = np.empty(2 * n)
+        self._e, self._ed = self._psi[:n], self._psi[n:]
+        self._G = np.block([[np.diag(self.kp), np.diag(self.kv)], [self._P21, self._P22]])
+        self._lin = np.empty(2 * n)
+        self._u, self._bview = self._lin[:n], self._lin[n:]
+        self._shape_n = (n,)
+        self._Wu = np.empty((n, self._c))
+        # Per-column unit models for M_hat: model with only link i (payload stripped),
+        # then the payload alone; their mass matrices each carry the armature once.
+        c = self._c
+        bare = model.with_payload(0.0) if c == n + 1 else model
+        parts = []
+        for i in range(n):
+            m = np.zeros(n)
+            m[i] = self._theta0[i]
+            parts.append(bare.with_masses(m))
+        if c == n + 1:
+            parts.append(model.with_masses(np.zeros(n)))
+        self._mm = [p.mass_matrix for p in parts]
+        self._Ms = np.empty((c, n, n))
+        self._Mviews = [self._Ms[i] for i in range(c)]
+        self._mm_pairs = list(zip(self._mm, self._Mviews, strict=True))
+        self._Ms2 = self._Ms.reshape(c, n * n)
+        self._Mh = np.empty((n, n), order="F")
+        self._Mh_flat = self._Mh.reshape(-1, order="F")
+        self._Mh_diag = self._Mh_flat[:: n + 1]
+        self._wcol = np.empty(c)
+        self._inv_m0 = 1.0 / self._theta0
+        self._has_arm = bool(np.any(self._arm))
+        self._b = np.empty(n)
+        self._g = np.empty(self._r)
+        self._prepare_gains()
+        self.reset(0.0)
+
+    gamma_thesis = THESIS_GAMMA
+
+    def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        u, tau = self._u, self._tau
+        try:
+            self._check_shapes(inputs)
+            q, qd = inputs["q"], inputs["qd"]
+            np.subtract(inputs["q_d"], q, out=self._e)
+            np.subtract(inputs["qd_d"], qd, out=self._ed)
+            # one product gives [K_p e + K_v e_dot; B^T P psi] (eqs. 5.24 and 5.19)
+            np.dot(self._G, self._psi, out=self._lin)
+            u += inputs["qdd_d"]                         # u = qdd_d + K_v e' + K_p e
+            self._mreg(q, qd, u, self._Wu)               # checks q, qd, u in C++
+            np.dot(self._Wu, self._theta, out=tau)       # = M_hat u + C_hat
+            if self._known:
+                self._known_terms(tau, qd, u)
+        except (KeyError, AttributeError, TypeError, ValueError) as exc:
+            self._fail(inputs, exc)
+        self._t_cache = t
+        self._mhat[:] = self._th_r
+        return self._out
+
+    def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        try:
+            q, qd, qdd = inputs["q"], inputs["qd"], inputs["qdd"]
+            if t != self._t_cache:
+                # not preceded by outputs() at this t: check and form psi here
+                self._check_shapes(inputs)
+                np.subtract(inputs["q_d"], q, out=self._e)
+                np.subtract(inputs["qd_d"], qd, out=self._ed)
+                np.dot(self._G, self._psi, out=self._lin)
+                if not finite(self._lin):
+                    self._fail(inputs)
+            elif qdd.shape != self._shape_n:
+                self._fail(inputs)
+            self._mreg(q, qd, qdd, self._W)              # true W at the measured qdd
+            for mm, view in self._mm_pairs:
+                mm(q, view)
+        except (KeyError, AttributeError, TypeError, ValueError) as exc:
+            self._fail(inputs, exc)
+        # M_hat(q) = sum_i (m_hat_i / m_i) M_i(q), armature counted once
+        w = self._wcol
+        np.multiply(self._theta, self._inv_m0, out=w)
+        np.dot(w, self._Ms2, out=self._Mh_flat)
+        if self._has_arm:
+            self._Mh_diag += (1.0 - w.sum()) * self._arm
+        # y = M_hat^-1 B^T P psi by Cholesky, in place (b is overwritten)
+        self._b[:] = self._bview
+        _, y, info = lapack.dposv(self._Mh, self._b, overwrite_a=1, overwrite_b=1)
+        if info != 0:
+            raise RuntimeError(f"block '{self.name}': M_hat is not positive definite at t = "
+                               f"{t} (LAPACK dposv info {info})")
+        np.dot(self._WTr, y, out=self._g)                # W^T M_hat^-1 B^T P psi
+        self._step_estimates(self._g)
+
+
+class SlotineLi(_MassEstimator):
+    """Slotine-Li adaptive control (Slotine & Li 1987): needs no measured acceleration.
+
+    With q~ = q - q_d:  s = q~_dot + Lambda q~,  qd_r = qd_d - Lambda q~,
+    qdd_r = qdd_d - Lambda q~_dot;
+        tau = Y(q, qd, qd_r, qdd_r) m_hat - K_D s  (+ armature qdd_r + friction(qd)),
+        m_hat_dot = -Gamma Y^T s  (then projection, optional sigma-modification),
+    Y m = M(q) qdd_r + C(q, qd) qd_r + g(q) with C the Christoffel-symbol factorisation,
+    for which M_dot - 2 C is skew-symmetric — the property the Lyapunov function
+    V = 1/2 s^T M s + 1/2 m~^T Gamma^-1 m~ needs (dV/dt = -s^T K_D s).
+
+    Y from two masses-only regressor calls: c(v) = C(q, v) v is a quadratic form, so
+    C(q, v) w = 1/4 [c(v + w) - c(v - w)] (polarisation; note 1/4, not 1/2), and with
+    W(q, v, a) = M a + c(v) + g per column,
+        Y = 2 W(q, (qd + qd_r) / (2 sqrt 2), qdd_r / 2) - W(q, (qd - qd_r) / 2, 0)
+          = M qdd_r + 1/4 c(qd + qd_r) - 1/4 c(qd - qd_r) + g.
+    """
+
+    def __init__(self, model: Robot, Lambda: Any, K_D: Any, gamma: Any, m_min: Any, m_max: Any,
+                 sigma: float = 0.0, adapt_payload: bool = False, *,
+                 sample_time: float = 1e-3, name: str = "slotine") -> None:
+        n = model.dof if isinstance(model, Robot) else None
+        self.Lambda, self.K_D = pd_gains(Lambda, K_D, n, name, ("Lambda", "K_D"))
+        self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
+        if not float(sample_time) > 0.0:
+            raise ValueError(f"{name}: the Euler update needs sample_time > 0, got "
+                             f"{sample_time}")
+        r = self._r
+        ins = (
+            Port("q_d", n, (), "rad", "desired positions"),
+            Port("qd_d", n, (), "rad/s", "desired velocities"),
+            Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
+            Port("q", n, (), "rad", "measured positions"),
+            Port("qd", n, (), "rad/s", "measured velocities"),
+        )
+        outs = (
+            Port("tau", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "N m", "joint torques"),
+            Port("m_hat", r, (), "kg", "mass estimates (links, then payload if adapted)"),
+        )
+        self._init_block(name, ins, outs, sample_time, {
+            "Lambda": self.Lambda.copy(), "K_D": self.K_D.copy(), "gamma": gamma,
+            "m_min": self._lo.copy(), "m_max": self._hi.copy(), "sigma": self._sigma,
+            "adapt_payload": adapt_payload, "model": model.name,
+            "model_masses": self._theta0.copy(),
+        })
+        self._tau, self._mhat = self._out["tau"], self._out["m_hat"]
+        # psi = [q~; q~_dot]; one product G psi gives, stacked (see _regress):
+        #   v2 = s / 2 = 1/2 (Lambda q~ + q~'),  z1 = k1 (q~' - Lambda q~),  z2 = -1/2 Lambda q~'
+        k1 = 1.0 / (2.0 * math.sqrt(2.0))
+        L, eye = np.diag(self.Lambda), np.eye(n)
+        self._G = np.block([[0.5 * L, 0.5 * eye], [-k1 * L, k1 * eye],
+                            [np.zeros((n, n)), -0.5 * L]])
+        self._psi = np.empty(2 * n)
+        self._qt, self._qtd = self._psi[:n], self._psi[n:]
+        self._Z = np.empty(3 * n)
+        self._v2, self._v1, self._a1 = self._Z[:n], self._Z[n:2 * n], self._Z[2 * n:]
+        self._k1x2 = 2.0 * k1
+        self._KD2 = 2.0 * self.K_D
+        self._zero = np.zeros(n)
+        self._W2 = np.empty((n, self._c))
+        self._tmp = np.empty(n)
+        self._qddr = np.empty(n)
+        self._g = np.empty(r)
+        self._prepare_gains()
+        # m_hat' = -Gamma Y^T s = -2 Gamma Y^T v2: fold the -2 into the gain
+        if self._gdt is not None:
+            self._gdt *= -2.0
+        else:
+            self._gmdt *= -2.0
+        self.reset(0.0)
+
+    @property
+    def s(self) -> np.ndarray:
+        """The sliding variable s = q~' + Lambda q~ of the last evaluation."""
+        return 2.0 * self._v2
+
+    def _regress(self, inputs: Mapping[str, np.ndarray]) -> None:
+        """Y into self._W and s / 2 into self._v2, at the inputs.
+
+        qd_r = qd_d - Lambda q~ and qdd_r = qdd_d - Lambda q~' enter only through the
+        regressor arguments v1 = (qd + qd_r) / (2 sqrt 2) = k1 (2 qd_d + q~' - Lambda q~),
+        a1 = qdd_r / 2 and v2 = (qd - qd_r) / 2 = s / 2.
+        """
+        q, qd = inputs["q"], inputs["qd"]
+        np.subtract(q, inputs["q_d"], out=self._qt)
+        np.subtract(qd, inputs["qd_d"], out=self._qtd)
+        np.dot(self._G, self._psi, out=self._Z)
+        v1, a1, tmp = self._v1, self._a1, self._tmp
+        np.multiply(inputs["qd_d"], self._k1x2, out=tmp)
+        v1 += tmp
+        np.multiply(inputs["qdd_d"], 0.5, out=tmp)
+        a1 += tmp
+        self._mreg(q, v1, a1, self._W)                   # checks q, v1, a1 in C++
+        self._mreg(q, self._v2, self._zero, self._W2)
+        self._W *= 2.0
+        self._W -= self._W2                              # Y = M qdd_r + C(q, qd) qd_r + g
+
+    def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        tau = self._tau
+        try:
+            self._check_shapes(inputs)
+            self._regress(inputs)
+        except (KeyError, AttributeError, TypeError, ValueError) as exc:
+            self._fail(inputs, exc)
+        np.dot(self._W, self._theta, out=tau)
+        np.multiply(self._KD2, self._v2, out=self._tmp)  # K_D s
+        tau -= self._tmp
+        if self._known:
+            np.multiply(self._a1, 2.0, out=self._qddr)
+            self._known_terms(tau, inputs["qd"], self._qddr)
+        self._t_cache = t
+        self._mhat[:] = self._th_r
+        return self._out
+
+    def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        if t != self._t_cache:  # else outputs() at this t left Y and s in place
+            try:
+                self._check_shapes(inputs)
+                self._regress(inputs)
+            except (KeyError, AttributeError, TypeError, ValueError) as exc:
+                self._fail(inputs, exc)
+        np.dot(self._WTr, self._v2, out=self._g)         # Y^T s / 2
+        self._step_estimates(self._g)
