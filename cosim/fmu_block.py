@@ -131,18 +131,21 @@ class FMUBlock:
         self._unzipdir: str | None = None
         self._step = 0.0
         self._t = 0.0
+        self._failed = False
 
     def _add_parameter(self, key: str, value: Any) -> None:
         values = np.atleast_1d(np.asarray(value, dtype=float))
-        names = [key] if key in self._by_name else [f"{key}[{i + 1}]" for i in range(values.size)]
-        if values.size == 1 and key not in self._by_name and f"{key}[2]" in self._by_name:
-            raise ValueError(f"block {self.name!r}: parameter {key!r} is a vector; give all "
-                             "its values")
+        if key in self._by_name:
+            names = [key]
+        elif f"{key}[1]" in self._by_name:  # a vector: key[1], key[2], ...
+            names = []
+            while f"{key}[{len(names) + 1}]" in self._by_name:
+                names.append(f"{key}[{len(names) + 1}]")
+        else:
+            close = difflib.get_close_matches(key, list(self._by_name), n=4)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise ValueError(f"block {self.name!r}: the FMU has no parameter {key!r}{hint}")
         for n in names:
-            if n not in self._by_name:
-                close = difflib.get_close_matches(key, list(self._by_name), n=4)
-                hint = f" (did you mean {', '.join(close)}?)" if close else ""
-                raise ValueError(f"block {self.name!r}: the FMU has no parameter {n!r}{hint}")
             v = self._by_name[n]
             if v.causality not in ("parameter", "input"):
                 raise ValueError(f"block {self.name!r}: {n!r} is not a parameter "
@@ -165,11 +168,13 @@ class FMUBlock:
 
     def _check(self, status: int, call: str) -> None:
         if status > 1:  # fmi2Warning
+            self._failed = True
             raise FMUError(f"block {self.name!r}: {call} failed with status {status} "
                            f"at t = {self._t:.6g} s")
 
     def reset(self, t0: float) -> None:
         self._t = float(t0)
+        self._failed = False
         if self._fmu is None:
             self._unzipdir = extract(str(self.path))
             self._fmu = FMU2Slave(
@@ -197,7 +202,8 @@ class FMUBlock:
     def close(self) -> None:
         if self._fmu is not None:
             try:
-                self._fmu.terminate()
+                if not self._failed:  # FMI 2.0: no fmi2Terminate after an error
+                    self._fmu.terminate()
             finally:
                 self._fmu.freeInstance()
                 self._fmu = None

@@ -168,9 +168,18 @@ class Master:
                     if k % r == 0:
                         blk.update(t, ins)
         except Exception as exc:  # keep the partial log and say where it stopped
-            result = self._result(times[:n_logged], log[:n_logged], log_ports, offsets)
             msg = str(exc) if isinstance(exc, _NonFinite) else (
                 f"run stopped at t = {t:.6g} s (step {k}): {type(exc).__name__}: {exc}")
+            if not isinstance(exc, _NonFinite) and arrays and n_logged < n_log:
+                # A block failed mid-instant (e.g. an FMU refusing a NaN input): log what
+                # the signals hold now, and name a non-finite one as the cause.
+                np.concatenate(arrays, out=scratch)
+                times[n_logged] = t
+                log[n_logged] = scratch
+                n_logged += 1
+                if not np.isfinite(scratch.sum()):
+                    msg = f"{self._name_bad(scratch, log_ports, offsets, t)}; {msg}"
+            result = self._result(times[:n_logged], log[:n_logged], log_ports, offsets)
             result.error = msg
             if bar is not None:
                 sys.stderr.write("\n")

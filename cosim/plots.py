@@ -94,6 +94,13 @@ def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list
         ax = fig.add_subplot(projection="3d")
         ax.plot(*p_des.T, "g-", lw=2.0, label="desired")
         ax.plot(*p_act.T, "r-", lw=1.0, label="actual")
+        # Equal scales on the three axes, or a millimetre offset looks like a metre.
+        both = np.vstack([p_des, p_act])
+        mid = 0.5 * (both.max(axis=0) + both.min(axis=0))
+        half = 0.5 * np.max(both.max(axis=0) - both.min(axis=0)) * 1.05
+        ax.set_xlim(mid[0] - half, mid[0] + half)
+        ax.set_ylim(mid[1] - half, mid[1] + half)
+        ax.set_zlim(mid[2] - half, mid[2] + half)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_zlabel("z [m]")
