@@ -132,6 +132,9 @@ class FMUBlock:
         self._step = 0.0
         self._t = 0.0
         self._failed = False
+        self._plans: dict[tuple[str, ...], tuple[bool, int, Any, Any]] = {}
+        self._all_ports = tuple(p.name for p in self.output_ports)
+        self._inputs_at: float | None = None
 
     def _add_parameter(self, key: str, value: Any) -> None:
         values = np.atleast_1d(np.asarray(value, dtype=float))
@@ -198,6 +201,7 @@ class FMUBlock:
             fmu.setReal(list(vrs), list(vals))
         fmu.exitInitializationMode()
         self._in_bound.clear()
+        self._inputs_at = None
 
     def close(self) -> None:
         if self._fmu is not None:
@@ -220,44 +224,54 @@ class FMUBlock:
     # ------------------------------------------------------------------ stepping
     def _set_inputs(self, inputs: Mapping[str, np.ndarray]) -> None:
         comp = self._fmu.component
+        bound = self._in_bound
         for b, vr in self._in_vr.items():
             arr = inputs[b]
-            bound = self._in_bound.get(b)
-            if bound is None or bound[0] is not arr:
+            entry = bound.get(b)
+            if entry is None or entry[0] is not arr:
                 if arr.dtype != np.float64 or not arr.flags.c_contiguous:
                     raise ValueError(f"block {self.name!r}: input {b!r} must be a contiguous "
                                      "float64 array")
-                bound = (arr, arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
-                self._in_bound[b] = bound
-            self._check(self._c_set(comp, vr, len(vr), bound[1]), f"fmi2SetReal({b})")
+                entry = (arr, arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+                bound[b] = entry
+            if self._c_set(comp, vr, len(vr), entry[1]) > 1:
+                self._check(2, f"fmi2SetReal({b})")
 
-    def _get(self, lo: int, hi: int) -> None:
-        vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * lo), ctypes.POINTER(ctypes.c_uint))
-        buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo), ctypes.POINTER(ctypes.c_double))
-        self._check(self._c_get(self._fmu.component, vr, hi - lo, buf), "fmi2GetReal")
+    def _plan(self, ports: Sequence[str]) -> tuple[bool, int, Any, Any]:
+        """(sets inputs?, count, vr pointer, buffer pointer) of one schedule call."""
+        plan = self._plans.get(tuple(ports))
+        if plan is None:
+            lo = min(self._range[p][0] for p in ports)
+            hi = max(self._range[p][1] for p in ports)
+            vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * lo), ctypes.POINTER(ctypes.c_uint))
+            buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo),
+                              ctypes.POINTER(ctypes.c_double))
+            plan = (any(p in self._feed_ports for p in ports), hi - lo, vr, buf)
+            self._plans[tuple(ports)] = plan
+        return plan
 
     def partial_outputs(self, t: float, inputs: Mapping[str, np.ndarray],
                         ports: Sequence[str]) -> Mapping[str, np.ndarray]:
         """Settle only `ports` (the master's per-port schedule)."""
         self._t = t
-        if any(p in self._feed_ports for p in ports):
+        sets, count, vr, buf = self._plan(ports)
+        if sets:
             self._set_inputs(inputs)
-        lo = min(self._range[p][0] for p in ports)
-        hi = max(self._range[p][1] for p in ports)
-        self._get(lo, hi)
+            self._inputs_at = t
+        if self._c_get(self._fmu.component, vr, count, buf) > 1:
+            self._check(2, "fmi2GetReal")
         return self._out
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
-        self._t = t
-        if self._feed_ports:
-            self._set_inputs(inputs)
-        self._get(0, len(self._out_buf))
-        return self._out
+        return self.partial_outputs(t, inputs, self._all_ports)
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
         self._t = t
-        self._set_inputs(inputs)
-        self._check(self._c_step(self._fmu.component, t, self._step, 1), "fmi2DoStep")
+        if self._inputs_at != t:  # not yet sent at this instant by a feedthrough read
+            self._set_inputs(inputs)
+        self._inputs_at = None
+        if self._c_step(self._fmu.component, t, self._step, 1) > 1:
+            self._check(2, "fmi2DoStep")
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> Any:

@@ -117,13 +117,20 @@ def summary_figure(records: list[dict[str, Any]], out: Path) -> Path:
     for ax, study in zip(axes[0], studies, strict=True):
         rows = [r for r in records if r["study"] == study]
         factors = sorted({r["mass_factor"] for r in rows})
-        ctrls = sorted({r["controller"] for r in rows})
+
+        def label(r: dict[str, Any]) -> str:
+            return r["controller"] + ("-scaled" if r.get("gamma_mode") == "scaled" else "")
+
+        order = {"ctc": 0, "actc": 1, "actc-scaled": 2}
+        ctrls = sorted({label(r) for r in rows}, key=lambda c: (order.get(c, 9), c))
         width = 0.8 / len(ctrls)
         for i, c in enumerate(ctrls):
-            vals = [next((r["rms_error_rad"] for r in rows if r["controller"] == c
+            vals = [next((r["rms_error_rad"] for r in rows if label(r) == c
                           and r["mass_factor"] == f), np.nan) for f in factors]
+            name = {"ctc": "CTC", "actc": "ACTC (thesis Gamma = 500 I)",
+                    "actc-scaled": "ACTC (Gamma_i = gamma m_i^2)"}.get(c, c)
             ax.bar(np.arange(len(factors)) + i * width, np.asarray(vals) * 180 / np.pi, width,
-                   label=c.upper())
+                   label=name)
         ax.set_xticks(np.arange(len(factors)) + width * (len(ctrls) - 1) / 2)
         ax.set_xticklabels([f"x{f:g}" for f in factors])
         ax.set_yscale("log")

@@ -67,7 +67,7 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     if plot:
         from .plots import summary_figure
 
-        figures.append(summary_figure(thesis, out / "summary.png").name)
+        figures.append(summary_figure(thesis + rec_extra, out / "summary.png").name)
     checks = acceptance(thesis)
     report = _report(thesis, rec_extra, checks, figures, sim_wall)
     (out / "report.md").write_text(report)

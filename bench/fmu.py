@@ -1,0 +1,151 @@
+"""Cost of one communication step of the IRB 6620 FMU (1 ms, default RK4 h_internal).
+
+    python bench/fmu.py [--steps 20000] [--json bench/results/fmu.json]
+
+Rows (mean over --steps steps, best of --repeat runs):
+- native doStep: a C++ importer (tests/data/fmu_driver.cpp, compiled here with g++,
+  dlopen only) timing fmi2DoStep alone, and setReal(6 tau) + doStep + getReal(6 q);
+- ctypes: the same three calls straight through ctypes function pointers;
+- fmpy FMU2Slave: the same calls through fmpy's wrappers with preallocated ctypes arrays;
+- bare fmpy loop: `FMU2Slave.doStep` alone, inputs constant (no set/get).
+The fmpy overhead is fmpy(set+step+get) - native(set+step+get).
+Also reports the energy drift of a 10 s free swing at h_internal = 1e-3 and 1e-4.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import fmu  # noqa: E402
+from fmu.runner import Session  # noqa: E402
+
+H = 1e-3
+
+
+def native(steps: int, tmp: Path) -> tuple[float, float]:
+    import fmpy
+
+    exe = tmp / "fmu_driver"
+    subprocess.run(["g++", "-std=c++17", "-O2", f"-I{Path(fmpy.__file__).parent / 'c-code'}",
+                    str(ROOT / "tests" / "data" / "fmu_driver.cpp"), "-o", str(exe), "-ldl"],
+                   check=True)
+    path = fmu.default_fmu()
+    md = read_model_description(str(path))
+    root = Path(extract(str(path), str(tmp / "native")))
+    res = subprocess.run([str(exe), "bench", str(root / "binaries/linux64/soacosim_robot.so"),
+                          (root / "resources").as_uri(), md.guid, str(steps), str(H)],
+                         check=True, capture_output=True, text=True)
+    step_ns, io_ns = map(float, res.stdout.split())
+    return step_ns / 1e3, io_ns / 1e3
+
+
+def python_loops(steps: int) -> dict[str, float]:
+    with Session(fmu.default_fmu()) as s:
+        s.initialize()
+        f = s.fmu
+        c = f.component
+        n = 6
+        vr_tau = (ctypes.c_uint * n)(*s.refs(s.names("tau")))
+        vr_q = (ctypes.c_uint * n)(*s.refs(s.names("q")))
+        tau = (ctypes.c_double * n)()
+        q = (ctypes.c_double * n)()
+        t = 0.0
+        out: dict[str, float] = {}
+
+        # fmpy wrappers (status checks, optional call logging), preallocated arrays
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            f.fmi2SetReal(c, vr_tau, n, tau)
+            f.fmi2DoStep(c, t, H, 1)
+            f.fmi2GetReal(c, vr_q, n, q)
+            t += H
+        out["fmpy_set_step_get_us"] = (time.perf_counter() - t0) / steps * 1e6
+
+        # bare fmpy loop, constant inputs
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            f.doStep(t, H)
+            t += H
+        out["fmpy_bare_doStep_us"] = (time.perf_counter() - t0) / steps * 1e6
+
+        # raw ctypes function pointers (no fmpy wrapper)
+        set_real, do_step, get_real = f.dll.fmi2SetReal, f.dll.fmi2DoStep, f.dll.fmi2GetReal
+        set_real.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_void_p]
+        get_real.argtypes = set_real.argtypes
+        do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            set_real(c, vr_tau, n, tau)
+            do_step(c, t, H, 1)
+            get_real(c, vr_q, n, q)
+            t += H
+        out["ctypes_set_step_get_us"] = (time.perf_counter() - t0) / steps * 1e6
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "fmu.json")
+    args = ap.parse_args(argv)
+
+    tmp = Path(tempfile.mkdtemp(prefix="soafmu_bench_"))
+    try:
+        nat = [native(args.steps, tmp) for _ in range(args.repeat)]
+        step_us = min(r[0] for r in nat)
+        io_us = min(r[1] for r in nat)
+        py = [python_loops(args.steps) for _ in range(args.repeat)]
+        best = {k: min(r[k] for r in py) for k in py[0]}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_fmu_sim import energy_drift  # the test's measurement, reused
+
+    drift = {"1e-3": energy_drift(1e-3), "1e-4": energy_drift(1e-4)}
+    result = {
+        "fmu": "IRB6620 (fmu.default_fmu()), RK4, h_internal = 1e-3 s, communication step 1 ms",
+        "steps": args.steps,
+        "native_doStep_us": step_us,
+        "native_set_step_get_us": io_us,
+        **best,
+        "fmpy_overhead_us": best["fmpy_set_step_get_us"] - io_us,
+        "energy_drift_10s_relative": drift,
+        "targets": {"native_doStep_us": 10.0, "fmpy_overhead_us": 4.0},
+    }
+    rows = [
+        ("native fmi2DoStep (C++ driver)", step_us),
+        ("native setReal + doStep + getReal", io_us),
+        ("ctypes setReal + doStep + getReal", best["ctypes_set_step_get_us"]),
+        ("fmpy FMU2Slave set + step + get (ctypes arrays)", best["fmpy_set_step_get_us"]),
+        ("bare fmpy doStep loop, constant inputs", best["fmpy_bare_doStep_us"]),
+        ("fmpy overhead above native", result["fmpy_overhead_us"]),
+    ]
+    print(f"IRB 6620 FMU, 1 ms communication step, {args.steps} steps, best of {args.repeat}")
+    for name, us in rows:
+        print(f"  {name:<50s} {us:8.2f} us")
+    print("  targets: native doStep <= 10 us, fmpy overhead <= 4 us")
+    print(f"  energy drift, 10 s free swing: h=1e-3 {drift['1e-3']:.2e}, "
+          f"h=1e-4 {drift['1e-4']:.2e} (relative to the peak kinetic energy)")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,118 @@
+"""`soacosim fmu ...`: build, inspect and validate robot FMUs.
+
+    soacosim fmu build --robot irb6620 --out IRB6620.fmu
+    soacosim fmu build --urdf arm.urdf --out arm.fmu
+    soacosim fmu info IRB6620.fmu
+    soacosim fmu validate IRB6620.fmu
+
+`register(subparsers)` adds the `fmu` command to an argparse parser (cosim/cli.py);
+`python -m fmu ...` runs it alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROBOTS = ("irb6620",)
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from plant import Robot
+
+    from . import build
+
+    robot = Robot.from_urdf(args.urdf) if args.urdf else Robot.irb6620()
+    if args.q0 is not None and len(args.q0) != robot.dof:
+        raise SystemExit(f"--q0 needs {robot.dof} values, got {len(args.q0)}")
+    path = build(robot, args.out, q0=args.q0, h_internal=args.h_internal)
+    print(f"wrote {path} ({robot.name}, {robot.dof} joints)")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from fmpy import read_model_description
+
+    md = read_model_description(str(args.file))
+    print(f"{md.modelName}  (FMI {md.fmiVersion}, GUID {md.guid})")
+    kinds = [k for k, v in (("co-simulation", md.coSimulation),
+                            ("model exchange", md.modelExchange)) if v is not None]
+    print("interfaces: " + ", ".join(kinds))
+    rows = [("name", "causality", "variability", "unit", "start", "description")]
+    for v in md.modelVariables:
+        if args.causality and v.causality != args.causality:
+            continue
+        rows.append((v.name, v.causality, v.variability, v.unit or "",
+                     "" if v.start is None else str(v.start), v.description or ""))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r[:5], widths, strict=True)) + "  " + r[5])
+    print(f"{len(rows) - 1} variables")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    import numpy as np
+    from fmpy import simulate_fmu
+    from fmpy.validation import validate_fmu
+
+    problems = validate_fmu(str(args.file))
+    for p in problems:
+        print(f"problem: {p}")
+    if problems:
+        return 1
+    print("fmpy.validate_fmu: no problems")
+    for kind in ("CoSimulation", "ModelExchange"):
+        res = simulate_fmu(str(args.file), fmi_type=kind, stop_time=args.stop_time,
+                           output_interval=args.step, output=["q[1]", "qdd[1]"])
+        if not np.all(np.isfinite(res["q[1]"])):
+            print(f"{kind}: non-finite output")
+            return 1
+        print(f"{kind}: {len(res)} samples to t = {res['time'][-1]:g} s, "
+              f"q[1] = {res['q[1]'][-1]:.6g}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the `fmu` command (with build / info / validate) to `subparsers`."""
+    p = subparsers.add_parser("fmu", help="build, inspect and validate robot FMUs",
+                              description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="fmu_command", required=True, metavar="{build,info,validate}")
+
+    b = sub.add_parser("build", help="write a robot FMU (CS + ME, FMI 2.0)")
+    src = b.add_mutually_exclusive_group()
+    src.add_argument("--robot", choices=ROBOTS, default="irb6620", help="a built-in robot")
+    src.add_argument("--urdf", type=Path, help="a serial-chain URDF file")
+    b.add_argument("--out", type=Path, required=True, help="the .fmu to write")
+    b.add_argument("--q0", type=_floats, help="start value of q0, e.g. '0,0.5,0,0,0,0'")
+    b.add_argument("--h-internal", type=float, help="start value of h_internal [s]")
+    b.set_defaults(func=cmd_build)
+
+    i = sub.add_parser("info", help="print the variables (causality, unit, description)")
+    i.add_argument("file", type=Path)
+    i.add_argument("--causality", choices=("input", "output", "parameter", "local"),
+                   help="only this causality")
+    i.set_defaults(func=cmd_info)
+
+    v = sub.add_parser("validate", help="fmpy.validate_fmu plus a short CS and ME run")
+    v.add_argument("file", type=Path)
+    v.add_argument("--stop-time", type=float, default=0.1)
+    v.add_argument("--step", type=float, default=1e-3, help="communication step [s]")
+    v.set_defaults(func=cmd_validate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(["fmu", *(sys.argv[1:] if argv is None else argv)])
+    return int(args.func(args))

@@ -1,0 +1,546 @@
+// The robot behind the FMU (see model.hpp). Equations: Yildiz (2014), chapter 3, via
+// plant/cpp/soa.cpp; RK4 as in any numerical-analysis text.
+#include "model.hpp"
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <sstream>
+#include <stdexcept>
+#include <vector>
+
+namespace soafmu {
+
+const GroupInfo kGroups[kNumGroups] = {
+#define SOA_INFO(id, field, pj, w, cap, c, v, name, labels) \
+  {id, #field, pj != 0, w, cap, c, v, name, labels},
+    SOA_GROUPS(SOA_INFO)
+#undef SOA_INFO
+};
+
+namespace {
+
+using Vec = Eigen::Map<const soa::VecX>;
+using MVec = Eigen::Map<soa::VecX>;
+
+double* group_ptr(State& s, int g) {
+  switch (g) {
+#define SOA_PTR(id, field, pj, w, cap, c, v, name, labels) \
+  case id:                                                 \
+    return s.field;
+    SOA_GROUPS(SOA_PTR)
+#undef SOA_PTR
+  }
+  return nullptr;
+}
+
+int group_size(int g, int n) { return kGroups[g].per_joint ? kGroups[g].width * n : kGroups[g].width; }
+
+uint64_t fnv1a(const std::string& text) {
+  uint64_t h = 1469598103934665603ull;
+  for (unsigned char c : text) h = (h ^ c) * 1099511628211ull;
+  return h;
+}
+
+std::string decode_uri(const std::string& uri) {
+  std::string p = uri;
+  if (p.rfind("file:", 0) == 0) {
+    p = p.substr(5);
+    if (p.rfind("///", 0) == 0) {
+      p = p.substr(2);
+    } else if (p.rfind("//", 0) == 0) {  // file://host/path
+      const size_t slash = p.find('/', 2);
+      p = slash == std::string::npos ? std::string() : p.substr(slash);
+    }
+  }
+  std::string out;
+  for (size_t i = 0; i < p.size(); ++i) {
+    if (p[i] == '%' && i + 2 < p.size()) {
+      out += static_cast<char>(std::strtol(p.substr(i + 1, 2).c_str(), nullptr, 16));
+      i += 2;
+    } else {
+      out += p[i];
+    }
+  }
+  while (out.size() > 1 && out.back() == '/') out.pop_back();
+  return out;
+}
+
+std::string fmt(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+
+// Mass and inertia about the CoM physically consistent (as plant.robot.check_inertia).
+bool check_inertia(double m, const double* I6, std::string& why) {
+  soa::Mat3 I;
+  I << I6[0], I6[1], I6[2], I6[1], I6[3], I6[4], I6[2], I6[4], I6[5];
+  if (m == 0.0) {
+    if (I.cwiseAbs().maxCoeff() > 0.0) {
+      why = "a massless body must have zero inertia";
+      return false;
+    }
+    return true;
+  }
+  Eigen::SelfAdjointEigenSolver<soa::Mat3> es(I, Eigen::EigenvaluesOnly);
+  const soa::Vec3 ev = es.eigenvalues();  // ascending
+  if (!(ev[0] > 0.0)) {
+    why = "inertia is not positive definite (principal moments " + fmt(ev[0]) + ", " +
+          fmt(ev[1]) + ", " + fmt(ev[2]) + ")";
+    return false;
+  }
+  if (ev[0] + ev[1] < ev[2] - 1e-9 * ev[2]) {
+    why = "inertia violates the triangle inequality (principal moments " + fmt(ev[0]) + ", " +
+          fmt(ev[1]) + ", " + fmt(ev[2]) + ")";
+    return false;
+  }
+  return true;
+}
+
+soa::Mat3 mat3(const double* r) {
+  soa::Mat3 R;
+  R << r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8];
+  return R;
+}
+
+soa::Mat3 sym3(const double* I6) {
+  soa::Mat3 I;
+  I << I6[0], I6[1], I6[2], I6[1], I6[3], I6[4], I6[2], I6[4], I6[5];
+  return I;
+}
+
+inline double sgn(double x) { return (x > 0.0) - (x < 0.0); }
+
+}  // namespace
+
+// ------------------------------------------------------------------ resources
+Robot::Robot(const std::string& resource_dir, const std::string& guid) {
+  auto d = std::make_shared<Description>();
+  const std::string path = decode_uri(resource_dir) + "/robot.txt";
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error("cannot open the resource file " + path);
+  std::stringstream buf;
+  buf << in.rdbuf();
+  const std::string text = buf.str();
+  std::istringstream tok(text);
+  std::string key, word;
+  auto numbers = [&](const char* what, double* out, int count) {
+    if (!(tok >> key) || key != what)
+      throw std::runtime_error(path + ": expected '" + what + "', found '" + key + "'");
+    for (int i = 0; i < count; ++i) {
+      if (!(tok >> word)) throw std::runtime_error(path + ": '" + what + "' is short");
+      char* end = nullptr;
+      out[i] = std::strtod(word.c_str(), &end);
+      if (end == word.c_str() || *end != '\0')
+        throw std::runtime_error(path + ": '" + what + "': bad number '" + word + "'");
+    }
+  };
+  int version = 0;
+  if (!(tok >> key >> version) || key != "soacosim-fmu" || version != 1)
+    throw std::runtime_error(path + ": not a soacosim FMU resource file (version 1)");
+  if (!(tok >> key >> d->guid) || key != "guid")
+    throw std::runtime_error(path + ": no guid line");
+  if (d->guid != guid)
+    throw std::runtime_error("wrong GUID: the instance was asked for " + guid +
+                             " but the FMU resources are " + d->guid);
+  double nd = 0;
+  numbers("dof", &nd, 1);
+  if (!(nd >= 1 && nd <= kMaxDof) || nd != std::floor(nd))
+    throw std::runtime_error(path + ": dof must be an integer in 1.." + std::to_string(kMaxDof));
+  const int n = d->n = static_cast<int>(nd);
+  numbers("type", d->type, n);
+  numbers("R_joint", d->R_joint, 9 * n);
+  numbers("p_joint", d->p_joint, 3 * n);
+  numbers("axis", d->axis, 3 * n);
+  numbers("R_tip", d->R_tip, 9);
+  numbers("p_tip", d->p_tip, 3);
+  numbers("q_min", d->q_min, n);
+  numbers("q_max", d->q_max, n);
+  std::memset(&d->defaults, 0, sizeof(State));
+  for (int g = 0; g < kNumGroups; ++g)
+    if (kGroups[g].causality == kParameter)
+      numbers(kGroups[g].field, group_ptr(d->defaults, g), group_size(g, n));
+  if (!(tok >> key) || key != "end") throw std::runtime_error(path + ": missing 'end'");
+  d->guid_hash = fnv1a(d->guid);
+  d->defaults.magic = kStateMagic;
+  d->defaults.guid_hash = d->guid_hash;
+  d->defaults.n = n;
+  d->defaults.params_dirty = 1;
+  desc_ = std::move(d);
+
+  soa::resize(model_, n);
+  data_ = std::make_unique<soa::Data>(model_);
+  std::memset(zero_, 0, sizeof zero_);
+  reset();
+  if (ensure_model() == Status::kError) throw std::runtime_error(message);
+}
+
+void Robot::reset() {
+  s = desc_->defaults;
+  apply_initial_state();
+}
+
+void Robot::apply_initial_state() {
+  const int n = desc_->n;
+  std::copy(s.q0, s.q0 + n, s.q);
+  std::copy(s.qd0, s.qd0 + n, s.qd);
+  s.outputs_valid = 0;
+}
+
+// ------------------------------------------------------------------ variables
+bool Robot::decode(unsigned vr, int& group, int& index) {
+  group = static_cast<int>(vr / kVrBlock);
+  index = static_cast<int>(vr % kVrBlock);
+  if (group >= kNumGroups || index >= group_size(group, desc_->n)) {
+    message = "unknown value reference " + std::to_string(vr);
+    return false;
+  }
+  return true;
+}
+
+std::string Robot::variable_name(int group, int index) const {
+  const GroupInfo& g = kGroups[group];
+  int k = 0, j = index;
+  if (g.per_joint) {
+    k = index / g.width;
+    j = index % g.width;
+  }
+  std::string label;
+  {
+    std::string all = g.labels;
+    int c = 0;
+    size_t start = 0;
+    for (size_t i = 0; i <= all.size(); ++i)
+      if (i == all.size() || all[i] == ',') {
+        if (c++ == j) label = all.substr(start, i - start);
+        start = i + 1;
+      }
+  }
+  std::string out, tmpl = g.name;
+  for (size_t i = 0; i < tmpl.size(); ++i) {
+    if (tmpl[i] == '{' && i + 2 < tmpl.size() && tmpl[i + 2] == '}') {
+      const char c = tmpl[i + 1];
+      out += c == 'k' ? std::to_string(k + 1) : c == 'j' ? std::to_string(j + 1) : label;
+      i += 2;
+    } else {
+      out += tmpl[i];
+    }
+  }
+  return out;
+}
+
+Status Robot::set_real(int group, int index, double value) {
+  const std::string name = variable_name(group, index);
+  if (!std::isfinite(value)) {
+    message = name + " = " + fmt(value) + ": not a finite number";
+    return Status::kError;
+  }
+  switch (group) {
+    case kG_mass:
+    case kG_payload_mass:
+    case kG_viscous:
+    case kG_coulomb:
+    case kG_armature:
+      if (value < 0.0) {
+        message = name + " = " + fmt(value) + ": must be >= 0";
+        return Status::kError;
+      }
+      break;
+    case kG_h_internal:
+      if (!(value > 0.0)) {
+        message = name + " = " + fmt(value) + ": the internal step must be > 0";
+        return Status::kError;
+      }
+      break;
+    default:
+      break;
+  }
+  group_ptr(s, group)[index] = value;
+  if (kGroups[group].causality == kParameter && group != kG_q0 && group != kG_qd0 &&
+      group != kG_h_internal)
+    s.params_dirty = 1;
+  s.outputs_valid = 0;
+  return Status::kOk;
+}
+
+double Robot::get_real(int group, int index) const {
+  return group_ptr(const_cast<State&>(s), group)[index];
+}
+
+// ------------------------------------------------------------------ model
+void Robot::fill_model(soa::Model& m) const {
+  const Description& d = *desc_;
+  const int n = d.n;
+  for (int k = 0; k < n; ++k) {
+    m.type[k] = d.type[k] == 0.0 ? soa::kRevolute : soa::kPrismatic;
+    m.R_joint[k] = mat3(d.R_joint + 9 * k);
+    m.p_joint[k] = soa::Vec3(d.p_joint + 3 * k);
+    m.axis[k] = soa::Vec3(d.axis + 3 * k);
+    m.mass[k] = s.mass[k];
+    m.com[k] = soa::Vec3(s.com + 3 * k);
+    m.I_com[k] = sym3(s.inertia + 6 * k);
+    m.viscous[k] = s.viscous[k];
+    m.coulomb[k] = s.coulomb[k];
+    m.armature[k] = s.armature[k];
+  }
+  m.R_tip = mat3(d.R_tip);
+  m.p_tip = soa::Vec3(d.p_tip);
+  m.gravity = soa::Vec3(s.gravity);
+  m.payload_mass = s.payload_mass[0];
+  m.payload_com = soa::Vec3(s.payload_com);
+  m.payload_I_com = sym3(s.payload_inertia);
+}
+
+Status Robot::ensure_model() {
+  if (!s.params_dirty) return Status::kOk;
+  const int n = desc_->n;
+  std::string why;
+  for (int k = 0; k < n; ++k) {
+    if (!check_inertia(s.mass[k], s.inertia + 6 * k, why)) {
+      message = "link " + std::to_string(k + 1) + " (link[" + std::to_string(k + 1) +
+                "].mass, link[" + std::to_string(k + 1) + "].Ixx..Izz): " + why;
+      return Status::kError;
+    }
+  }
+  if (!check_inertia(s.payload_mass[0], s.payload_inertia, why)) {
+    message = "payload (payload.mass, payload.Ixx..Izz): " + why;
+    return Status::kError;
+  }
+  // Every scalar was checked finite and in range when set; resources are trusted
+  // only after the same check.
+  for (int g = 0; g < kNumGroups; ++g) {
+    if (kGroups[g].causality != kParameter) continue;
+    const double* p = group_ptr(s, g);
+    for (int i = 0; i < group_size(g, n); ++i)
+      if (!std::isfinite(p[i])) {
+        message = variable_name(g, i) + " is not finite";
+        return Status::kError;
+      }
+  }
+  fill_model(model_);
+  soa::finalize(model_);
+  model_g0_ = model_;
+  model_g0_.gravity.setZero();
+  model_nc_ = model_;
+  std::fill(model_nc_.coulomb.begin(), model_nc_.coulomb.end(), 0.0);
+  s.params_dirty = 0;
+  s.outputs_valid = 0;
+  return Status::kOk;
+}
+
+void Robot::rhs(const double* x, double* dx) {
+  const int n = desc_->n;
+  std::copy(x + n, x + 2 * n, dx);
+  MVec qdd(dx + n, n);
+  soa::forward_dynamics(model_, *data_, Vec(x, n), Vec(x + n, n), Vec(s.tau, n), s.f_tip, qdd);
+}
+
+// y = [q, qd, qdd, p_tip, quat_tip (w, x, y, z), v_tip]
+void Robot::eval_outputs(soa::Model& m, const double* q, const double* qd, const double* tau,
+                         const double* f_tip, double* y) {
+  const int n = desc_->n;
+  std::copy(q, q + n, y);
+  std::copy(qd, qd + n, y + n);
+  MVec qdd(y + 2 * n, n);
+  soa::forward_dynamics(m, *data_, Vec(q, n), Vec(qd, n), Vec(tau, n), f_tip, qdd);
+  soa::Data& d = *data_;
+  double* p = y + 3 * n;
+  for (int i = 0; i < 3; ++i) p[i] = d.p_tip[i];
+  Eigen::Quaterniond quat(d.R_tip);
+  // Scalar first, w >= 0 (the sign is a convention; -quat is the same rotation).
+  const double sign = quat.w() < 0.0 ? -1.0 : 1.0;
+  p[3] = sign * quat.w();
+  p[4] = sign * quat.x();
+  p[5] = sign * quat.y();
+  p[6] = sign * quat.z();
+  // Flange twist V_t = phi_t V_n (eq. 3.18).
+  const soa::Vec3 w = d.V[n - 1].head<3>();
+  const soa::Vec3 v = d.V[n - 1].tail<3>() + w.cross(d.p_tip - d.O[n - 1]);
+  for (int i = 0; i < 3; ++i) {
+    p[7 + i] = w[i];
+    p[10 + i] = v[i];
+  }
+}
+
+Status Robot::update_outputs() {
+  if (s.outputs_valid) return Status::kOk;
+  const Status st = ensure_model();
+  if (st == Status::kError) return st;
+  const int n = desc_->n;
+  double* y = y_[0];
+  eval_outputs(model_, s.q, s.qd, s.tau, s.f_tip, y);
+  for (int i = 0; i < 3 * n + 13; ++i)
+    if (!std::isfinite(y[i])) {
+      message = "the dynamics gave a non-finite value (singular mass matrix?)";
+      return Status::kError;
+    }
+  std::copy(y + 2 * n, y + 3 * n, s.qdd);
+  std::copy(y + 3 * n, y + 3 * n + 3, s.p_tip);
+  std::copy(y + 3 * n + 3, y + 3 * n + 7, s.quat_tip);
+  std::copy(y + 3 * n + 7, y + 3 * n + 13, s.v_tip);
+  s.outputs_valid = 1;
+  return Status::kOk;
+}
+
+// ------------------------------------------------------------------ integration
+// One classical RK4 step x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4), inputs held.
+Status Robot::rk4(double h) {
+  const int m = 2 * desc_->n;
+  const double h2 = 0.5 * h, h6 = h / 6.0;
+  rhs(x_, k_[0]);
+  for (int i = 0; i < m; ++i) xt_[i] = x_[i] + h2 * k_[0][i];
+  rhs(xt_, k_[1]);
+  for (int i = 0; i < m; ++i) xt_[i] = x_[i] + h2 * k_[1][i];
+  rhs(xt_, k_[2]);
+  for (int i = 0; i < m; ++i) xt_[i] = x_[i] + h * k_[2][i];
+  rhs(xt_, k_[3]);
+  for (int i = 0; i < m; ++i)
+    x_[i] = x_[i] + h6 * (k_[0][i] + 2.0 * k_[1][i] + 2.0 * k_[2][i] + k_[3][i]);
+  return Status::kOk;
+}
+
+Status Robot::do_step(double H) {
+  if (!(H > 0.0) || !std::isfinite(H)) {
+    message = "communicationStepSize = " + fmt(H) + ": must be finite and > 0";
+    return Status::kError;
+  }
+  const Status st = ensure_model();
+  if (st == Status::kError) return st;
+  const int n = desc_->n;
+  const double h = s.h_internal[0];
+  // Whole internal steps, then one shorter step for the remainder (skipped when it is
+  // rounding noise of H being a multiple of h).
+  const double full = std::floor(H / h);
+  if (full > 1e9) {
+    message = "communicationStepSize / h_internal = " + fmt(H / h) + " substeps: too many";
+    return Status::kError;
+  }
+  const double rest = H - full * h;
+  std::copy(s.q, s.q + n, x_);
+  std::copy(s.qd, s.qd + n, x_ + n);
+  const long steps = static_cast<long>(full);
+  for (long i = 0; i < steps; ++i) rk4(h);
+  if (rest > 1e-9 * h) rk4(rest);
+  for (int i = 0; i < 2 * n; ++i)
+    if (!std::isfinite(x_[i])) {
+      message = "the integration diverged (non-finite " + variable_name(i < n ? kG_q : kG_qd, i % n) +
+                "); state kept at the start of the step";
+      return Status::kDiscard;
+    }
+  std::copy(x_, x_ + n, s.q);
+  std::copy(x_ + n, x_ + 2 * n, s.qd);
+  s.time += H;
+  s.outputs_valid = 0;
+  return check_limits();
+}
+
+Status Robot::check_limits() {
+  const Description& d = *desc_;
+  Status st = Status::kOk;
+  for (int k = 0; k < d.n; ++k) {
+    const bool out = s.q[k] < d.q_min[k] || s.q[k] > d.q_max[k];
+    if (out && !s.outside[k]) {
+      warnings += "q[" + std::to_string(k + 1) + "] = " + fmt(s.q[k]) + " left the joint range [" +
+                  fmt(d.q_min[k]) + ", " + fmt(d.q_max[k]) + "] at t = " + fmt(s.time) + "\n";
+      st = Status::kWarning;
+    }
+    s.outside[k] = out ? 1 : 0;
+  }
+  return st;
+}
+
+// ------------------------------------------------------------------ derivatives
+Status Robot::directional_derivative(const unsigned* unknowns, size_t n_unknowns,
+                                     const unsigned* knowns, size_t n_knowns,
+                                     const double* seed, double* result,
+                                     bool states_allowed) {
+  const Status st = update_outputs();
+  if (st == Status::kError) return st;
+  const int n = desc_->n;
+  const int ny = 3 * n + 13;
+  double dtau[kMaxDof] = {0}, df[6] = {0}, dx[2 * kMaxDof] = {0};
+  bool any_state = false, any_input = false;
+  for (size_t i = 0; i < n_knowns; ++i) {
+    int g, idx;
+    if (!decode(knowns[i], g, idx)) return Status::kError;
+    if (!std::isfinite(seed[i])) {
+      message = "seed for " + variable_name(g, idx) + " is not finite";
+      return Status::kError;
+    }
+    if (g == kG_tau) {
+      dtau[idx] += seed[i];
+      any_input = true;
+    } else if (g == kG_f_tip) {
+      df[idx] += seed[i];
+      any_input = true;
+    } else if (states_allowed && (g == kG_q || g == kG_qd)) {
+      dx[(g == kG_q ? 0 : n) + idx] += seed[i];
+      any_state = true;
+    } else {
+      message = variable_name(g, idx) + " is not a known of a directional derivative (" +
+                (states_allowed ? "inputs and states" : "inputs") + " only)";
+      return Status::kError;
+    }
+  }
+  double* dy = y_[1];
+  std::fill(dy, dy + ny, 0.0);
+  if (any_input) {
+    // qdd = M^-1 (tau - C - J^T f_tip) is affine in the inputs: its change is the
+    // forward dynamics at qd = 0 without gravity, driven by the seed (exact).
+    MVec dqdd(dy + 2 * n, n);
+    soa::forward_dynamics(model_g0_, *data_, Vec(s.q, n), Vec(zero_, n), Vec(dtau, n), df, dqdd);
+  }
+  if (any_state) {
+    // 4th-order central differences along the state seed, Coulomb friction frozen at
+    // sign(qd) of the current point (its derivative is zero away from qd = 0).
+    double dmax = 0.0;
+    for (int i = 0; i < 2 * n; ++i) dmax = std::max(dmax, std::abs(dx[i]));
+    const double e = 1e-3 / dmax;  // the step along the seed is 1e-3 in the largest state
+    for (int k = 0; k < n; ++k) tau_eff_[k] = s.tau[k] - s.coulomb[k] * sgn(s.qd[k]);
+    static const double kStep[4] = {2.0, 1.0, -1.0, -2.0};
+    static const double kWeight[4] = {-1.0, 8.0, -8.0, 1.0};
+    const double* quat0 = s.quat_tip;
+    for (int m = 0; m < 4; ++m) {
+      double q[kMaxDof], qd[kMaxDof];
+      for (int k = 0; k < n; ++k) {
+        q[k] = s.q[k] + kStep[m] * e * dx[k];
+        qd[k] = s.qd[k] + kStep[m] * e * dx[n + k];
+      }
+      double* y = y_[2];
+      eval_outputs(model_nc_, q, qd, tau_eff_, s.f_tip, y);
+      double* quat = y + 3 * n + 3;
+      const double dot = quat[0] * quat0[0] + quat[1] * quat0[1] + quat[2] * quat0[2] +
+                         quat[3] * quat0[3];
+      if (dot < 0.0)
+        for (int i = 0; i < 4; ++i) quat[i] = -quat[i];
+      for (int i = 2 * n; i < ny; ++i) dy[i] += kWeight[m] * y[i] / (12.0 * e);
+    }
+    // q and qd are the states themselves.
+    for (int i = 0; i < 2 * n; ++i) dy[i] = dx[i];
+  }
+  for (size_t i = 0; i < n_unknowns; ++i) {
+    int g, idx;
+    if (!decode(unknowns[i], g, idx)) return Status::kError;
+    int off;
+    switch (g) {
+      case kG_q: off = 0; break;
+      case kG_qd: off = n; break;
+      case kG_qdd: off = 2 * n; break;
+      case kG_p_tip: off = 3 * n; break;
+      case kG_quat_tip: off = 3 * n + 3; break;
+      case kG_v_tip: off = 3 * n + 7; break;
+      default:
+        message = variable_name(g, idx) + " is not an unknown of a directional derivative "
+                  "(outputs and derivatives only)";
+        return Status::kError;
+    }
+    result[i] = dy[off + idx];
+  }
+  return Status::kOk;
+}
+
+}  // namespace soafmu
