@@ -19,7 +19,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
@@ -66,8 +65,8 @@ def full_loop(seconds: float) -> tuple[float, float]:
     plant FMU) through the master, every signal logged. Returns (run wall, setup wall)."""
     t0 = time.perf_counter()
     sc = load("joint_ctc_x1").with_changes(master={"duration": seconds})
-    d, _ = build_diagram(sc)
-    master = Master(d, H, progress=False)
+    d, ctx = build_diagram(sc)
+    master = Master(d, H, log=ctx["log"], progress=False)
     t1 = time.perf_counter()
     master.run(seconds)
     t2 = time.perf_counter()

@@ -58,7 +58,14 @@ def finite(x: np.ndarray) -> bool:
 
 
 class BlockBase:
-    """Common attributes of the blocks in this package (see cosim.block.Block)."""
+    """Common attributes of the blocks in this package (see cosim.block.Block).
+
+    `validate_inputs`: check input shapes and output finiteness on every call (the
+    default, for a block used alone). The cosim master turns it off: it checks every
+    width before the run and every signal's finiteness at every step itself.
+    """
+
+    validate_inputs: bool = True
 
     name: str
     input_ports: tuple[Port, ...]
@@ -119,6 +126,8 @@ class BlockBase:
         raise ValueError(f"block '{self.name}': outputs are not finite although the inputs are")
 
     def _check_shapes(self, inputs: Mapping[str, np.ndarray]) -> None:
+        if not self.validate_inputs:
+            return
         for key, shape in self._shapes:
             if inputs[key].shape != shape:
                 self._fail(inputs)

@@ -335,7 +335,7 @@ class AdaptiveCTC(_MassEstimator):
                 np.subtract(inputs["q_d"], q, out=self._e)
                 np.subtract(inputs["qd_d"], qd, out=self._ed)
                 np.dot(self._G, self._psi, out=self._lin)
-                if not finite(self._lin):
+                if self.validate_inputs and not finite(self._lin):
                     self._fail(inputs)
             elif qdd.shape != self._shape_n:
                 self._fail(inputs)

@@ -84,7 +84,7 @@ class PDOuterLoop(BlockBase):
             u += inputs["qdd_d"]                                     # eq. 4.13
         except (KeyError, AttributeError, TypeError, ValueError) as exc:
             self._fail(inputs, exc)
-        if not finite(u):
+        if self.validate_inputs and not finite(u):
             self._fail(inputs)
         return self._out
 

@@ -55,6 +55,6 @@ class PDGravity(BlockBase):
             tau += self._g
         except (KeyError, AttributeError, TypeError, ValueError) as exc:
             self._fail(inputs, exc)
-        if not finite(tau):
+        if self.validate_inputs and not finite(tau):
             self._fail(inputs)
         return self._out

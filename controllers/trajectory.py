@@ -142,6 +142,28 @@ class JointSines(Trajectory):
             "amplitude": self._A.copy(), "frequency_hz": self._f.copy(),
             "phase": self._phi.copy(), "offset": self._off.copy(), "ramp": ramp,
         })
+        # Per-step path: q, qd, qdd are the rows of one (3, n) buffer and come from one
+        # sin over [w t + phi, w t + phi + pi/2 (the cosine), w t + phi]: five ufunc calls.
+        self._qqq = np.empty((3, n))
+        self._q, self._qd, self._qdd = self._qqq
+        self._out.update(q_d=self._q, qd_d=self._qd, qdd_d=self._qdd)
+        self._w3 = np.concatenate([self._w] * 3)
+        self._phi3 = np.concatenate([self._phi, self._phi + 0.5 * np.pi, self._phi])
+        self._coef3 = np.stack([self._A, self._Aw, -self._Aw2])
+        self._off3 = np.stack([self._off, np.zeros(n), np.zeros(n)])
+        self._arg3 = np.empty(3 * n)
+
+    def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        if self._ramp != 0.0 and t < self._ramp:
+            self._eval(t, self._q, self._qd, self._qdd)
+            return self._out
+        arg = self._arg3
+        np.multiply(self._w3, t, out=arg)
+        arg += self._phi3
+        np.sin(arg, out=arg)
+        np.multiply(self._coef3, arg.reshape(3, -1), out=self._qqq)
+        self._qqq += self._off3
+        return self._out
 
     @classmethod
     def irb6620_default(cls, *, ramp: float = 0.0, name: str = "traj") -> JointSines:

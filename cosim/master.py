@@ -14,14 +14,15 @@ the loop copies nothing but the log row (notes §7; no per-step allocation).
 
 from __future__ import annotations
 
+import math
 import sys
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
-from .diagram import Diagram
+from .diagram import Call, Diagram
 from .result import Result
 
 
@@ -59,7 +60,7 @@ class Master:
     """Runs a diagram with base step `step`. `log_every`: keep every n-th sample."""
 
     def __init__(self, diagram: Diagram, step: float, *, log_every: int = 1,
-                 progress: bool | None = None) -> None:
+                 log: str | Sequence[str] = "all", progress: bool | None = None) -> None:
         if not np.isfinite(step) or step <= 0.0:
             raise ValueError(f"step must be > 0, got {step}")
         if int(log_every) < 1:
@@ -68,8 +69,37 @@ class Master:
         self.step = float(step)
         self.log_every = int(log_every)
         self.progress = progress
-        self.schedule = diagram.schedule()
         self.drivers = diagram.drivers()
+        connected = set(self.drivers.values())
+        outputs = [(b, p.name) for b, blk in diagram.blocks.items() for p in blk.output_ports]
+        if log == "all":
+            logged = set(outputs)
+        elif log == "connected":
+            logged = connected
+        else:
+            extra = set()
+            for ref in log:
+                b, _, p = str(ref).partition(".")
+                if (b, p) not in outputs:
+                    raise ValueError(f"log: no output {ref!r} in the diagram")
+                extra.add((b, p))
+            logged = connected | extra
+        self.logged = logged
+        # Ports nobody reads and nobody logs are not evaluated, where a block can settle
+        # ports one by one (an FMU's feedthrough outputs cost a dynamics evaluation).
+        self.schedule = []
+        for c in diagram.schedule():
+            blk = diagram.blocks[c.block]
+            ports = c.ports
+            if hasattr(blk, "partial_outputs"):
+                ports = tuple(p for p in ports if (c.block, p) in logged)
+                if not ports:
+                    continue
+            self.schedule.append(Call(c.block, ports))
+        for blk in diagram.blocks.values():
+            if hasattr(blk, "validate_inputs"):
+                # Widths are checked above and every signal's finiteness at every step.
+                blk.validate_inputs = False
         self.period: dict[str, int] = {}
         for name, blk in diagram.blocks.items():
             ts = float(blk.sample_time)
@@ -106,7 +136,8 @@ class Master:
         for (db, dp), (sb, sp) in self.drivers.items():
             consumers.setdefault((sb, sp), []).append((db, dp))
         # The log: every output port of every block, in schedule order.
-        log_ports = [(c.block, p) for c in self.schedule for p in c.ports]
+        log_ports = [(c.block, p) for c in self.schedule for p in c.ports
+                     if (c.block, p) in self.logged]
         widths = {(b, p.name): p.width for b, blk in blocks.items() for p in blk.output_ports}
         offsets, total = {}, 0
         for key in log_ports:
@@ -121,37 +152,54 @@ class Master:
         for c in self.schedule:
             blk = blocks[c.block]
             partial = getattr(blk, "partial_outputs", None)
-            whole = len(c.ports) == len(blk.output_ports)
-            fn = None if (whole or partial is None) else partial
-            # [name, block, ports, partial fn, inputs, period, copy outputs?]
-            calls.append([c.block, blk, c.ports, fn, inputs[c.block], self.period[c.block], False])
-        updates = [(blk, inputs[name], self.period[name]) for name, blk in blocks.items()]
+            if partial is None or len(c.ports) == len(blk.output_ports):
+                fn = blk.outputs
+            else:
+                fn = _PortsCall(partial, c.ports)
+            # [evaluate(t, inputs), inputs, period, name, ports, copy outputs?]
+            calls.append([fn, inputs[c.block], self.period[c.block], c.block, c.ports, False])
+        # Blocks whose update() does nothing are not called at all.
+        updates = [(blk.update, inputs[name], self.period[name])
+                   for name, blk in blocks.items() if not _is_noop(blk.update)]
+        bind_until = 2 * max(self.period.values())  # the first two hits of every block
         show = self.progress if self.progress is not None else (
             sys.stderr.isatty() and n_steps >= 20000)
         bar = _Progress(n_steps, "simulating") if show else None
         arrays: list[np.ndarray] = []
+        evals: list[tuple[Callable[..., Any], dict[str, np.ndarray]]] = []
         n_logged = 0
+        every = self.log_every
+        isfinite = math.isfinite
+        concatenate, dot = np.concatenate, np.dot
         k, t = 0, t0
         try:
             for k in range(n_steps + 1):
                 t = t0 + k * H
-                for call in calls:
-                    name, blk, ports, fn, ins, r, copy = call
-                    if k % r:
-                        continue
-                    outs = fn(t, ins, ports) if fn is not None else blk.outputs(t, ins)
-                    if copy:
-                        for p in ports:
-                            np.copyto(out_refs[(name, p)], outs[p])
-                    elif k < 2 * r:  # first two hits
-                        call[6] = self._bind(name, ports, outs, out_refs, widths, consumers,
-                                             inputs)
-                if k == 0:
-                    arrays = [out_refs[key] for key in log_ports]
-                logged = k % self.log_every == 0
-                row = log[k // self.log_every] if logged else scratch
-                np.concatenate(arrays, out=row)
-                if not np.isfinite(row.sum()):
+                if k >= bind_until:
+                    for fn, ins in evals:
+                        fn(t, ins)
+                else:  # the first hits: wire the output arrays into the consumers
+                    for call in calls:
+                        fn, ins, r, name, ports, copy = call
+                        if k % r:
+                            continue
+                        outs = fn(t, ins)
+                        if copy:
+                            for p in ports:
+                                np.copyto(out_refs[(name, p)], outs[p])
+                        else:
+                            call[5] = self._bind(name, ports, outs, out_refs, widths,
+                                                 consumers, inputs)
+                    if k == 0:
+                        arrays = [out_refs[key] for key in log_ports]
+                    if k == bind_until - 1:
+                        evals = _lean(calls, out_refs, bind_until)
+                logged = k % every == 0
+                row = log[k // every] if logged else scratch
+                concatenate(arrays, out=row)
+                # One dot product flags NaN/inf (0.5 us); only an overflow of x.x above
+                # 1e308 could flag a finite row, so confirm before stopping.
+                if not isfinite(dot(row, row)) and not np.isfinite(row).all():
                     if not logged:  # keep the failing instant in the partial log
                         times[n_logged] = t
                         log[n_logged] = row
@@ -164,9 +212,9 @@ class Master:
                     bar(k)
                 if k == n_steps:
                     break
-                for blk, ins, r in updates:
-                    if k % r == 0:
-                        blk.update(t, ins)
+                for update, ins, r in updates:
+                    if r == 1 or k % r == 0:
+                        update(t, ins)
         except Exception as exc:  # keep the partial log and say where it stopped
             msg = str(exc) if isinstance(exc, _NonFinite) else (
                 f"run stopped at t = {t:.6g} s (step {k}): {type(exc).__name__}: {exc}")
@@ -234,7 +282,72 @@ class _NonFinite(RuntimeError):
     pass
 
 
+class _PortsCall:
+    """evaluate(t, inputs) for a block whose ports are settled in several schedule calls."""
+
+    __slots__ = ("fn", "ports")
+
+    def __init__(self, fn: Callable[..., Any], ports: tuple[str, ...]) -> None:
+        self.fn, self.ports = fn, ports
+
+    def __call__(self, t: float, inputs: dict[str, np.ndarray]) -> Any:
+        return self.fn(t, inputs, self.ports)
+
+
+class _Every:
+    """Calls `fn` at every r-th step (a block slower than the base step)."""
+
+    __slots__ = ("fn", "r", "count")
+
+    def __init__(self, fn: Callable[..., Any], r: int, k0: int) -> None:
+        self.fn, self.r, self.count = fn, r, k0 % r
+
+    def __call__(self, t: float, inputs: dict[str, np.ndarray]) -> None:
+        hit = self.count == 0
+        self.count = (self.count + 1) % self.r
+        if hit:
+            self.fn(t, inputs)
+
+
+class _CopyInto:
+    """For a block that returns fresh arrays: copy them into the wired ones."""
+
+    __slots__ = ("fn", "pairs")
+
+    def __init__(self, fn: Callable[..., Any], pairs: list[tuple[str, np.ndarray]]) -> None:
+        self.fn, self.pairs = fn, pairs
+
+    def __call__(self, t: float, inputs: dict[str, np.ndarray]) -> None:
+        outs = self.fn(t, inputs)
+        for p, ref in self.pairs:
+            np.copyto(ref, outs[p])
+
+
+def _lean(calls: list[list[Any]], out_refs: dict[tuple[str, str], np.ndarray],
+          k0: int) -> list[tuple[Callable[..., Any], dict[str, np.ndarray]]]:
+    """The per-step evaluation list once every output is wired: plain callables."""
+    evals = []
+    for fn, ins, r, name, ports, copy in calls:
+        if copy:
+            fn = _CopyInto(fn, [(p, out_refs[(name, p)]) for p in ports])
+        if r != 1:
+            fn = _Every(fn, r, k0)
+        evals.append((fn, ins))
+    return evals
+
+
+def _noop(self: Any, t: float, inputs: Any) -> None:
+    return None
+
+
+def _is_noop(method: Any) -> bool:
+    """True for an update() whose body is empty (`pass` or `return None`)."""
+    code = getattr(getattr(method, "__func__", method), "__code__", None)
+    return code is not None and code.co_code == _noop.__code__.co_code and \
+        code.co_consts[-1:] == (None,) and len(code.co_names) == 0
+
+
 def simulate(diagram: Diagram, t_end: float, step: float, **kwargs: Any) -> Result:
     """Run `diagram` from 0 to `t_end` with base step `step` (a one-call Master)."""
     return Master(diagram, step, **{k: v for k, v in kwargs.items()
-                                    if k in ("log_every", "progress")}).run(t_end)
+                                    if k in ("log_every", "log", "progress")}).run(t_end)

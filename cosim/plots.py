@@ -86,10 +86,10 @@ def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list
         axes[0].legend(fontsize=8)
         paths.append(_save(fig, out / "masses.png"))
 
-    if "plant.p_tip" in res and ctx.get("study") == "operational":
-        robot = ctx["robot"]
-        p_des = np.array([robot.tip_pose(qq)[:3, 3] for qq in qd_ref])
-        p_act = res["plant.p_tip"]
+    if ctx.get("study") == "operational":
+        from .runner import flange_paths
+
+        p_des, p_act = flange_paths(ctx["robot"], res)
         fig = plt.figure(figsize=(6, 5))
         ax = fig.add_subplot(projection="3d")
         ax.plot(*p_des.T, "g-", lw=2.0, label="desired")

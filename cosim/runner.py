@@ -13,6 +13,14 @@ from .result import Result, versions
 from .scenario import Scenario, build_diagram
 
 
+def flange_paths(robot: Any, res: Result) -> tuple[np.ndarray, np.ndarray]:
+    """Desired and actual flange positions from the logged joint signals (the same
+    kinematics as the FMU's p_tip output)."""
+    p_des = np.array([robot.tip_pose(q)[:3, 3] for q in res["traj.q_d"]])
+    p_act = np.array([robot.tip_pose(q)[:3, 3] for q in res["plant.q"]])
+    return p_des, p_act
+
+
 def metrics(sc: Scenario, res: Result, ctx: dict[str, Any]) -> dict[str, Any]:
     """The summary record of a run (fields of summary.json, see docs/results.md)."""
     err = res["traj.q_d"] - res["plant.q"]
@@ -32,11 +40,9 @@ def metrics(sc: Scenario, res: Result, ctx: dict[str, Any]) -> dict[str, Any]:
         "saturation_ratio": float(np.mean(np.any(res["limit.saturated"] > 0.5, axis=1)))
         if "limit.saturated" in res else 0.0,
     }
-    if sc.data["study"] == "operational" and "plant.p_tip" in res:
-        robot = ctx["robot"]
-        p_des = np.array([robot.tip_pose(q)[:3, 3] for q in res["traj.q_d"]])
-        rec["tip_rms_error_m"] = float(np.sqrt(np.mean(
-            np.sum((p_des - res["plant.p_tip"]) ** 2, axis=1))))
+    if sc.data["study"] == "operational":
+        p_des, p_act = flange_paths(ctx["robot"], res)
+        rec["tip_rms_error_m"] = float(np.sqrt(np.mean(np.sum((p_des - p_act) ** 2, axis=1))))
     true = ctx["plant"].masses
     est_key = next((k for k in ("actc.m_hat", "slotine.m_hat") if k in res), None)
     final = res[est_key][-1, : true.size] if est_key else ctx["model"].masses
@@ -55,7 +61,8 @@ def run_scenario(sc: Scenario, out: str | Path | None = None, *, plot: bool = Fa
     ctx["study"] = sc.data["study"]
     m = sc["master"]
     t0 = time.perf_counter()
-    master = Master(diagram, m["step"], log_every=m["log_every"], progress=progress)
+    master = Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
+                    progress=progress)
     meta = {"scenario": sc.data, "scenario_file": str(sc.path) if sc.path else None,
             "diagram": str(diagram), "fmu": ctx["fmu"], "versions": versions()}
     try:

@@ -397,8 +397,11 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("plant.q", "pd.q")
         d.connect("plant.qd", "pd.qd")
         d.connect("pd.tau", tau_sink)
+    # Logged besides the connected signals: saturation flags and mass estimates.
+    log = [f"{b}.{p}" for b, p in (("limit", "saturated"), ("actc", "m_hat"),
+                                    ("slotine", "m_hat")) if b in d.blocks]
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
-               "fmu": str(fmu_path), "q0": q0}
+               "fmu": str(fmu_path), "q0": q0, "log": log}
     return d, context
 
 
