@@ -265,6 +265,26 @@ class FMUBlock:
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
         return self.partial_outputs(t, inputs, self._all_ports)
 
+    def evaluator(self, ports: Sequence[str]) -> Any:
+        """partial_outputs(t, inputs, ports) as a callable(t, inputs) with the ports'
+        buffer range resolved once (the master's hot path)."""
+        sets, count, vr, buf = self._plan(ports)
+        get, out, fmu = self._c_get, self._out, self._fmu
+        if fmu is None:
+            raise RuntimeError(f"block {self.name!r}: reset() before evaluator()")
+        comp = fmu.component
+
+        def evaluate(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+            self._t = t
+            if sets:
+                self._set_inputs(inputs)
+                self._inputs_at = t
+            if get(comp, vr, count, buf) > 1:
+                self._check(2, "fmi2GetReal")
+            return out
+
+        return evaluate
+
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
         self._t = t
         if self._inputs_at != t:  # not yet sent at this instant by a feedthrough read

@@ -154,6 +154,8 @@ class Master:
             partial = getattr(blk, "partial_outputs", None)
             if partial is None or len(c.ports) == len(blk.output_ports):
                 fn = blk.outputs
+            elif hasattr(blk, "evaluator"):  # a callable(t, inputs) for these ports
+                fn = blk.evaluator(c.ports)
             else:
                 fn = _PortsCall(partial, c.ports)
             # [evaluate(t, inputs), inputs, period, name, ports, copy outputs?]

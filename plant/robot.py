@@ -45,14 +45,26 @@ class Payload:
     inertia: np.ndarray
 
 
-def _array(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
+def _array(
+    value: Any,
+    shape: tuple[int, ...],
+    what: str,
+    names: list[str] | None = None,
+    allow_inf: bool = False,
+) -> np.ndarray:
+    """`value` as a float array of `shape`; with `names` (one label per leading row, e.g.
+    "link 'arm'"), a non-finite entry is reported by the label of its row."""
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what}: not a numeric array ({exc})") from None
     if arr.shape != shape:
         raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if np.any(bad):
+        if names is not None and arr.ndim >= 1:
+            k = int(np.argwhere(bad)[0][0])
+            raise ValueError(f"{names[k]}: {what} is not finite: {arr[k].tolist()}")
         raise ValueError(f"{what} is not finite: {arr.tolist()}")
     return arr
 
@@ -152,9 +164,11 @@ class Robot:
         self._link_names = list(link_names)
         self._joint_names = list(joint_names)
         self._joint_types = list(joint_types)
-        self._joint_origin = _array(joint_origin, (n, 3), "joint_origin")
-        self._joint_rotation = _array(joint_rotation, (n, 3, 3), "joint_rotation")
-        axis = _array(axis, (n, 3), "axis")
+        joints = [f"joint '{name}'" for name in joint_names]
+        links = [f"link '{name}'" for name in link_names]
+        self._joint_origin = _array(joint_origin, (n, 3), "joint_origin", joints)
+        self._joint_rotation = _array(joint_rotation, (n, 3, 3), "joint_rotation", joints)
+        axis = _array(axis, (n, 3), "axis", joints)
         norms = np.linalg.norm(axis, axis=1)
         for k in range(n):
             if norms[k] < 1e-12:
@@ -163,9 +177,9 @@ class Robot:
             if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
                 raise ValueError(f"joint '{joint_names[k]}': joint_rotation is not a rotation")
         self._axis = axis / norms[:, None]
-        self._mass = _array(mass, (n,), "mass")
-        self._com = _array(com, (n, 3), "com")
-        self._inertia = _array(inertia, (n, 3, 3), "inertia")
+        self._mass = _array(mass, (n,), "mass", links)
+        self._com = _array(com, (n, 3), "com", links)
+        self._inertia = _array(inertia, (n, 3, 3), "inertia", links)
         for k in range(n):
             check_inertia(self._mass[k], self._inertia[k], f"link '{link_names[k]}'")
         self._tip_origin = _array(tip_origin, (3,), "tip_origin")
@@ -185,11 +199,13 @@ class Robot:
         check_inertia(payload.mass, payload.inertia, "payload")
         self._payload = payload
 
-        def per_joint(value: Any, what: str, default: float) -> np.ndarray:
+        def per_joint(value: Any, what: str, default: float, allow_inf: bool = False
+                      ) -> np.ndarray:
             if value is None:
                 return np.full(n, default)
-            arr = _array(np.broadcast_to(np.asarray(value, dtype=float), (n,)), (n,), what)
-            return arr
+            if np.ndim(value) == 0:  # one value for every joint
+                value = np.full(n, value, dtype=object)
+            return _array(value, (n,), what, joints, allow_inf)
 
         self._viscous = per_joint(viscous, "viscous", 0.0)
         self._coulomb = per_joint(coulomb, "coulomb", 0.0)
@@ -212,14 +228,16 @@ class Robot:
                     f"joint '{joint_names[k]}': lower position limit {pos[k, 0]} "
                     f"is above the upper {pos[k, 1]}"
                 )
-        vel = per_joint(np.inf if velocity_limits is None else velocity_limits,
-                        "velocity_limits", np.inf) if velocity_limits is not None else np.full(
-            n, np.inf)
-        tor = np.full(n, np.inf) if torque_limits is None else np.array(
-            np.broadcast_to(np.asarray(torque_limits, dtype=float), (n,)))
+        # Infinite means no limit.
+        vel = per_joint(velocity_limits, "velocity_limits", np.inf, allow_inf=True)
+        tor = per_joint(torque_limits, "torque_limits", np.inf, allow_inf=True)
         for what, arr in (("velocity_limits", vel), ("torque_limits", tor)):
-            if np.any(np.isnan(arr)) or np.any(arr <= 0.0):
-                raise ValueError(f"{what} must be > 0 (inf for none), got {arr.tolist()}")
+            bad = np.flatnonzero(~(arr > 0.0))
+            if bad.size:
+                raise ValueError(
+                    f"joint '{joint_names[bad[0]]}': {what} must be > 0 (inf for none), "
+                    f"got {arr[bad[0]]}"
+                )
         self._limits = JointLimits(pos, vel, tor)
         for arr in (pos, vel, tor):
             arr.setflags(write=False)
@@ -330,8 +348,12 @@ class Robot:
     def with_payload(self, mass: float, com: Any = (0.0, 0.0, 0.0), inertia: Any = None) -> Robot:
         """A payload on the flange: CoM in flange axes, inertia about its CoM."""
         inertia = np.zeros((3, 3)) if inertia is None else inertia
-        return self._replace(payload=Payload(float(mass), np.asarray(com, float),
-                                             np.asarray(inertia, float)))
+        try:
+            mass = float(mass)
+        except (TypeError, ValueError):
+            raise ValueError(f"payload mass must be a number, got {mass!r}") from None
+        # The constructor checks com and inertia (shape, finiteness, physics).
+        return self._replace(payload=Payload(mass, com, inertia))
 
     # ------------------------------------------------------------------ properties
     @property

@@ -12,16 +12,6 @@ inline Mat3 skew(const Vec3& v) {
   return S;
 }
 
-// Rodrigues' formula (thesis eq. 2.14): rotation by angle t about the unit axis u.
-inline Mat3 axis_angle(const Vec3& u, double t) {
-  const double s = std::sin(t), c = std::cos(t), v = 1.0 - c;
-  Mat3 R;
-  R << c + u.x() * u.x() * v, u.x() * u.y() * v - u.z() * s, u.x() * u.z() * v + u.y() * s,
-      u.y() * u.x() * v + u.z() * s, c + u.y() * u.y() * v, u.y() * u.z() * v - u.x() * s,
-      u.z() * u.x() * v - u.y() * s, u.z() * u.y() * v + u.x() * s, c + u.z() * u.z() * v;
-  return R;
-}
-
 // phi(k,k-1) X for a motion vector X (eq. 3.17): the linear part gains w x l.
 inline Vec6 phi_motion(const Vec6& X, const Vec3& l) {
   Vec6 Y;
@@ -35,16 +25,31 @@ inline void phiT_force_inplace(Vec6& F, const Vec3& l) {
   F.head<3>() += l.cross(F.tail<3>());
 }
 
+// X skew(l) without forming skew(l): column i is X (l x e_i).
+inline Mat3 times_skew(const Mat3& X, const Vec3& l) {
+  Mat3 Y;
+  Y.col(0) = l.z() * X.col(1) - l.y() * X.col(2);
+  Y.col(1) = l.x() * X.col(2) - l.z() * X.col(0);
+  Y.col(2) = l.y() * X.col(0) - l.x() * X.col(1);
+  return Y;
+}
+
+// skew(l) X: column j is l x X.col(j).
+inline Mat3 skew_times(const Vec3& l, const Mat3& X) {
+  Mat3 Y;
+  for (int j = 0; j < 3; ++j) Y.col(j) = l.cross(X.col(j));
+  return Y;
+}
+
 // phi^T P phi for a symmetric 6x6 P, phi = [[I, 0], [-L, I]], L = skew(l), done on
 // 3x3 blocks: [[A - B L + L (B^T - C L), B + L C], [B^T - C L, C]].
 inline void shift_add(const Mat6& P, const Vec3& l, Mat6& out) {
-  const Mat3 L = skew(l);
   const Mat3 A = P.topLeftCorner<3, 3>();
   const Mat3 B = P.topRightCorner<3, 3>();
   const Mat3 C = P.bottomRightCorner<3, 3>();
-  const Mat3 BtmCL = B.transpose() - C * L;
-  const Mat3 BpLC = B + L * C;
-  out.topLeftCorner<3, 3>() += A - B * L + L * BtmCL;
+  const Mat3 BtmCL = B.transpose() - times_skew(C, l);
+  const Mat3 BpLC = B + skew_times(l, C);
+  out.topLeftCorner<3, 3>() += A - times_skew(B, l) + skew_times(l, BtmCL);
   out.topRightCorner<3, 3>() += BpLC;
   out.bottomLeftCorner<3, 3>() += BpLC.transpose();
   out.bottomRightCorner<3, 3>() += C;
@@ -67,13 +72,23 @@ inline void spatial_inertia(const Mat3& R, double m, const Vec3& mc_body, const 
   M.bottomRightCorner<3, 3>() = m * Mat3::Identity();
 }
 
-// Body force M A + b of a body with spatial inertia M and velocity V (eqs. 3.32, 3.40).
-inline Vec6 body_force(const Mat6& M, const Vec6& V, const Vec6& A) {
-  const Vec3 w = V.head<3>();
-  const Vec3 mc(M(2, 4), M(0, 5), M(1, 3));  // skew(mc) sits in the top-right block
-  Vec6 F = M * A;
-  F.head<3>() += w.cross(M.topLeftCorner<3, 3>() * w);
-  F.tail<3>() += w.cross(w.cross(mc));
+// Body force M A + b (eqs. 3.32, 3.40) of body k from its parameters: evaluated in
+// body axes, where I_O and m c are constants, then rotated to world axes (cheaper than
+// forming R I_O R^T and the 6x6 M).
+inline Vec6 body_force(const Model& model, const Data& data, int k) {
+  const Mat3& R = data.R[k];
+  const Vec6& V = data.V[k];
+  const Vec6& A = data.A[k];
+  const Vec3 w = R.transpose() * V.head<3>();
+  const Vec3 dw = R.transpose() * A.head<3>();
+  const Vec3 dv = R.transpose() * A.tail<3>();
+  const Vec3& mc = model.mc_body[k];
+  const Mat3& IO = model.IO_body[k];
+  const Vec3 n = IO * dw + mc.cross(dv) + w.cross(IO * w);
+  const Vec3 f = model.m_body[k] * dv + dw.cross(mc) + w.cross(w.cross(mc));
+  Vec6 F;
+  F.head<3>().noalias() = R * n;
+  F.tail<3>().noalias() = R * f;
   return F;
 }
 
@@ -154,6 +169,15 @@ void finalize(Model& model) {
   const Mat3 I_pay = model.R_tip * model.payload_I_com * model.R_tip.transpose();
   model.mc_payload = model.payload_mass * c_pay;
   model.IO_payload = about_origin(model.payload_mass, c_pay, I_pay);
+  model.R_joint_u1.resize(n);
+  model.R_joint_u2.resize(n);
+  model.axis_parent.resize(n);
+  for (int k = 0; k < n; ++k) {
+    const Mat3 U = skew(model.axis[k]);
+    model.R_joint_u1[k] = model.R_joint[k] * U;
+    model.R_joint_u2[k] = model.R_joint_u1[k] * U;
+    model.axis_parent[k] = model.R_joint[k] * model.axis[k];
+  }
   if (n > 0) {
     model.m_body[n - 1] += model.payload_mass;
     model.mc_body[n - 1] += model.mc_payload;
@@ -180,25 +204,64 @@ Data::Data(const Model& model)
       nu(model.n) {}
 
 void kinematics(const Model& model, Data& data, const CRefVec& q) {
-  Mat3 Rp = Mat3::Identity();
+  // Most robots have joint frames parallel to their parent (R_joint = I) and axes along
+  // a frame axis; both cases skip 3x3 products (half the cost of this sweep at 6 DOF).
+  static const Mat3 kIdentity = Mat3::Identity();
+  Mat3 Rj;
   Vec3 Op = Vec3::Zero();
   for (int k = 0; k < model.n; ++k) {
-    const Mat3 Rj = Rp * model.R_joint[k];
-    const Vec3 Oj = Op + Rp * model.p_joint[k];
-    data.h[k] = Rj * model.axis[k];
+    const Mat3& Rp = k == 0 ? kIdentity : data.R[k - 1];
+    const bool parallel = model.R_joint[k] == kIdentity;
+    Vec3 Oj = Op;
+    Oj.noalias() += Rp * model.p_joint[k];
+    const Vec3& u = model.axis[k];
+    int ax = -1;  // the frame axis u lies along, exactly, if any
+    for (int i = 0; i < 3; ++i)
+      if (std::abs(u[i]) == 1.0 && u[(i + 1) % 3] == 0.0 && u[(i + 2) % 3] == 0.0) ax = i;
+    const double sign = ax >= 0 ? u[ax] : 1.0;
+    if (ax >= 0) {
+      // Axis along a frame axis: Rj = Rp R_joint, rotated in closed form.
+      if (parallel)
+        Rj = Rp;
+      else
+        Rj.noalias() = Rp * model.R_joint[k];
+      data.h[k] = sign * Rj.col(ax);
+    } else {
+      data.h[k].noalias() = Rp * model.axis_parent[k];
+    }
     if (model.type[k] == kRevolute) {
-      data.R[k].noalias() = Rj * axis_angle(model.axis[k], q[k]);
+      Mat3& R = data.R[k];
+      const double c = std::cos(q[k]), s = std::sin(q[k]);
+      if (ax >= 0) {
+        // Rj * (rotation by q about frame axis ax), eq. 2.14 for a unit axis.
+        const double sa = sign * s;
+        const int i1 = (ax + 1) % 3, i2 = (ax + 2) % 3;
+        R.col(ax) = Rj.col(ax);
+        R.col(i1) = c * Rj.col(i1) + sa * Rj.col(i2);
+        R.col(i2) = c * Rj.col(i2) - sa * Rj.col(i1);
+      } else {
+        const Mat3 Rl = model.R_joint[k] + s * model.R_joint_u1[k] +
+                        (1.0 - c) * model.R_joint_u2[k];
+        R.noalias() = Rp * Rl;
+      }
       data.O[k] = Oj;
     } else {
-      data.R[k] = Rj;
+      if (ax < 0) {
+        if (parallel)
+          data.R[k] = Rp;
+        else
+          data.R[k].noalias() = Rp * model.R_joint[k];
+      } else {
+        data.R[k] = Rj;
+      }
       data.O[k] = Oj + data.h[k] * q[k];
     }
     data.l[k] = data.O[k] - Op;
-    Rp = data.R[k];
     Op = data.O[k];
   }
-  data.R_tip.noalias() = Rp * model.R_tip;
-  data.p_tip = Op + Rp * model.p_tip;
+  const int t = model.n - 1;
+  data.R_tip.noalias() = data.R[t] * model.R_tip;
+  data.p_tip = Op + data.R[t] * model.p_tip;
 }
 
 void velocities(const Model& model, Data& data, const CRefVec& qd) {
@@ -248,10 +311,9 @@ void inverse_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
                       const CRefVec& qdd, const double* f_tip, RefVec tau) {
   const int n = model.n;
   kinematics(model, data, q);
-  inertias(model, data);
   velocities(model, data, qd);
   accelerations(model, data, qdd);
-  for (int k = 0; k < n; ++k) data.F[k] = body_force(data.M[k], data.V[k], data.A[k]);
+  for (int k = 0; k < n; ++k) data.F[k] = body_force(model, data, k);
   add_tip_wrench(data, f_tip, data.F[n - 1]);
   // Tip to base: F_k = phi(k+1,k)^T F_{k+1} + M_k A_k + b_k (eq. 3.32), tau = H^T F (3.35).
   for (int k = n - 1; k >= 0; --k) {
@@ -268,21 +330,52 @@ void inverse_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
 void mass_matrix(const Model& model, Data& data, const CRefVec& q, RefMat Mq) {
   const int n = model.n;
   kinematics(model, data, q);
-  inertias(model, data);
-  // Composite-body inertias R_k = M_k + phi^T R_{k+1} phi, then
-  // Mq(j,k) = H_j^T phi(k,j)^T R_k H_k (eq. 3.43 evaluated by recursion).
+  // Composite body k (bodies k..n-1) is one rigid body: mass m, first moment mc and
+  // rotational inertia I about O_k, world axes; that is the 6x6 composite inertia
+  // R_k = M_k + phi^T R_{k+1} phi of eq. 3.43 held as 3x3 blocks.
+  double m = 0.0;
+  Vec3 mc = Vec3::Zero();
+  Mat3 I = Mat3::Zero();
   for (int k = n - 1; k >= 0; --k) {
-    data.P[k] = data.M[k];
-    if (k < n - 1) shift_add(data.P[k + 1], data.l[k + 1], data.P[k]);
-  }
-  for (int k = 0; k < n; ++k) {
-    Vec6 X = model.type[k] == kRevolute ? Vec6(data.P[k].leftCols<3>() * data.h[k])
-                                         : Vec6(data.P[k].rightCols<3>() * data.h[k]);
-    Mq(k, k) = Ht(model, data, k, X) + model.armature[k];
-    for (int j = k - 1; j >= 0; --j) {
-      phiT_force_inplace(X, data.l[j + 1]);
-      Mq(j, k) = Mq(k, j) = Ht(model, data, j, X);
+    if (k < n - 1) {
+      // Reference point O_{k+1} -> O_k, l = O_{k+1} - O_k (parallel-axis theorem):
+      // I += 2 (l.mc) E - l mc^T - mc l^T + m (|l|^2 E - l l^T);  mc += m l.
+      const Vec3& l = data.l[k + 1];
+      const Mat3 lc = l * mc.transpose();
+      I.noalias() -= lc + lc.transpose() + m * (l * l.transpose());
+      I.diagonal().array() += 2.0 * l.dot(mc) + m * l.squaredNorm();
+      mc += m * l;
     }
+    const Mat3& R = data.R[k];
+    m += model.m_body[k];
+    mc.noalias() += R * model.mc_body[k];
+    I.noalias() += R * model.IO_body[k] * R.transpose();
+    // Column k: the force R_k H_k at O_k, then with its moment carried to the base
+    // origin, so that M(j,k) = S_j^T F0_k with S_j = H_j referred to the base origin
+    // (phi(k,j)^T of eq. 3.43 in one step, no serial recursion down the chain).
+    const Vec3& hk = data.h[k];
+    const Vec3& Ok = data.O[k];
+    Vec6& F0 = data.z[k];
+    Vec6& S = data.G[k];
+    if (model.type[k] == kRevolute) {
+      F0.tail<3>() = hk.cross(mc);
+      F0.head<3>().noalias() = I * hk;
+      S.head<3>() = hk;
+      S.tail<3>() = Ok.cross(hk);
+    } else {
+      F0.head<3>() = mc.cross(hk);
+      F0.tail<3>() = m * hk;
+      S.head<3>().setZero();
+      S.tail<3>() = hk;
+    }
+    // Diagonal from the local moment (no cancellation against O_k x f).
+    Mq(k, k) = (model.type[k] == kRevolute ? hk.dot(F0.head<3>()) : hk.dot(F0.tail<3>())) +
+               model.armature[k];
+    F0.head<3>() += Ok.cross(F0.tail<3>());
+  }
+  for (int k = 1; k < n; ++k) {
+    const Vec6& F0 = data.z[k];
+    for (int j = 0; j < k; ++j) Mq(j, k) = Mq(k, j) = data.G[j].dot(F0);
   }
 }
 
@@ -290,29 +383,27 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
                       const CRefVec& tau, const double* f_tip, RefVec qdd) {
   const int n = model.n;
   kinematics(model, data, q);
-  inertias(model, data);
   velocities(model, data, qd);
   // Tip to base (notes §1, Jain's numbering reversed): articulated inertia P,
-  // gain G, innovation nu, residual force z.
-  Mat6 Pplus = Mat6::Zero();
-  Vec6 zplus = Vec6::Zero();
+  // gain G, innovation nu, residual force z. P and M live only in this sweep.
+  Mat6 P, Pplus;
+  Vec6 z, zplus;
   for (int k = n - 1; k >= 0; --k) {
-    Mat6& P = data.P[k];
+    spatial_inertia(data.R[k], model.m_body[k], model.mc_body[k], model.IO_body[k], P);
     const Vec3 wk = data.V[k].head<3>();
-    P = data.M[k];
-    Vec6 z = Vec6::Zero();
+    // b(k) of eq. 3.40 from the body's own M(k), before P accumulates the outboard bodies.
+    z.head<3>() = wk.cross(P.topLeftCorner<3, 3>() * wk);
+    z.tail<3>() = wk.cross(wk.cross(Vec3(P(2, 4), P(0, 5), P(1, 3))));
     if (k < n - 1) {
       const Vec3& l = data.l[k + 1];
       shift_add(Pplus, l, P);  // P(k) = phi P+(k+1) phi^T + M(k)
-      z = zplus;
-      phiT_force_inplace(z, l);
+      phiT_force_inplace(zplus, l);
+      z += zplus;
     } else {
       add_tip_wrench(data, f_tip, z);
     }
-    // z(k) = phi z+(k+1) + P(k) a(k) + b(k), b from eq. 3.40
+    // z(k) = phi z+(k+1) + P(k) a(k) + b(k)
     z.noalias() += P * data.a[k];
-    z.head<3>() += wk.cross(data.M[k].topLeftCorner<3, 3>() * wk);
-    z.tail<3>() += wk.cross(wk.cross(Vec3(data.M[k](2, 4), data.M[k](0, 5), data.M[k](1, 3))));
     const Vec6 PH = model.type[k] == kRevolute ? Vec6(P.leftCols<3>() * data.h[k])
                                                 : Vec6(P.rightCols<3>() * data.h[k]);
     const double D = Ht(model, data, k, PH) + model.armature[k];
@@ -398,6 +489,16 @@ void regressor(const Model& model, Data& data, const CRefVec& q, const CRefVec& 
   velocities(model, data, qd);
   accelerations(model, data, qdd);
   Y.setZero();
+  // S_j = H_j referred to the base origin: [h; O x h] (revolute) or [0; h] (prismatic).
+  for (int j = 0; j < n; ++j) {
+    if (model.type[j] == kRevolute) {
+      data.G[j].head<3>() = data.h[j];
+      data.G[j].tail<3>() = data.O[j].cross(data.h[j]);
+    } else {
+      data.G[j].head<3>().setZero();
+      data.G[j].tail<3>() = data.h[j];
+    }
+  }
   using Mat6x10 = Eigen::Matrix<double, 6, 10>;
   for (int i = 0; i < n; ++i) {
     const Mat3& R = data.R[i];
@@ -424,13 +525,10 @@ void regressor(const Model& model, Data& data, const CRefVec& q, const CRefVec& 
     Mat6x10 B;
     B.topRows<3>().noalias() = R * Ab.topRows<3>();
     B.bottomRows<3>().noalias() = R * Ab.bottomRows<3>();
-    for (int j = i; j >= 0; --j) {
-      if (j < i) B.topRows<3>() += skew(data.l[j + 1]) * B.bottomRows<3>();
-      const Eigen::Matrix<double, 1, 10> row = model.type[j] == kRevolute
-                                                   ? data.h[j].transpose() * B.topRows<3>()
-                                                   : data.h[j].transpose() * B.bottomRows<3>();
-      Y.block<1, 10>(j, 10 * i) = row;
-    }
+    // Moments about the base origin, so that Y(j, .) = S_j^T B for every j <= i at once
+    // (phi(i,j)^T in one step, as in mass_matrix()).
+    B.topRows<3>().noalias() += skew(data.O[i]) * B.bottomRows<3>();
+    for (int j = 0; j <= i; ++j) Y.block<1, 10>(j, 10 * i).noalias() = data.G[j].transpose() * B;
   }
 }
 

@@ -58,6 +58,10 @@ struct Model {
   // Payload alone (for the mass regressor), about the last body origin.
   Vec3 mc_payload = Vec3::Zero();
   Mat3 IO_payload = Mat3::Zero();
+  // Rodrigues (eq. 2.14) folded into the joint frame, for general joint axes u:
+  // R_joint Rot(u, q) = R_joint + sin q R_joint [u]x + (1 - cos q) R_joint [u]x^2.
+  std::vector<Mat3> R_joint_u1, R_joint_u2;
+  std::vector<Vec3> axis_parent;  // R_joint u: the axis in the parent body frame
 };
 
 // Resize a model's description vectors for n joints (identity frames, zero inertia).
