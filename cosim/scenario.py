@@ -292,12 +292,27 @@ def make_trajectory(sc: Scenario, robot: Robot) -> Any:
                                     "'none'")
         return ctl.JointSines(name="traj", **fields)
     if t["type"] == "ellipse":
-        if all(t[k] is None for k in ("centre", "semi_axes", "normal", "period")):
-            return ctl.EllipseTrajectory.irb6620_default(robot)
+        fields = ("centre", "semi_axes", "period")
+        if t["preset"] == "none":
+            missing = [k for k in fields + ("normal",) if t[k] is None]
+            if missing:
+                raise ScenarioError(f"{where}: [trajectory].{missing[0]} is required with "
+                                    "preset = 'none'")
+            return ctl.EllipseTrajectory(robot, t["centre"], t["semi_axes"], t["period"],
+                                         normal=t["normal"], name="traj")
         base = ctl.EllipseTrajectory.irb6620_default(robot)
-        kwargs = {k: (t[k] if t[k] is not None else base.parameters[k])
-                  for k in ("centre", "semi_axes", "normal", "period")}
-        return ctl.EllipseTrajectory(robot, name="traj", **kwargs)
+        if all(t[k] is None for k in fields + ("normal",)):
+            return base
+        # Fields not given come from the preset, with its IK seed and tool orientation.
+        p = base.parameters
+        kwargs: dict[str, Any] = {k: (t[k] if t[k] is not None else p[k]) for k in fields}
+        if t["normal"] is not None:
+            kwargs["normal"] = t["normal"]
+        else:
+            kwargs["axes"] = (p["u"], p["v"])
+        return ctl.EllipseTrajectory(robot, kwargs.pop("centre"), kwargs.pop("semi_axes"),
+                                     kwargs.pop("period"), orientation=p["orientation"],
+                                     q_seed=p["q_seed"], name="traj", **kwargs)
     if t["times"] is None or t["waypoints"] is None:
         raise ScenarioError(f"{where}: [trajectory] type 'quintic' needs times and waypoints")
     return ctl.QuinticWaypoints(t["times"], t["waypoints"], name="traj")
