@@ -70,8 +70,8 @@ def main() -> None:
 
     # the core calls each block makes, with the same arguments, timed alone
     q, qd, u, qdd = x["q"], x["qd"], inner_in["u"], x["qdd"]
-    buf, W, M = np.empty(n), np.empty((n, n)), np.empty((n, n))
-    mm = actc._mm  # the per-link models' mass_matrix methods used by the ACTC update
+    buf, W = np.empty(n), np.empty((n, n))
+    scale = np.ones(len(model.mass_parameters))
 
     def core_ctc() -> None:
         model.inverse_dynamics(q, qd, u, None, buf)
@@ -79,8 +79,7 @@ def main() -> None:
     def core_actc() -> None:
         model.mass_regressor(q, qd, u, W)
         model.mass_regressor(q, qd, qdd, W)
-        for f in mm:
-            f(q, M)
+        model.mass_solve(q, u, scale, buf)  # M_hat^-1 B^T P psi of the update
 
     def core_sl() -> None:
         model.mass_regressor(q, qd, u, W)
@@ -105,7 +104,7 @@ def main() -> None:
         except (TypeError, AttributeError, ValueError):
             return None
 
-    nat = {k: native(k) for k in ("inverse_dynamics", "mass_regressor", "mass_matrix")}
+    nat = {k: native(k) for k in ("inverse_dynamics", "mass_regressor", "mass_solve")}
 
     def native_sum(parts: dict[str, int]) -> float | None:
         if any(nat[k] is None for k in parts):
@@ -115,8 +114,8 @@ def main() -> None:
     rows = []
     for label, step, core, ncore, parts in (
         ("CTC pair (outer + inner outputs)", ctc_step, core_ctc, "1 ID", {"inverse_dynamics": 1}),
-        ("ACTC (outputs + update)", actc_step, core_actc, f"2 W + {len(mm)} M",
-         {"mass_regressor": 2, "mass_matrix": len(mm)}),
+        ("ACTC (outputs + update)", actc_step, core_actc, "2 W + 1 M^-1 b",
+         {"mass_regressor": 2, "mass_solve": 1}),
         ("Slotine-Li (outputs + update)", sl_step, core_sl, "2 W", {"mass_regressor": 2}),
         ("TorqueLimit outputs", lambda: limit.outputs(0.0, lim_in), None, "-", {}),
         ("JointSines outputs", lambda: traj.outputs(1.234, {}), None, "-", {}),

@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-from scipy.linalg import lapack
 
 from plant.robot import Robot
 
@@ -277,29 +276,12 @@ class AdaptiveCTC(_MassEstimator):
         self._u, self._bview = self._lin[:n], self._lin[n:]
         self._shape_n = (n,)
         self._Wu = np.empty((n, self._c))
-        # Per-column unit models for M_hat: model with only link i (payload stripped),
-        # then the payload alone; their mass matrices each carry the armature once.
-        c = self._c
-        bare = model.with_payload(0.0) if c == n + 1 else model
-        parts = []
-        for i in range(n):
-            m = np.zeros(n)
-            m[i] = self._theta0[i]
-            parts.append(bare.with_masses(m))
-        if c == n + 1:
-            parts.append(model.with_masses(np.zeros(n)))
-        self._mm = [p.mass_matrix for p in parts]
-        self._Ms = np.empty((c, n, n))
-        self._Mviews = [self._Ms[i] for i in range(c)]
-        self._mm_pairs = list(zip(self._mm, self._Mviews, strict=True))
-        self._Ms2 = self._Ms.reshape(c, n * n)
-        self._Mh = np.empty((n, n), order="F")
-        self._Mh_flat = self._Mh.reshape(-1, order="F")
-        self._Mh_diag = self._Mh_flat[:: n + 1]
-        self._wcol = np.empty(c)
+        # M_hat(q)^-1 b in one O(n) core call with the link inertias scaled by
+        # m_hat_i / m_i (Robot.mass_solve): M_hat is never formed or factored.
+        self._msolve = model._core.mass_solve
+        self._wcol = np.empty(self._c)
         self._inv_m0 = 1.0 / self._theta0
-        self._has_arm = bool(np.any(self._arm))
-        self._b = np.empty(n)
+        self._y = np.empty(n)
         self._g = np.empty(self._r)
         self._prepare_gains()
         self.reset(0.0)
@@ -340,22 +322,12 @@ class AdaptiveCTC(_MassEstimator):
             elif qdd.shape != self._shape_n:
                 self._fail(inputs)
             self._mreg(q, qd, qdd, self._W)              # true W at the measured qdd
-            for mm, view in self._mm_pairs:
-                mm(q, view)
+            # y = M_hat(q)^-1 B^T P psi, M_hat = sum_i (m_hat_i / m_i) M_i(q) + armature
+            w = self._wcol
+            np.multiply(self._theta, self._inv_m0, out=w)
+            y = self._msolve(q, self._bview, w, self._y)
         except (KeyError, AttributeError, TypeError, ValueError) as exc:
             self._fail(inputs, exc)
-        # M_hat(q) = sum_i (m_hat_i / m_i) M_i(q), armature counted once
-        w = self._wcol
-        np.multiply(self._theta, self._inv_m0, out=w)
-        np.dot(w, self._Ms2, out=self._Mh_flat)
-        if self._has_arm:
-            self._Mh_diag += (1.0 - w.sum()) * self._arm
-        # y = M_hat^-1 B^T P psi by Cholesky, in place (b is overwritten)
-        self._b[:] = self._bview
-        _, y, info = lapack.dposv(self._Mh, self._b, overwrite_a=1, overwrite_b=1)
-        if info != 0:
-            raise RuntimeError(f"block '{self.name}': M_hat is not positive definite at t = "
-                               f"{t} (LAPACK dposv info {info})")
         np.dot(self._WTr, y, out=self._g)                # W^T M_hat^-1 B^T P psi
         self._step_estimates(self._g)
 

@@ -243,6 +243,7 @@ class Robot:
             arr.setflags(write=False)
         self.provenance = dict(provenance or {})
         self._core = _soa.Core(self.description())
+        self._unit_scale = np.ones(len(self.mass_parameters))
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -484,6 +485,15 @@ class Robot:
     ) -> np.ndarray:
         """qdd from the O(n) articulated-body recursion (never inverts M)."""
         return self._core.forward_dynamics(q, qd, tau, f_tip, out)
+
+    def mass_solve(self, q: Any, b: Any, mass_scale: Any = None,
+                   out: np.ndarray | None = None) -> np.ndarray:
+        """M_hat(q)^-1 b in O(n), never forming M_hat: the mass matrix of this model with
+        link i's mass and inertia scaled by mass_scale[i] (the payload last, as in
+        `mass_parameters`; default all 1), armature unscaled."""
+        if mass_scale is None:
+            mass_scale = self._unit_scale
+        return self._core.mass_solve(q, b, mass_scale, out)
 
     def mass_matrix(self, q: Any, out: np.ndarray | None = None) -> np.ndarray:
         """(n, n): the generalized mass matrix (eq. 3.43), armature on the diagonal."""

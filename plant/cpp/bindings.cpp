@@ -335,6 +335,23 @@ class Core {
     return o.result();
   }
 
+  nb::object mass_solve(nb::handle q, nb::handle b, nb::handle scale, nb::handle out) {
+    Arg aq, ab, as;
+    vec(aq, q, n, "q");
+    vec(ab, b, n, "b");
+    const size_t c = mass_columns();
+    vec(as, scale, c, "mass_scale");
+    for (size_t i = 0; i < c; ++i)
+      if (!(as.data()[i] > 0.0))
+        throw nb::value_error(("mass_scale[" + std::to_string(i) + "] must be > 0, got " +
+                               std::to_string(as.data()[i]))
+                                  .c_str());
+    Out o(out, shape_n, {n});
+    soa::mass_solve(model, data, MapVec(aq.data(), n), as.data(), MapVec(ab.data(), n),
+                    MapOut(o.ptr, n));
+    return o.result();
+  }
+
   nb::object forward_dynamics(nb::handle q, nb::handle qd, nb::handle tau, nb::handle f_tip,
                               nb::handle out) {
     Arg aq, av, at, af;
@@ -466,6 +483,7 @@ class Core {
   // Native timing for bench/: median-free mean ns per call of one algorithm over
   // `reps` calls on fixed random-ish inputs, measured entirely in C++.
   double time_native(const std::string& which, int reps) {
+    const soa::VecX ones = soa::VecX::Ones(mass_columns());
     soa::VecX q = soa::VecX::LinSpaced(n, 0.1, 0.7), qd = soa::VecX::LinSpaced(n, -0.5, 0.4),
               x = soa::VecX::LinSpaced(n, 0.3, -0.2), out(n);
     soa::MatX Mq(n, n), W(n, mass_columns()), Y(n, 10 * n);
@@ -481,6 +499,8 @@ class Core {
         soa::mass_matrix(model, data, q, Mq);
       else if (which == "mass_regressor")
         soa::mass_regressor(model, data, q, qd, x, W);
+      else if (which == "mass_solve")
+        soa::mass_solve(model, data, q, ones.data(), x, out);
       else if (which == "regressor")
         soa::regressor(model, data, q, qd, x, Y);
       else if (which == "kinematics")
@@ -508,6 +528,8 @@ NB_MODULE(_soa, m) {
       .def_ro("dof", &Core::n)
       .def("inverse_dynamics", &Core::inverse_dynamics, "q"_a, "qd"_a, "qdd"_a,
            "f_tip"_a = nb::none(), "out"_a = nb::none())
+      .def("mass_solve", &Core::mass_solve, "q"_a, "b"_a, "mass_scale"_a,
+           "out"_a = nb::none())
       .def("forward_dynamics", &Core::forward_dynamics, "q"_a, "qd"_a, "tau"_a,
            "f_tip"_a = nb::none(), "out"_a = nb::none())
       .def("bias_forces", &Core::bias_forces, "q"_a, "qd"_a, "out"_a = nb::none())

@@ -431,6 +431,57 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
   }
 }
 
+void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* scale,
+                const CRefVec& b, RefVec y) {
+  const int n = model.n;
+  kinematics(model, data, q);
+  const double sp = model.payload_mass > 0.0 ? scale[n] : 0.0;
+  Mat6 P, Pplus, Mp;
+  Vec6 zplus;
+  for (int k = n - 1; k >= 0; --k) {
+    double m = model.m_body[k];
+    Vec3 mc = model.mc_body[k];
+    Mat3 IO = model.IO_body[k];
+    if (k == n - 1 && model.payload_mass > 0.0) {  // link and payload scale apart
+      m = scale[k] * (m - model.payload_mass) + sp * model.payload_mass;
+      mc = scale[k] * (mc - model.mc_payload) + sp * model.mc_payload;
+      IO = scale[k] * (IO - model.IO_payload) + sp * model.IO_payload;
+    } else {
+      m *= scale[k];
+      mc *= scale[k];
+      IO *= scale[k];
+    }
+    spatial_inertia(data.R[k], m, mc, IO, P);
+    Vec6 z = Vec6::Zero();
+    if (k < n - 1) {
+      const Vec3& l = data.l[k + 1];
+      shift_add(Pplus, l, P);
+      phiT_force_inplace(zplus, l);
+      z = zplus;
+    }
+    const Vec6 PH = model.type[k] == kRevolute ? Vec6(P.leftCols<3>() * data.h[k])
+                                                : Vec6(P.rightCols<3>() * data.h[k]);
+    const double D = Ht(model, data, k, PH) + model.armature[k];
+    const Vec6 G = PH / D;
+    const double eps = b[k] - Ht(model, data, k, z);
+    data.G[k] = G;
+    data.nu[k] = eps / D;
+    Pplus.noalias() = P - G * PH.transpose();
+    zplus = z + G * eps;
+  }
+  Vec6 Ap = Vec6::Zero();
+  for (int k = 0; k < n; ++k) {
+    Vec6 Ak = phi_motion(Ap, data.l[k]);
+    const double yk = data.nu[k] - data.G[k].dot(Ak);
+    y[k] = yk;
+    if (model.type[k] == kRevolute)
+      Ak.head<3>() += data.h[k] * yk;
+    else
+      Ak.tail<3>() += data.h[k] * yk;
+    Ap = Ak;
+  }
+}
+
 namespace {
 
 // Force of a unit-mass body (c = com, I_O per unit mass, body axes) moving with V, A.

@@ -119,6 +119,15 @@ void mass_matrix(const Model& model, Data& data, const CRefVec& q, RefMat Mq);
 void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CRefVec& qd,
                       const CRefVec& tau, const double* f_tip, RefVec qdd);
 
+// y = M_hat(q)^-1 b, where M_hat is the mass matrix with link i's mass, first moment and
+// inertia scaled by scale[i] (the payload by scale[n] when the model has one; armature
+// unscaled): the articulated-body recursion at zero velocity and gravity used as an
+// O(n) solver (Rodriguez-Jain-Kreutz-Delgado 1991, M^-1 = [I - H psi K]^T D^-1 [...]).
+// This is M_hat^-1 of the masses-only model m_hat = scale * m (adaptive control,
+// thesis eq. 5.19) without forming or factoring M_hat.
+void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* scale,
+                const CRefVec& b, RefVec y);
+
 // Masses-only regressor W (n x (n + has_payload)): tau_rigid = W m, each link's
 // inertia scaling with its mass, gravity included. Friction and armature excluded.
 void mass_regressor(const Model& model, Data& data, const CRefVec& q, const CRefVec& qd,
