@@ -98,6 +98,31 @@ def slotine_li_regressor(model: Robot, q: Any, qd: Any, qd_r: Any, qdd_r: Any) -
     return Y
 
 
+def _check_sample_time(sample_time: float, name: str) -> None:
+    if not float(sample_time) > 0.0:
+        raise ValueError(f"{name}: the Euler update needs sample_time > 0, got {sample_time}")
+
+
+def _adaptive_ports(n: int, r: int, *, measured_qdd: bool) -> tuple[tuple[Port, ...],
+                                                                     tuple[Port, ...]]:
+    """Ports of an adaptive controller: reference and measured state in (and the measured
+    acceleration, read by update only, for ACTC), torque and estimates out."""
+    ins = (
+        Port("q_d", n, (), "rad", "desired positions"),
+        Port("qd_d", n, (), "rad/s", "desired velocities"),
+        Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
+        Port("q", n, (), "rad", "measured positions"),
+        Port("qd", n, (), "rad/s", "measured velocities"),
+    )
+    if measured_qdd:
+        ins += (Port("qdd", n, (), "rad/s^2", "measured accelerations (read by update only)"),)
+    outs = (
+        Port("tau", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "N m", "joint torques"),
+        Port("m_hat", r, (), "kg", "mass estimates (links, then payload if adapted)"),
+    )
+    return ins, outs
+
+
 class _MassEstimator(BlockBase):
     """Shared parameter handling: estimates, bounds, gain, projection, sigma-modification."""
 
@@ -243,25 +268,11 @@ class AdaptiveCTC(_MassEstimator):
         n = model.dof if isinstance(model, Robot) else None
         self.kp, self.kv = pd_gains(kp, kv, n, name)
         self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
-        if not float(sample_time) > 0.0:
-            raise ValueError(f"{name}: the Euler update needs sample_time > 0, got "
-                             f"{sample_time}")
+        _check_sample_time(sample_time, name)
         self.P = lyapunov_P(self.kp, self.kv, Q)
         self._P21 = np.ascontiguousarray(self.P[n:, :n])
         self._P22 = np.ascontiguousarray(self.P[n:, n:])
-        r = self._r
-        ins = (
-            Port("q_d", n, (), "rad", "desired positions"),
-            Port("qd_d", n, (), "rad/s", "desired velocities"),
-            Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
-            Port("q", n, (), "rad", "measured positions"),
-            Port("qd", n, (), "rad/s", "measured velocities"),
-            Port("qdd", n, (), "rad/s^2", "measured accelerations (read by update only)"),
-        )
-        outs = (
-            Port("tau", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "N m", "joint torques"),
-            Port("m_hat", r, (), "kg", "mass estimates (links, then payload if adapted)"),
-        )
+        ins, outs = _adaptive_ports(n, self._r, measured_qdd=True)
         self._init_block(name, ins, outs, sample_time, {
             "kp": self.kp.copy(), "kv": self.kv.copy(), "gamma": gamma, "m_min": self._lo.copy(),
             "m_max": self._hi.copy(), "sigma": self._sigma, "adapt_payload": adapt_payload,
@@ -356,21 +367,8 @@ class SlotineLi(_MassEstimator):
         n = model.dof if isinstance(model, Robot) else None
         self.Lambda, self.K_D = pd_gains(Lambda, K_D, n, name, ("Lambda", "K_D"))
         self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
-        if not float(sample_time) > 0.0:
-            raise ValueError(f"{name}: the Euler update needs sample_time > 0, got "
-                             f"{sample_time}")
-        r = self._r
-        ins = (
-            Port("q_d", n, (), "rad", "desired positions"),
-            Port("qd_d", n, (), "rad/s", "desired velocities"),
-            Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
-            Port("q", n, (), "rad", "measured positions"),
-            Port("qd", n, (), "rad/s", "measured velocities"),
-        )
-        outs = (
-            Port("tau", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "N m", "joint torques"),
-            Port("m_hat", r, (), "kg", "mass estimates (links, then payload if adapted)"),
-        )
+        _check_sample_time(sample_time, name)
+        ins, outs = _adaptive_ports(n, self._r, measured_qdd=False)
         self._init_block(name, ins, outs, sample_time, {
             "Lambda": self.Lambda.copy(), "K_D": self.K_D.copy(), "gamma": gamma,
             "m_min": self._lo.copy(), "m_max": self._hi.copy(), "sigma": self._sigma,
@@ -394,7 +392,7 @@ class SlotineLi(_MassEstimator):
         self._W2 = np.empty((n, self._c))
         self._tmp = np.empty(n)
         self._qddr = np.empty(n)
-        self._g = np.empty(r)
+        self._g = np.empty(self._r)
         self._prepare_gains()
         # m_hat' = -Gamma Y^T s = -2 Gamma Y^T v2: fold the -2 into the gain
         if self._gdt is not None:

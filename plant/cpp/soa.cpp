@@ -134,6 +134,23 @@ inline void add_tip_wrench(const Data& data, const double* f_tip, Vec6& F) {
   F.tail<3>() += f;
 }
 
+// The base-to-tip sweep of the articulated-body recursion (notes §1):
+// qdd_k = nu_k - G_k^T alpha+_k, alpha_k = alpha+_k + H qdd_k (+ a_k with `bias`).
+inline void base_to_tip(const Model& model, Data& data, Vec6 Ap, bool bias, RefVec qdd) {
+  for (int k = 0; k < model.n; ++k) {
+    Vec6 Ak = phi_motion(Ap, data.l[k]);
+    const double qddk = data.nu[k] - data.G[k].dot(Ak);
+    qdd[k] = qddk;
+    if (model.type[k] == kRevolute)
+      Ak.head<3>() += data.h[k] * qddk;
+    else
+      Ak.tail<3>() += data.h[k] * qddk;
+    if (bias) Ak += data.a[k];
+    data.A[k] = Ak;
+    Ap = Ak;
+  }
+}
+
 }  // namespace
 
 void resize(Model& model, int n) {
@@ -415,20 +432,7 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
     Pplus.noalias() = P - G * PH.transpose();
     zplus = z + G * eps;
   }
-  // Base to tip: qdd_k = nu_k - G_k^T alpha+_k, alpha_k = alpha+_k + H qdd_k + a_k.
-  Vec6 Ap = base_acceleration(model);
-  for (int k = 0; k < n; ++k) {
-    Vec6 Ak = phi_motion(Ap, data.l[k]);
-    const double qddk = data.nu[k] - data.G[k].dot(Ak);
-    qdd[k] = qddk;
-    if (model.type[k] == kRevolute)
-      Ak.head<3>() += data.h[k] * qddk;
-    else
-      Ak.tail<3>() += data.h[k] * qddk;
-    Ak += data.a[k];
-    data.A[k] = Ak;
-    Ap = Ak;
-  }
+  base_to_tip(model, data, base_acceleration(model), true, qdd);
 }
 
 void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* scale,
@@ -469,17 +473,7 @@ void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* 
     Pplus.noalias() = P - G * PH.transpose();
     zplus = z + G * eps;
   }
-  Vec6 Ap = Vec6::Zero();
-  for (int k = 0; k < n; ++k) {
-    Vec6 Ak = phi_motion(Ap, data.l[k]);
-    const double yk = data.nu[k] - data.G[k].dot(Ak);
-    y[k] = yk;
-    if (model.type[k] == kRevolute)
-      Ak.head<3>() += data.h[k] * yk;
-    else
-      Ak.tail<3>() += data.h[k] * yk;
-    Ap = Ak;
-  }
+  base_to_tip(model, data, Vec6::Zero(), false, y);
 }
 
 namespace {
