@@ -193,7 +193,7 @@ class Master:
                             call[5] = self._bind(name, ports, outs, out_refs, widths,
                                                  consumers, inputs)
                     if k == 0:
-                        arrays = [out_refs[key] for key in log_ports]
+                        arrays = _merge_adjacent([out_refs[key] for key in log_ports])
                     if k == bind_until - 1:
                         evals = _lean(calls, out_refs, bind_until)
                 logged = k % every == 0
@@ -278,6 +278,27 @@ class Master:
         signals = {f"{b}.{p}": log[:, offsets[(b, p)][0]:offsets[(b, p)][1]]
                    for b, p in log_ports}
         return Result(times, signals)
+
+
+def _merge_adjacent(arrays: list[np.ndarray]) -> list[np.ndarray]:
+    """Fuse consecutive 1-D float64 arrays that lie back to back in one buffer (a block's
+    rows of one matrix, an FMU's output buffer) into one view: fewer pieces for the
+    per-step np.concatenate of the log row. The values logged are the same."""
+    out: list[np.ndarray] = []
+    for arr in arrays:
+        if out:
+            prev = out[-1]
+            base = prev.base if prev.base is not None else prev
+            same = (arr.base is base or arr is base) and base.flags.c_contiguous
+            if (same and prev.flags.c_contiguous and arr.flags.c_contiguous
+                    and prev.dtype == arr.dtype == np.float64 and base.dtype == np.float64
+                    and prev.ctypes.data + prev.nbytes == arr.ctypes.data):
+                flat = base.reshape(-1)
+                start = (prev.ctypes.data - base.ctypes.data) // 8
+                out[-1] = flat[start:start + prev.size + arr.size]
+                continue
+        out.append(arr)
+    return out
 
 
 class _NonFinite(RuntimeError):
