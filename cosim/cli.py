@@ -138,6 +138,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"soacosim: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `soacosim fmu info X | head`: the reader left, not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":
