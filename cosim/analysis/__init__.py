@@ -1,0 +1,90 @@
+"""Linear analysis of the computed-torque loop (thesis section 4.3, eqs. 4.10-4.21).
+
+Computed torque turns the arm into n decoupled double integrators (eq. 4.10), so with an
+exact model the PD outer loop gives the closed-loop polynomial s^2 + K_v s + K_p per joint
+(eqs. 4.16-4.19). With every mass and inertia of the controller's model scaled by alpha,
+M_hat = alpha M and C_hat = alpha C, so the loop broken at the plant input is exactly
+alpha * L and the error obeys e'' + alpha K_v e' + alpha K_p e = (1 - alpha)(qdd_d + M^-1 C):
+the gain margin of the sampled loop at alpha = 1 is the largest tolerable mass
+over-estimate alpha_max.
+
+Everything stays in state space: python-control's `tf * ss` products are non-minimal and
+its `margin` reads the -180 deg phase of a double integrator at DC as a phase crossover
+(a gain margin of ~1e-9 for the sampled loop without delay), so the margins here come from
+our own crossing search on the state-space frequency response, checked against the
+closed-loop eigenvalues on both sides of every reported margin.
+
+Parts:
+Modules: `linearize` (operating points, plant), `mimo` (the CTC law linearised, MIMO loop),
+`loop` (per-joint loop), `prediction` (simulation oracle, step prediction), `report`
+(analyze(), figures, CLI).
+
+1. `linearize_fmu` / `linearize_core`: A, B of the plant at an operating point from the FMU's
+   model-exchange directional derivatives, and from central differences of the core.
+2. `joint_loop`: the per-joint loop, continuous or sampled (ZOH, z^-d computational delay),
+   with alpha as a loop gain: poles, damping, natural frequency, margins, bandwidth, alpha_max.
+3. `mimo_closed_loop`: the linearised plant closed by the linearised CTC law of a (possibly
+   mismatched) model; its eigenvalues.
+4. `step_prediction`: a small reference step run through a fixed-step sampled loop over the
+   FMU (or the core) beside the exact linear prediction of the sampled loop.
+5. `register(subparsers)`: the `soacosim analyze` command.
+"""
+
+from __future__ import annotations
+
+from .linearize import (  # noqa: F401
+    _MARGIN_CHECK,
+    NOMINAL_POSE_6,
+    OperatingPoint,
+    _FmuME,
+    _gain,
+    _plant_ss,
+    _vector,
+    default_pose,
+    linearize_core,
+    linearize_fmu,
+    operating_point,
+    state_names,
+)
+from .loop import (  # noqa: F401
+    JointLoop,
+    _freq_response,
+    _is_stable,
+    _loop_matrices,
+    _refine,
+    alpha_locus,
+    joint_loop,
+)
+from .mimo import (  # noqa: F401
+    LawLinearization,
+    MimoLoop,
+    _affine_zoh,
+    ctc_law,
+    gravity_jacobian,
+    linearize_law,
+    mimo_closed_loop,
+    sampled_mimo_eigenvalues,
+)
+from .prediction import (  # noqa: F401
+    CtcRun,
+    StepComparison,
+    _CorePlant,
+    _FmuPlant,
+    holding_reference,
+    simulate_ctc,
+    simulate_ctc_master,
+    step_prediction,
+)
+from .report import (  # noqa: F401
+    DEFAULTS,
+    _cli_vector,
+    _json_num,
+    _read_scenario,
+    analyze,
+    default_fmu_path,
+    format_table,
+    main,
+    register,
+    run_cli,
+    write_figures,
+)
