@@ -5,9 +5,11 @@ order of evaluation from the per-port feedthrough (`Port.depends_on`). Blocks in
 `controllers/` satisfy this protocol by shape and never import `cosim`.
 
 Data flow without per-step allocation: the master builds one `inputs` mapping per
-block before the run and updates its arrays in place; `outputs(t, inputs)` returns the
-block's own mapping of preallocated output arrays, overwritten on every call. A block
-tested alone can be fed a plain dict of numpy arrays.
+block before the run; after the first two sample hits its entries are the driver blocks'
+own output arrays (signals by reference), so read `inputs[...]` at every call rather than
+keeping an array from an earlier one. `outputs(t, inputs)` returns the block's own
+mapping of preallocated output arrays, overwritten on every call. A block tested alone
+can be fed a plain dict of numpy arrays.
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 EPILOG = """examples:
   soacosim thesis --out results/thesis --jobs 2     # the chapter-6 study, 14 runs + report
@@ -29,8 +30,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print("soacosim run: SCENARIO and --out DIR are required (or --list)", file=sys.stderr)
         return 2
     sc = load(args.scenario)
+    _output_dir(args.out)
     try:
-        _, rec = run_scenario(sc, args.out, plot=args.plot, progress=not args.quiet)
+        _, rec = run_scenario(sc, args.out, plot=args.plot,
+                              progress=False if args.quiet else None)
     except SimulationError as exc:
         print(f"soacosim run: {exc}\npartial log written to {args.out}", file=sys.stderr)
         return 1
@@ -41,11 +44,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_thesis(args: argparse.Namespace) -> int:
+    from .master import SimulationError
     from .thesis import run_study
 
+    if args.jobs < 1:
+        print(f"soacosim thesis: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    _output_dir(args.out)
     t0 = time.perf_counter()
-    out = run_study(args.out, jobs=args.jobs, plot=not args.no_plots,
-                    recommended=not args.thesis_only)
+    try:
+        out = run_study(args.out, jobs=args.jobs, plot=not args.no_plots,
+                        recommended=not args.thesis_only)
+    except SimulationError as exc:
+        print(f"soacosim thesis: a run failed: {exc}", file=sys.stderr)
+        return 1
     print(f"\n{'scenario':28s} {'RMS error [rad]':>16s} {'max error [rad]':>16s} "
           f"{'tip RMS [m]':>12s} {'saturation':>10s}")
     for r in out["records"] + out["recommended"]:
@@ -59,6 +71,14 @@ def _cmd_thesis(args: argparse.Namespace) -> int:
           f"{time.perf_counter() - t0:.1f} s; summary.json, summary.png and report.md in "
           f"{args.out}/")
     return 0 if all(out["checks"].values()) else 1
+
+
+def _output_dir(path: str) -> None:
+    """Create the output directory before any work, or say why it cannot be one."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"--out {path}: exists and is not a directory")
+    p.mkdir(parents=True, exist_ok=True)
 
 
 def _cmd_diagram(args: argparse.Namespace) -> int:
@@ -135,14 +155,14 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"soacosim: {exc}", file=sys.stderr)
         return 2
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"soacosim: error: {exc}", file=sys.stderr)
-        return 2
     except BrokenPipeError:  # `soacosim fmu info X | head`: the reader left, not an error
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except (ValueError, OSError) as exc:
+        print(f"soacosim: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -60,8 +60,17 @@ class Diagram:
                     raise DiagramError(
                         f"{getattr(block, 'name', block)!r} is not a block: it has no '{attr}'"
                     )
+            if not isinstance(block.name, str) or not block.name or any(
+                    c in block.name for c in ".,\"\n"):
+                raise DiagramError(f"block name {block.name!r}: use a non-empty name without "
+                                   "'.', ',', quotes or newlines (signals are 'block.port')")
             if block.name in self.blocks:
                 raise DiagramError(f"two blocks are named {block.name!r}")
+            for kind, ports in (("input", block.input_ports), ("output", block.output_ports)):
+                names = [p.name for p in ports]
+                dup = sorted({n for n in names if names.count(n) > 1})
+                if dup:
+                    raise DiagramError(f"block {block.name!r}: two {kind} ports named {dup[0]!r}")
             self.blocks[block.name] = block
         return self
 

@@ -73,6 +73,8 @@ class FMUBlock:
         self._by_name = {v.name: v for v in self.md.modelVariables}
         in_groups = _group([v for v in self.md.modelVariables if v.causality == "input"])
         out_groups = _group([v for v in self.md.modelVariables if v.causality == "output"])
+        if isinstance(inputs, str):
+            inputs = (inputs,)
         if inputs is not None:
             for p in inputs:
                 if p not in in_groups:
@@ -132,7 +134,8 @@ class FMUBlock:
         self._step = 0.0
         self._t = 0.0
         self._failed = False
-        self._plans: dict[tuple[str, ...], tuple[bool, int, Any, Any]] = {}
+        self._plans: dict[tuple[str, ...], tuple[bool, bool, int, Any, Any]] = {}
+        self._depends = {p.name: set(p.depends_on) for p in self.output_ports}
         self._all_ports = tuple(p.name for p in self.output_ports)
         self._inputs_at: float | None = None
 
@@ -145,7 +148,8 @@ class FMUBlock:
             while f"{key}[{len(names) + 1}]" in self._by_name:
                 names.append(f"{key}[{len(names) + 1}]")
         else:
-            close = difflib.get_close_matches(key, list(self._by_name), n=4)
+            bases = {_INDEXED.sub(r"\1", n) for n in self._by_name}  # q0[1] -> q0
+            close = difflib.get_close_matches(key, sorted(bases | set(self._by_name)), n=4)
             hint = f" (did you mean {', '.join(close)}?)" if close else ""
             raise ValueError(f"block {self.name!r}: the FMU has no parameter {key!r}{hint}")
         for n in names:
@@ -194,12 +198,17 @@ class FMUBlock:
         else:
             self._fmu.reset()
         fmu = self._fmu
-        fmu.setupExperiment(startTime=t0)
-        fmu.enterInitializationMode()
-        if self._param_values:
-            vrs, vals = zip(*self._param_values, strict=True)
-            fmu.setReal(list(vrs), list(vals))
-        fmu.exitInitializationMode()
+        try:
+            fmu.setupExperiment(startTime=t0)
+            fmu.enterInitializationMode()
+            if self._param_values:
+                vrs, vals = zip(*self._param_values, strict=True)
+                fmu.setReal(list(vrs), list(vals))
+            fmu.exitInitializationMode()
+        except Exception as exc:  # fmpy raises on fmi2Error; the FMU logged the variable
+            self._failed = True
+            raise FMUError(f"block {self.name!r}: initialisation failed ({exc}); the FMU's "
+                           "log above names the variable") from exc
         self._in_bound.clear()
         self._inputs_at = None
 
@@ -237,8 +246,9 @@ class FMUBlock:
             if self._c_set(comp, vr, len(vr), entry[1]) > 1:
                 self._check(2, f"fmi2SetReal({b})")
 
-    def _plan(self, ports: Sequence[str]) -> tuple[bool, int, Any, Any]:
-        """(sets inputs?, count, vr pointer, buffer pointer) of one schedule call."""
+    def _plan(self, ports: Sequence[str]) -> tuple[bool, bool, int, Any, Any]:
+        """(sets inputs?, all inputs current?, count, vr pointer, buffer pointer) of one
+        schedule call."""
         plan = self._plans.get(tuple(ports))
         if plan is None:
             lo = min(self._range[p][0] for p in ports)
@@ -246,7 +256,10 @@ class FMUBlock:
             vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * lo), ctypes.POINTER(ctypes.c_uint))
             buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo),
                               ctypes.POINTER(ctypes.c_double))
-            plan = (any(p in self._feed_ports for p in ports), hi - lo, vr, buf)
+            deps = set().union(*(self._depends[p] for p in ports))
+            # The inputs count as sent for this instant only if these ports depend on all
+            # of them: the others' drivers may still run later in the same instant.
+            plan = (bool(deps), deps >= set(self._in_vr), hi - lo, vr, buf)
             self._plans[tuple(ports)] = plan
         return plan
 
@@ -254,10 +267,11 @@ class FMUBlock:
                         ports: Sequence[str]) -> Mapping[str, np.ndarray]:
         """Settle only `ports` (the master's per-port schedule)."""
         self._t = t
-        sets, count, vr, buf = self._plan(ports)
+        sets, current, count, vr, buf = self._plan(ports)
         if sets:
             self._set_inputs(inputs)
-            self._inputs_at = t
+            if current:
+                self._inputs_at = t
         if self._c_get(self._fmu.component, vr, count, buf) > 1:
             self._check(2, "fmi2GetReal")
         return self._out
@@ -268,17 +282,18 @@ class FMUBlock:
     def evaluator(self, ports: Sequence[str]) -> Any:
         """partial_outputs(t, inputs, ports) as a callable(t, inputs) with the ports'
         buffer range resolved once (the master's hot path)."""
-        sets, count, vr, buf = self._plan(ports)
-        get, out, fmu = self._c_get, self._out, self._fmu
-        if fmu is None:
+        if self._fmu is None:
             raise RuntimeError(f"block {self.name!r}: reset() before evaluator()")
+        sets, current, count, vr, buf = self._plan(ports)
+        get, out, fmu = self._c_get, self._out, self._fmu
         comp = fmu.component
 
         def evaluate(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
             self._t = t
             if sets:
                 self._set_inputs(inputs)
-                self._inputs_at = t
+                if current:
+                    self._inputs_at = t
             if get(comp, vr, count, buf) > 1:
                 self._check(2, "fmi2GetReal")
             return out

@@ -34,6 +34,9 @@ class SimulationError(RuntimeError):
         super().__init__(message)
         self.result = result
 
+    def __reduce__(self) -> tuple[Any, ...]:  # picklable: thesis workers send it back
+        return (SimulationError, (str(self), self.result))
+
 
 class _Progress:
     """A plain stderr progress bar (no dependency), redrawn at most every 1 %."""
@@ -69,6 +72,8 @@ class Master:
         self.step = float(step)
         self.log_every = int(log_every)
         self.progress = progress
+        if not diagram.blocks:
+            raise ValueError("the diagram has no blocks")
         self.drivers = diagram.drivers()
         connected = set(self.drivers.values())
         outputs = [(b, p.name) for b, blk in diagram.blocks.items() for p in blk.output_ports]
@@ -76,6 +81,9 @@ class Master:
             logged = set(outputs)
         elif log == "connected":
             logged = connected
+        elif isinstance(log, str):
+            raise ValueError(f"log must be 'all', 'connected' or a list of 'block.port' "
+                             f"names, got {log!r}")
         else:
             extra = set()
             for ref in log:
@@ -120,12 +128,20 @@ class Master:
         n_steps = int(round((t_end - t0) / H))
         if n_steps < 1:
             raise ValueError(f"t_end {t_end} must be at least one step after t0 {t0}")
+        if abs(n_steps * H - (t_end - t0)) > 1e-9 * max(1.0, abs(t_end - t0)):
+            raise ValueError(f"t_end - t0 = {t_end - t0} s is not a whole number of base "
+                             f"steps of {H} s")
         blocks = self.diagram.blocks
         for name, blk in blocks.items():
             bind = getattr(blk, "bind_step", None)
             if bind is not None:
                 bind(self.period[name] * H)
-            blk.reset(t0)
+            try:
+                blk.reset(t0)
+            except Exception as exc:
+                raise SimulationError(
+                    f"block {name!r} failed to reset at t0 = {t0:.6g} s: "
+                    f"{type(exc).__name__}: {exc}", Result(np.empty(0), {})) from exc
         # One input mapping per block, filled with references to the driver outputs
         # after the first evaluation of each driver.
         inputs: dict[str, dict[str, np.ndarray]] = {
@@ -144,8 +160,9 @@ class Master:
             offsets[key] = (total, total + widths[key])
             total += widths[key]
         n_log = n_steps // self.log_every + 1
-        log = np.full((n_log, total), np.nan)
-        times = t0 + H * self.log_every * np.arange(n_log)
+        # One spare row: a failure between two logged samples keeps its instant.
+        log = np.full((n_log + 1, total), np.nan)
+        times = t0 + H * self.log_every * np.arange(n_log + 1)
         scratch = np.empty(total)
         out_refs: dict[tuple[str, str], np.ndarray] = {}
         calls = []
@@ -169,7 +186,7 @@ class Master:
         bar = _Progress(n_steps, "simulating") if show else None
         arrays: list[np.ndarray] = []
         evals: list[tuple[Callable[..., Any], dict[str, np.ndarray]]] = []
-        n_logged = 0
+        n_logged, logged_k = 0, -1
         every = self.log_every
         isfinite = math.isfinite
         concatenate, dot = np.concatenate, np.dot
@@ -193,11 +210,12 @@ class Master:
                             call[5] = self._bind(name, ports, outs, out_refs, widths,
                                                  consumers, inputs)
                     if k == 0:
-                        arrays = _merge_adjacent([out_refs[key] for key in log_ports])
+                        arrays = _merge_adjacent([out_refs[key] for key in log_ports]) or [
+                            np.empty(0)]
                     if k == bind_until - 1:
                         evals = _lean(calls, out_refs, bind_until)
                 logged = k % every == 0
-                row = log[k // every] if logged else scratch
+                row = log[n_logged] if logged else scratch
                 concatenate(arrays, out=row)
                 # One dot product flags NaN/inf (0.5 us); only an overflow of x.x above
                 # 1e308 could flag a finite row, so confirm before stopping.
@@ -207,7 +225,9 @@ class Master:
                         log[n_logged] = row
                     n_logged += 1
                     raise _NonFinite(self._name_bad(row, log_ports, offsets, t))
-                n_logged += logged
+                if logged:
+                    n_logged += 1
+                    logged_k = k
                 if on_step is not None:
                     on_step(k, t)
                 if bar is not None:
@@ -220,7 +240,7 @@ class Master:
         except Exception as exc:  # keep the partial log and say where it stopped
             msg = str(exc) if isinstance(exc, _NonFinite) else (
                 f"run stopped at t = {t:.6g} s (step {k}): {type(exc).__name__}: {exc}")
-            if not isinstance(exc, _NonFinite) and arrays and n_logged < n_log:
+            if not isinstance(exc, _NonFinite) and arrays and logged_k != k:
                 # A block failed mid-instant (e.g. an FMU refusing a NaN input): log what
                 # the signals hold now, and name a non-finite one as the cause.
                 np.concatenate(arrays, out=scratch)
@@ -234,7 +254,7 @@ class Master:
             if bar is not None:
                 sys.stderr.write("\n")
             raise SimulationError(msg, result) from (None if isinstance(exc, _NonFinite) else exc)
-        return self._result(times, log, log_ports, offsets)
+        return self._result(times[:n_logged], log[:n_logged], log_ports, offsets)
 
     @staticmethod
     def _bind(name: str, ports: tuple[str, ...], outs: Any,
@@ -370,7 +390,10 @@ def _is_noop(method: Any) -> bool:
         code.co_consts[-1:] == (None,) and len(code.co_names) == 0
 
 
-def simulate(diagram: Diagram, t_end: float, step: float, **kwargs: Any) -> Result:
-    """Run `diagram` from 0 to `t_end` with base step `step` (a one-call Master)."""
-    return Master(diagram, step, **{k: v for k, v in kwargs.items()
-                                    if k in ("log_every", "log", "progress")}).run(t_end)
+def simulate(diagram: Diagram, t_end: float, step: float, *, t0: float = 0.0,
+             log_every: int = 1, log: str | Sequence[str] = "all",
+             progress: bool | None = None,
+             on_step: Callable[[int, float], None] | None = None) -> Result:
+    """Run `diagram` from t0 to `t_end` with base step `step` (a one-call Master)."""
+    return Master(diagram, step, log_every=log_every, log=log, progress=progress).run(
+        t_end, t0, on_step)

@@ -63,11 +63,12 @@ def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list
     paths.append(_save(fig, out / "errors.png"))
 
     tau = res[_tau_signal(res)]
-    limits = ctx["robot"].joint_limits.torque
-    fig, axes = _joint_grid(n, f"{title}: joint torques and limits")
+    limits = ctx.get("torque_limits")  # the torque-limit block's, None without one
+    fig, axes = _joint_grid(n, f"{title}: joint torques" + (" and limits" if limits is not None
+                                                           else ""))
     for j in range(n):
         axes[j].plot(t, tau[:, j], "k-", lw=1.0)
-        if np.isfinite(limits[j]):
+        if limits is not None and np.isfinite(limits[j]):
             for s in (-1, 1):
                 axes[j].axhline(s * limits[j], color="r", ls=":", lw=1.0)
         axes[j].set_ylabel(f"tau{j + 1} [N m]")

@@ -55,9 +55,13 @@ class Result:
         from scipy.io import savemat
 
         mat: dict[str, Any] = {"time": self.time}
+        names = []
         for key, arr in self.signals.items():
-            mat[matlab_name(key)] = arr
+            var = matlab_name(key, set(mat) | {"signal_names", "variable_names"})
+            mat[var] = arr
+            names.append(var)
         mat["signal_names"] = np.array(list(self.signals), dtype=object)
+        mat["variable_names"] = np.array(names, dtype=object)
         savemat(mat_path, mat, long_field_names=True, do_compression=True)
         meta_path = out / "metadata.json"
         meta = dict(self.metadata)
@@ -65,7 +69,8 @@ class Result:
         meta["error"] = self.error
         meta["signals"] = {k: int(v.shape[1]) for k, v in self.signals.items()}
         meta["samples"] = int(self.time.size)
-        meta_path.write_text(json.dumps(meta, indent=1, default=_jsonable))
+        meta_path.write_text(json.dumps(_finite_or_null(meta), indent=1, default=_jsonable,
+                                        allow_nan=False))
         return {"csv": csv_path, "mat": mat_path, "metadata": meta_path}
 
     @classmethod
@@ -74,7 +79,11 @@ class Result:
         path = Path(path)
         with path.open() as fh:
             header = fh.readline().strip().split(",")
-        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        with path.open() as fh:
+            has_rows = len(fh.readlines()) > 1
+        # A run that stopped before its first sample has a header only.
+        table = (np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2) if has_rows
+                 else np.empty((0, len(header))))
         signals: dict[str, list[int]] = {}
         for j, name in enumerate(header[1:], start=1):
             base = name.rsplit("[", 1)[0]
@@ -82,10 +91,30 @@ class Result:
         return cls(table[:, 0], {k: table[:, v] for k, v in signals.items()})
 
 
-def matlab_name(signal: str) -> str:
-    """'ctc.tau' -> 'ctc_tau' (a valid MATLAB identifier)."""
-    name = re.sub(r"\W", "_", signal)
-    return name if name[:1].isalpha() else f"s_{name}"
+def matlab_name(signal: str, taken: set[str] | frozenset[str] = frozenset()) -> str:
+    """'ctc.tau' -> 'ctc_tau': a valid MATLAB identifier (ASCII, <= 63 characters), made
+    unique against `taken` with a numeric suffix."""
+    name = re.sub(r"\W", "_", signal, flags=re.ASCII)
+    name = (name if name[:1].isalpha() else f"s_{name}")[:63]
+    base, i = name, 2
+    while name in taken:
+        suffix = f"_{i}"
+        name = base[: 63 - len(suffix)] + suffix
+        i += 1
+    return name
+
+
+def _finite_or_null(obj: Any) -> Any:
+    """NaN and inf become null: JSON has no such numbers."""
+    if isinstance(obj, float | np.floating):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_or_null(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _finite_or_null(obj.tolist())
+    return obj
 
 
 def _jsonable(obj: Any) -> Any:

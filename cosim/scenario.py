@@ -72,7 +72,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "normal": (None, "vec", None),
         "period": (None, "float", None),
         "times": (None, "vec", None),
-        "waypoints": (None, "any", None),
+        "waypoints": (None, "list", None),
     },
     "controller": {
         "type": ("ctc", "str", ("ctc", "actc", "pd", "slotine")),
@@ -118,6 +118,9 @@ class Scenario:
         for sec, fields in sections.items():
             if sec in ("name", "description", "study"):
                 raw[sec] = fields
+            elif not isinstance(fields, dict):
+                raise ScenarioError(f"with_changes: [{sec}] takes a dict of fields, got "
+                                    f"{fields!r}")
             else:
                 raw.setdefault(sec, {}).update(fields)
         return check(raw, self.path)
@@ -163,6 +166,24 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     for sec, key in (("plant", "mass_factor"), ("controller", "mass_factor")):
         if data[sec][key] <= 0:
             raise ScenarioError(f"{where}: [{sec}].{key} must be > 0, got {data[sec][key]}")
+    p = data["plant"]
+    for key in ("payload_mass", "h_internal"):
+        if p[key] < 0:
+            raise ScenarioError(f"{where}: [plant].{key} must be >= 0 (0 = none / the FMU's "
+                                f"default), got {p[key]}")
+    for key in ("viscous", "coulomb"):
+        if np.any(np.asarray(p[key]) < 0):
+            raise ScenarioError(f"{where}: [plant].{key} must be >= 0, got {p[key]}")
+    tr = data["trajectory"]
+    if tr["period"] is not None and tr["period"] <= 0:
+        raise ScenarioError(f"{where}: [trajectory].period must be > 0, got {tr['period']}")
+    if tr["frequency_hz"] is not None and np.any(np.asarray(tr["frequency_hz"]) < 0):
+        raise ScenarioError(f"{where}: [trajectory].frequency_hz must be >= 0, got "
+                            f"{tr['frequency_hz']}")
+    if tr["semi_axes"] is not None and (np.size(tr["semi_axes"]) != 2 or
+                                        np.any(np.asarray(tr["semi_axes"]) <= 0)):
+        raise ScenarioError(f"{where}: [trajectory].semi_axes must be two lengths > 0, got "
+                            f"{tr['semi_axes']}")
     c = data["controller"]
     for key in ("kp", "kv", "lambda"):
         if np.any(np.asarray(c[key]) <= 0):
@@ -179,10 +200,16 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     if not isinstance(lim, bool | list):
         raise ScenarioError(f"{where}: [limits].torque must be true, false or a list of "
                             f"numbers, got {lim!r}")
+    if isinstance(lim, list):
+        data["limits"]["torque"] = _value(lim, (None, "list", None), "[limits].torque", where)
+        if np.any(np.asarray(data["limits"]["torque"]) <= 0):
+            raise ScenarioError(f"{where}: [limits].torque must be > 0, got {lim}")
     start = data["plant"]["start"]
     if not (start == "trajectory" or isinstance(start, list)):
         raise ScenarioError(f"{where}: [plant].start must be 'trajectory' or a list of joint "
                             f"positions, got {start!r}")
+    if isinstance(start, list):
+        data["plant"]["start"] = _value(start, (None, "list", None), "[plant].start", where)
     return Scenario(data, path)
 
 
@@ -206,8 +233,24 @@ def _value(value: Any, spec: tuple[Any, str, tuple[Any, ...] | None], field: str
         if isinstance(value, bool) or not isinstance(value, int):
             raise ScenarioError(f"{where}: {field} must be an integer, got {value!r}")
         return value
-    if kind == "vec":
+    if kind in ("vec", "list"):
+        items = value if isinstance(value, list) else [value]
+        if kind == "list" and not isinstance(value, list):
+            raise ScenarioError(f"{where}: {field} must be a list of numbers, got {value!r}")
+        flat = [x for item in items for x in (item if isinstance(item, list) else [item])]
+        for i, x in enumerate(flat):
+            if isinstance(x, bool) or not isinstance(x, int | float):
+                raise ScenarioError(f"{where}: {field} must be {_ANY_NUMBERS}; element {i} "
+                                    f"is {x!r}")
         arr = np.asarray(value, dtype=object)
+        if kind == "list":
+            try:
+                num = np.asarray(value, dtype=float)
+            except ValueError:
+                raise ScenarioError(f"{where}: {field} rows must have equal lengths") from None
+            if not np.all(np.isfinite(num)):
+                raise ScenarioError(f"{where}: {field} must be finite, got {value!r}")
+            return num.tolist()
         try:
             num = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
@@ -253,8 +296,8 @@ def robot_of(sc: Scenario) -> Robot:
 
 def _per_joint(value: Any, n: int, field: str, where: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        return np.full(n, float(arr))
+    if arr.ndim == 0 or arr.shape == (1,):
+        return np.full(n, float(arr.reshape(-1)[0]))
     if arr.shape != (n,):
         raise ScenarioError(f"{where}: {field} needs 1 or {n} values, got {arr.size}")
     return arr
@@ -345,7 +388,10 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     q0 = np.asarray(q0, dtype=float) + _per_joint(sc["plant"]["start_offset"], n,
                                                    "[plant].start_offset", where)
     if fmu_path is None:
-        fmu_path = fmu_pkg.default_fmu() if sc["plant"]["fmu"] == "default" else sc["plant"]["fmu"]
+        fmu_path = fmu_pkg.default_fmu() if sc["plant"]["fmu"] == "default" else Path(
+            sc["plant"]["fmu"])
+        if not Path(fmu_path).is_absolute() and sc.path is not None:  # as [robot].urdf
+            fmu_path = sc.path.parent / fmu_path
         if sc["robot"]["model"] != "irb6620" and sc["plant"]["fmu"] == "default":
             raise ScenarioError(f"{where}: a URDF robot needs [plant].fmu = 'file.fmu' "
                                 "(build it with `soacosim fmu build --urdf ...`)")
@@ -416,7 +462,8 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     log = [f"{b}.{p}" for b, p in (("limit", "saturated"), ("actc", "m_hat"),
                                     ("slotine", "m_hat")) if b in d.blocks]
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
-               "fmu": str(fmu_path), "q0": q0, "log": log}
+               "fmu": str(fmu_path), "q0": q0, "log": log,
+               "torque_limits": None if limit is None else limit.limits.copy()}
     return d, context
 
 

@@ -41,6 +41,8 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     """Run the study into `out`; writes summary.json, summary.png and report.md."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if cases is not None and not cases:
+        raise ValueError("run_study: cases is empty (None runs the thesis cases)")
     names = list(cases or THESIS_CASES)
     extra = [] if (cases or not recommended) else list(RECOMMENDED_CASES)
     t0 = time.perf_counter()
