@@ -86,7 +86,11 @@ class BlockBase:
         self.sample_time = st
         self.parameters = parameters
         self._shapes = tuple((p.name, (p.width,)) for p in inputs)
-        self._out: dict[str, np.ndarray] = {p.name: np.zeros(p.width) for p in outputs}
+        # All outputs back to back in one buffer: a logger copies them as one piece.
+        flat = np.zeros(sum(p.width for p in outputs))
+        offsets = np.cumsum([0] + [p.width for p in outputs])
+        self._out: dict[str, np.ndarray] = {
+            p.name: flat[offsets[i]:offsets[i + 1]] for i, p in enumerate(outputs)}
 
     def reset(self, t0: float) -> None:  # stateless blocks
         return None

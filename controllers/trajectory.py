@@ -150,8 +150,8 @@ class JointSines(Trajectory):
         self._w3 = np.concatenate([self._w] * 3)
         self._phi3 = np.concatenate([self._phi, self._phi + 0.5 * np.pi, self._phi])
         self._coef3 = np.stack([self._A, self._Aw, -self._Aw2])
-        self._off3 = np.stack([self._off, np.zeros(n), np.zeros(n)])
         self._arg3 = np.empty(3 * n)
+        self._arg3x3 = self._arg3.reshape(3, n)
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
         if self._ramp != 0.0 and t < self._ramp:
@@ -161,8 +161,8 @@ class JointSines(Trajectory):
         np.multiply(self._w3, t, out=arg)
         arg += self._phi3
         np.sin(arg, out=arg)
-        np.multiply(self._coef3, arg.reshape(3, -1), out=self._qqq)
-        self._qqq += self._off3
+        np.multiply(self._coef3, self._arg3x3, out=self._qqq)
+        self._q += self._off
         return self._out
 
     @classmethod
