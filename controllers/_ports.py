@@ -33,6 +33,17 @@ class Port:
     description: str = ""
 
 
+def tracking_inputs(n: int) -> tuple[Port, ...]:
+    """The reference and measured-state inputs of a tracking controller."""
+    return (
+        Port("q_d", n, (), "rad", "desired positions"),
+        Port("qd_d", n, (), "rad/s", "desired velocities"),
+        Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
+        Port("q", n, (), "rad", "measured positions"),
+        Port("qd", n, (), "rad/s", "measured velocities"),
+    )
+
+
 def as_vector(value: Any, n: int | None, what: str, *, allow_inf: bool = False) -> np.ndarray:
     """`value` (scalar or sequence) as a float vector of length n (n=None: its own length)."""
     try:

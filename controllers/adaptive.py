@@ -23,7 +23,7 @@ import scipy.linalg
 
 from plant.robot import Robot
 
-from ._ports import BlockBase, Port, as_vector, finite
+from ._ports import BlockBase, Port, as_vector, finite, tracking_inputs
 from .ctc import pd_gains
 
 THESIS_GAMMA = 500.0  # thesis §6.5: Gamma = 500 I
@@ -107,13 +107,7 @@ def _adaptive_ports(n: int, r: int, *, measured_qdd: bool) -> tuple[tuple[Port, 
                                                                      tuple[Port, ...]]:
     """Ports of an adaptive controller: reference and measured state in (and the measured
     acceleration, read by update only, for ACTC), torque and estimates out."""
-    ins = (
-        Port("q_d", n, (), "rad", "desired positions"),
-        Port("qd_d", n, (), "rad/s", "desired velocities"),
-        Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
-        Port("q", n, (), "rad", "measured positions"),
-        Port("qd", n, (), "rad/s", "measured velocities"),
-    )
+    ins = tracking_inputs(n)
     if measured_qdd:
         ins += (Port("qdd", n, (), "rad/s^2", "measured accelerations (read by update only)"),)
     outs = (

@@ -16,7 +16,7 @@ import numpy as np
 
 from plant.robot import Robot
 
-from ._ports import BlockBase, Port, as_vector, finite
+from ._ports import BlockBase, Port, as_vector, finite, tracking_inputs
 
 
 def pd_gains(kp: Any, kv: Any, dof: int | None, who: str,
@@ -46,13 +46,7 @@ class PDOuterLoop(BlockBase):
     def __init__(self, kp: Any, kv: Any, *, dof: int | None = None, name: str = "outer") -> None:
         self.kp, self.kv = pd_gains(kp, kv, dof, name)
         n = self.kp.size
-        ins = (
-            Port("q_d", n, (), "rad", "desired positions"),
-            Port("qd_d", n, (), "rad/s", "desired velocities"),
-            Port("qdd_d", n, (), "rad/s^2", "desired accelerations"),
-            Port("q", n, (), "rad", "measured positions"),
-            Port("qd", n, (), "rad/s", "measured velocities"),
-        )
+        ins = tracking_inputs(n)
         outs = (Port("u", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "rad/s^2",
                      "commanded acceleration of the linearised plant"),)
         self._init_block(name, ins, outs, 0.0, {"kp": self.kp.copy(), "kv": self.kv.copy()})

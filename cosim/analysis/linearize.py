@@ -175,14 +175,19 @@ class _FmuME:
 
     def close(self) -> None:
         if self._open:
-            import shutil
-
             self._open = False
-            try:
-                self.fmu.terminate()
-            finally:
-                self.fmu.freeInstance()
-                shutil.rmtree(self._dir, ignore_errors=True)
+            close_fmu(self.fmu, self._dir)
+
+
+def close_fmu(fmu: Any, unzip_dir: str) -> None:
+    """Terminate and free an fmpy instance and delete its extracted files."""
+    import shutil
+
+    try:
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzip_dir, ignore_errors=True)
 
 
 def linearize_fmu(fmu_path: str | Path, op: OperatingPoint, *,

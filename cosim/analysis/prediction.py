@@ -18,6 +18,7 @@ from .linearize import (
     OperatingPoint,
     _gain,
     _vector,
+    close_fmu,
     linearize_core,
     linearize_fmu,
     operating_point,
@@ -114,14 +115,8 @@ class _FmuPlant:
 
     def close(self) -> None:
         if self._open:
-            import shutil
-
             self._open = False
-            try:
-                self.fmu.terminate()
-            finally:
-                self.fmu.freeInstance()
-                shutil.rmtree(self._dir, ignore_errors=True)
+            close_fmu(self.fmu, self._dir)
 
 
 @dataclass
