@@ -32,6 +32,12 @@ target_link_libraries(_soa PRIVATE soa_core)
 target_compile_options(_soa PRIVATE -O3)
 install(TARGETS _soa LIBRARY DESTINATION plant)
 
+# The compiled step of controllers.AdaptiveCTC, on the same core.
+nanobind_add_module(_adaptive_native NB_STATIC controllers/cpp/adaptive_native.cpp)
+target_link_libraries(_adaptive_native PRIVATE soa_core)
+target_compile_options(_adaptive_native PRIVATE -O3)
+install(TARGETS _adaptive_native LIBRARY DESTINATION controllers)
+
 # The FMU binary (fmu/CMakeLists.txt), when present.
 if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/fmu/CMakeLists.txt")
   add_subdirectory(fmu)

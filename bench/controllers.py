@@ -76,10 +76,17 @@ def main() -> None:
     def core_ctc() -> None:
         model.inverse_dynamics(q, qd, u, None, buf)
 
+    kernel = actc._kernel  # the compiled step (None in a build without it)
+    tau_buf, mhat_buf = np.empty(n), np.empty(len(m0))
+
     def core_actc() -> None:
-        model.mass_regressor(q, qd, u, W)
-        model.mass_regressor(q, qd, qdd, W)
-        model.mass_solve(q, u, scale, buf)  # M_hat^-1 B^T P psi of the update
+        if kernel is not None:  # the whole law in one compiled call each way
+            kernel.outputs(x["q_d"], x["qd_d"], x["qdd_d"], q, qd, tau_buf, mhat_buf)
+            kernel.update(q, qd, qdd)
+        else:
+            model.mass_regressor(q, qd, u, W)
+            model.mass_regressor(q, qd, qdd, W)
+            model.mass_solve(q, u, scale, buf)  # M_hat^-1 B^T P psi of the update
 
     def core_sl() -> None:
         model.mass_regressor(q, qd, u, W)
@@ -114,7 +121,8 @@ def main() -> None:
     rows = []
     for label, step, core, ncore, parts in (
         ("CTC pair (outer + inner outputs)", ctc_step, core_ctc, "1 ID", {"inverse_dynamics": 1}),
-        ("ACTC (outputs + update)", actc_step, core_actc, "2 W + 1 M^-1 b",
+        ("ACTC (outputs + update)", actc_step, core_actc,
+         "compiled step: 2 W + 1 M^-1 b" if kernel is not None else "2 W + 1 M^-1 b",
          {"mass_regressor": 2, "mass_solve": 1}),
         ("Slotine-Li (outputs + update)", sl_step, core_sl, "2 W", {"mass_regressor": 2}),
         ("TorqueLimit outputs", lambda: limit.outputs(0.0, lim_in), None, "-", {}),

@@ -24,6 +24,11 @@ import scipy.linalg
 from plant.robot import Robot
 
 from ._ports import BlockBase, Port, as_vector, finite, tracking_inputs
+
+try:  # the compiled step of AdaptiveCTC (controllers/cpp/adaptive_native.cpp)
+    from . import _adaptive_native
+except ImportError:  # pragma: no cover - a build without it runs the numpy reference
+    _adaptive_native = None
 from .ctc import pd_gains
 
 THESIS_GAMMA = 500.0  # thesis §6.5: Gamma = 500 I
@@ -216,14 +221,20 @@ class _MassEstimator(BlockBase):
         np.maximum(th, self._lo, out=th)
         np.minimum(th, self._hi, out=th)
 
+    _kernel: Any = None
+
     @property
     def estimates(self) -> np.ndarray:
         """The current mass estimates (links, then payload when adapted)."""
+        if self._kernel is not None:
+            return self._kernel.theta()[: self._r]
         return self._th_r.copy()
 
     def reset(self, t0: float) -> None:
         self._theta[:] = self._theta0
         self._t_cache = math.nan
+        if self._kernel is not None:
+            self._kernel.reset()
 
 
 class AdaptiveCTC(_MassEstimator):
@@ -252,13 +263,18 @@ class AdaptiveCTC(_MassEstimator):
 
     Gamma: a scalar (thesis: `THESIS_GAMMA` = 500, Gamma = 500 I), a diagonal vector
     or an SPD matrix; recommended `AdaptiveCTC.gamma_scaled(model.masses, gamma=5)`.
+
+    `native=True` (default) runs each step as one compiled call
+    (controllers/cpp/adaptive_native.cpp, the same law on the same core); `native=False`
+    runs the numpy code below, the readable reference the compiled step is tested against
+    (tests/test_controllers_native.py).
     Start the plant on the trajectory (qd(0) = qd_d(0)): a velocity error at t = 0
     kicks the estimates (notes §3).
     """
 
     def __init__(self, model: Robot, kp: Any, kv: Any, gamma: Any, m_min: Any, m_max: Any,
                  sigma: float = 0.0, adapt_payload: bool = False, *, Q: Any = None,
-                 sample_time: float = 1e-3, name: str = "actc") -> None:
+                 sample_time: float = 1e-3, native: bool = True, name: str = "actc") -> None:
         n = model.dof if isinstance(model, Robot) else None
         self.kp, self.kv = pd_gains(kp, kv, n, name)
         self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
@@ -289,11 +305,27 @@ class AdaptiveCTC(_MassEstimator):
         self._y = np.empty(n)
         self._g = np.empty(self._r)
         self._prepare_gains()
+        if native and _adaptive_native is not None:
+            # The same law compiled (tests/test_controllers_native.py checks they agree).
+            gain = self._gdt if self._gdt is not None else self._gmdt
+            self._kernel = _adaptive_native.ActcKernel(
+                model.description(), self.kp, self.kv, self._P21, self._P22, gain, self._lo,
+                self._hi, self._sdt, self._theta0, self._r)
+        self.parameters["native"] = self._kernel is not None
         self.reset(0.0)
 
     gamma_thesis = THESIS_GAMMA
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        if self._kernel is not None:
+            try:
+                self._check_shapes(inputs)
+                self._kernel.outputs(inputs["q_d"], inputs["qd_d"], inputs["qdd_d"],
+                                     inputs["q"], inputs["qd"], self._tau, self._mhat)
+            except (KeyError, AttributeError, TypeError, ValueError) as exc:
+                self._fail(inputs, exc)
+            self._t_cache = t
+            return self._out
         u, tau = self._u, self._tau
         try:
             self._check_shapes(inputs)
@@ -314,6 +346,14 @@ class AdaptiveCTC(_MassEstimator):
         return self._out
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        if self._kernel is not None:
+            if t != self._t_cache:  # psi of this instant comes from outputs()
+                self.outputs(t, inputs)
+            try:
+                self._kernel.update(inputs["q"], inputs["qd"], inputs["qdd"])
+            except (KeyError, AttributeError, TypeError, ValueError) as exc:
+                self._fail(inputs, exc)
+            return
         try:
             q, qd, qdd = inputs["q"], inputs["qd"], inputs["qdd"]
             if t != self._t_cache:

@@ -204,7 +204,8 @@ def test_projection_keeps_bounds_and_sigma_leaks(robot):
     assert np.all(est >= 0.5 * m0 - 1e-12) and np.all(est <= 2.0 * m0 + 1e-12)
     assert np.any(np.isclose(est, 0.5 * m0)) or np.any(np.isclose(est, 2.0 * m0))
     # sigma-modification alone (zero tracking error) pulls the estimates back to the model
-    s = AdaptiveCTC(model, 100.0, 20.0, 1.0, 0.1 * m0, 3 * m0, sigma=100.0)
+    # (the numpy reference: its estimates can be set directly)
+    s = AdaptiveCTC(model, 100.0, 20.0, 1.0, 0.1 * m0, 3 * m0, sigma=100.0, native=False)
     s._theta[:] = 2.0 * m0
     z = {k: np.zeros(6) for k in x}
     z["q"][:] = z["q_d"][:] = [0.1, 0.4, -0.2, 0.3, 0.8, -0.1]
