@@ -4,7 +4,7 @@ the Slotine-Li adaptive controller (Slotine & Li 1987), both estimating link mas
 Both use the masses-only regressor of the SOA core: with each link's inertia scaling
 with its mass and its CoM fixed, tau_rigid = W(q, qd, qdd) m exactly (gravity
 included), m = the link masses (then the payload mass, when the model has a payload).
-The thesis's eq. 5.27, W = tau phi#, is rank one and not a regressor (notes §3); the
+The thesis's eq. 5.27, W = tau phi#, is rank one and not a regressor (docs/references.md §3); the
 update laws here use the true W.
 
 Discrete time: the estimates are integrated by explicit Euler at the block's
@@ -38,7 +38,7 @@ def lyapunov_P(kp: Any, kv: Any, Q: Any = None, dof: int | None = None) -> np.nd
     """P of A^T P + P A = -Q (eq. 5.16/5.36), A = [[0, I], [-K_p, -K_v]] (eq. 5.32).
 
     Default Q = diag(k_p/2 I, (k_v - 1/2) I): eq. 5.33 with its sign typo corrected
-    (it prints k_v + 1/2; notes §3), for which P is the thesis's closed form eq. 5.29,
+    (it prints k_v + 1/2; docs/references.md §3), for which P is the thesis's closed form eq. 5.29,
     P = 1/4 [[(2 k_p + k_v) I, I], [I, 2 I]]. Solved numerically, so any SPD Q works.
     """
     kp_v, kv_v = pd_gains(kp, kv, dof, "lyapunov_P")
@@ -176,7 +176,7 @@ class _MassEstimator(BlockBase):
 
     @staticmethod
     def gamma_scaled(nominal_masses: Any, gamma: float = 5.0) -> np.ndarray:
-        """Per-parameter gains Gamma_i = gamma m_i^2 (notes §3): the estimate of link i
+        """Per-parameter gains Gamma_i = gamma m_i^2 (docs/references.md §3): the estimate of link i
         then moves its mass *ratio* m_hat_i / m_i at a rate independent of m_i, instead
         of ~1/m_i^2 with a scalar Gamma (8000x between the IRB 6620's column and flange).
         gamma ~ 3-10 suits 1 kHz. Returns the diagonal."""
@@ -254,7 +254,7 @@ class AdaptiveCTC(_MassEstimator):
     depends directly on tau); only `update` does. Wire the plant's qdd output to it:
     depending on the master's order it is the acceleration of the current sample or,
     with a Jacobi master or an FMU that reports qdd of the previous step, one sample
-    old — a delay the 1 kHz update tolerates (notes §3).
+    old — a delay the 1 kHz update tolerates (docs/references.md §3).
 
     M_hat(q) = sum_i (m_hat_i / m_i) M_i(q) with M_i the mass matrix of the model with
     only link i (or the payload) present, one O(n) core call each at construction-built
@@ -269,7 +269,7 @@ class AdaptiveCTC(_MassEstimator):
     runs the numpy code below, the readable reference the compiled step is tested against
     (tests/test_controllers_native.py).
     Start the plant on the trajectory (qd(0) = qd_d(0)): a velocity error at t = 0
-    kicks the estimates (notes §3).
+    kicks the estimates (docs/references.md §3).
     """
 
     def __init__(self, model: Robot, kp: Any, kv: Any, gamma: Any, m_min: Any, m_max: Any,

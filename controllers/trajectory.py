@@ -108,7 +108,7 @@ class JointSines(Trajectory):
     With phase 0 and no ramp, q_d(0) sits at the offset while qd_d(0) = 2 pi f A, the
     sine's full speed: start the plant on the trajectory (q(0) = q_d(0),
     qd(0) = qd_d(0)), as adaptive laws are kicked by an initial velocity error
-    (notes §3). Alternatively `ramp` > 0 fades the sine in with the quintic
+    (docs/references.md §3). Alternatively `ramp` > 0 fades the sine in with the quintic
     smoothstep s(t) = 10 r^3 - 15 r^4 + 6 r^5, r = t / ramp, so q_d(0) = offset and
     qd_d(0) = qdd_d(0) = 0; the derivatives include the product-rule terms of s.
     """

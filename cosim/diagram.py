@@ -1,9 +1,9 @@
 """A block diagram: blocks, named connections, checks, and the evaluation schedule.
 
 Everything is checked before the first step, and each error names the block and port.
-The schedule is built per output port (notes §7: feedthrough is per port, not per block),
-so a plant whose `q` needs no input and whose `qdd` depends on `tau` closes a loop with a
-controller without a false algebraic-loop error.
+The schedule is built per output port (feedthrough is per port, not per block;
+docs/references.md §7), so a plant whose `q` needs no input and whose `qdd` depends on
+`tau` closes a loop with a controller without a false algebraic-loop error.
 """
 
 from __future__ import annotations

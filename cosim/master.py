@@ -9,7 +9,7 @@ solver). A block with period r H (r integer) runs at every r-th step; its output
 held in between (zero-order hold), and it samples its inputs at its hits.
 
 Signals are passed by reference: a consumer's input *is* the driver's output array, so
-the loop copies nothing but the log row (notes §7; no per-step allocation).
+the loop copies nothing but the log row (docs/references.md §7; no per-step allocation).
 """
 
 from __future__ import annotations

@@ -379,7 +379,8 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     n = robot.dof
     kp = _per_joint(c["kp"], n, "[controller].kp", where)
     kv = _per_joint(c["kv"], n, "[controller].kv", where)
-    # Start on the trajectory (notes §3: a velocity error at t = 0 kicks the estimates).
+    # Start on the trajectory: a velocity error at t = 0 kicks the estimates
+    # (docs/references.md §3).
     q0, qd0, _ = traj.evaluate(0.0)
     start = sc["plant"]["start"]
     if isinstance(start, list):

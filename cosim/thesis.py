@@ -3,7 +3,7 @@
 Fourteen runs (thesis §6.6 and §6.7): joint-space sines with controller masses x1, x1.5,
 x2, x0.5 and the operational-space ellipse with x1, x1.5, x2, each with CTC and with
 ACTC at the thesis's settings (Kp = 100, Kv = 20, Gamma = 500 I). The report adds the
-recommended ACTC gain (per-link Gamma_i = gamma m_i^2, notes §3) beside them.
+recommended ACTC gain (per-link Gamma_i = gamma m_i^2, docs/references.md §3) beside them.
 """
 
 from __future__ import annotations
@@ -112,7 +112,8 @@ def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],
                      f"{r['rms_error_rad']:.3e} | {r['max_error_rad']:.3e} | {tip} | "
                      f"{r['saturation_ratio']:.3f} | {r['final_mass_error']:.3f} |")
     lines += ["", "Rows marked `actc-scaled` use the recommended per-link gain Gamma_i = "
-              "gamma m_i^2 (notes §3), not the thesis's scalar Gamma.", "", "## Checks", ""]
+              "gamma m_i^2 (docs/references.md §3), not the thesis's scalar Gamma.", "",
+              "## Checks", ""]
     lines += [f"- {'PASS' if ok else 'FAIL'}: {name}" for name, ok in checks.items()]
     lines += ["", f"Simulation wall time: {wall:.1f} s.", ""]
     if figures:

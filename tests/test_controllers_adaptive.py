@@ -91,7 +91,7 @@ def test_slotine_li_regressor_is_christoffel_factorisation(robot):
 
 def _run(plant, traj, ctrl, T, kind):
     """1 kHz discrete controller, torque held over the step, plant by RK4 on the SOA
-    forward dynamics; starts on the trajectory (notes §3). The adaptive blocks get the
+    forward dynamics; starts on the trajectory (docs/references.md §3). The adaptive blocks get the
     plant's acceleration for the torque they just applied."""
     n = plant.dof
     steps = int(round(T / DT))
@@ -151,7 +151,8 @@ def test_actc_beats_ctc_with_masses_x1_5(robot, traj, ctc_rms, gain):
     est = actc.estimates
     assert rms < ctc_rms, (rms, ctc_rms)
     # estimates move toward the true masses: total mass error and the inertia error
-    # along the path both shrink (thesis gain: modestly, heavy links barely move, notes §3)
+    # along the path both shrink (thesis gain: modestly, heavy links barely move;
+    # docs/references.md §3)
     assert np.abs(est - m).sum() < np.abs(m0 - m).sum()
     e0, e1 = _mass_matrix_error(robot, traj, m0), _mass_matrix_error(robot, traj, est)
     if gain == "thesis":

@@ -62,7 +62,7 @@ def test_exact_model_error_follows_critically_damped_ode():
 
 
 def test_wrong_model_error_matches_linear_prediction():
-    # notes §3: with the model scaled by alpha the error obeys
+    # docs/references.md §3: with the model scaled by alpha the error obeys
     # e'' + alpha Kv e' + alpha Kp e = (1 - alpha)(qdd_d + M^-1 C) -- checked at one instant
     robot = Robot.irb6620()
     alpha = 1.5

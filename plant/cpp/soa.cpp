@@ -101,7 +101,7 @@ inline double joint_friction(const Model& model, int k, double qd) {
 inline Vec6 base_acceleration(const Model& model) {
   Vec6 A0;
   A0.head<3>().setZero();
-  A0.tail<3>() = -model.gravity;  // gravity by the base-acceleration trick (notes §1)
+  A0.tail<3>() = -model.gravity;  // gravity by the base-acceleration trick (docs/references.md §1)
   return A0;
 }
 
@@ -134,7 +134,7 @@ inline void add_tip_wrench(const Data& data, const double* f_tip, Vec6& F) {
   F.tail<3>() += f;
 }
 
-// The base-to-tip sweep of the articulated-body recursion (notes §1):
+// The base-to-tip sweep of the articulated-body recursion (docs/references.md §1):
 // qdd_k = nu_k - G_k^T alpha+_k, alpha_k = alpha+_k + H qdd_k (+ a_k with `bias`).
 inline void base_to_tip(const Model& model, Data& data, Vec6 Ap, bool bias, RefVec qdd) {
   for (int k = 0; k < model.n; ++k) {
@@ -401,7 +401,7 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
   const int n = model.n;
   kinematics(model, data, q);
   velocities(model, data, qd);
-  // Tip to base (notes §1, Jain's numbering reversed): articulated inertia P,
+  // Tip to base (docs/references.md §1, Jain's numbering reversed): articulated inertia P,
   // gain G, innovation nu, residual force z. P and M live only in this sweep.
   Mat6 P, Pplus;
   Vec6 z, zplus;
@@ -509,7 +509,7 @@ void mass_regressor(const Model& model, Data& data, const CRefVec& q, const CRef
   accelerations(model, data, qdd);
   W.setZero();
   // Column i is the inverse dynamics with only link i present, at unit mass
-  // (notes §2): tau = W m is exact, gravity included.
+  // (docs/references.md §2): tau = W m is exact, gravity included.
   for (int i = 0; i < n; ++i) {
     const double m = model.mass[i];
     if (m <= 0.0) continue;
