@@ -9,7 +9,10 @@ from controllers import AdaptiveCTC, JointSines
 from controllers.adaptive import _adaptive_native
 from plant import Robot
 
-pytestmark = pytest.mark.skipif(_adaptive_native is None, reason="built without the kernel")
+
+def test_the_kernel_is_built():
+    assert _adaptive_native is not None, "controllers._adaptive_native was not built"
+
 DT = 1e-3
 
 

@@ -4,15 +4,12 @@ libcosim) runs the FMU and agrees with fmpy."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
-import fmu
-from fmu.runner import Session
-
-libcosimpy = pytest.importorskip("libcosimpy")
 from libcosimpy.CosimExecution import CosimExecution  # noqa: E402
 from libcosimpy.CosimObserver import CosimObserver  # noqa: E402
 from libcosimpy.CosimSlave import CosimLocalSlave  # noqa: E402
+
+import fmu
+from fmu.runner import Session
 
 STEP = 1e-3
 STEPS = 500

@@ -12,9 +12,8 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin  # the oracle: in the [test] extra, so a missing one fails
 import pytest
-
-pin = pytest.importorskip("pinocchio")
 
 _spec = importlib.util.spec_from_file_location(
     "plant_chains", Path(__file__).parent / "data" / "plant_chains.py"

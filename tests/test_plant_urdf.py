@@ -161,7 +161,7 @@ def write(tmp_path: Path, text: str, name: str = "robot.urdf") -> Path:
 def test_fixed_joints_merged_like_pinocchio(tmp_path):
     """Base links, a fixed bracket between two joints, fixed links after the last joint,
     rotated inertial frames: the dynamics must equal Pinocchio's reading of the file."""
-    pin = pytest.importorskip("pinocchio")
+    import pinocchio as pin
     path = write(tmp_path, HANDMADE)
     robot = Robot.from_urdf(path)
     assert robot.dof == 3 and robot.joint_types == ["revolute", "prismatic", "revolute"]
