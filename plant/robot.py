@@ -106,11 +106,13 @@ def rotation_rpy(rpy: Any) -> np.ndarray:
 
 
 def rpy_from_rotation(R: np.ndarray) -> np.ndarray:
-    """Inverse of rotation_rpy (pitch in [-pi/2, pi/2])."""
+    """Inverse of rotation_rpy (pitch in [-pi/2, pi/2]). Roll comes from what is left of R
+    once pitch and yaw are taken out, so it stays exact near gimbal lock (pitch = +-90 deg),
+    where R's entries that would give roll and yaw directly are rounding noise."""
     pitch = np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0]))
-    if np.hypot(R[0, 0], R[1, 0]) < 1e-12:  # gimbal lock: put everything in roll
-        return np.array([np.arctan2(-R[1, 2], R[1, 1]), pitch, 0.0])
-    return np.array([np.arctan2(R[2, 1], R[2, 2]), pitch, np.arctan2(R[1, 0], R[0, 0])])
+    yaw = np.arctan2(R[1, 0], R[0, 0])  # noisy near lock, which roll then absorbs
+    rest = rotation_rpy((0.0, pitch, yaw)).T @ R  # = Rx(roll)
+    return np.array([np.arctan2(rest[2, 1], rest[1, 1]), pitch, yaw])
 
 
 class Robot:

@@ -199,6 +199,9 @@ def _chain(root: ET.Element, path: Path) -> tuple[dict[str, ET.Element], list[ET
                               "(serial chains on a fixed base only)")
         if jtype not in _MOVABLE and jtype != "fixed":
             raise _fail(path, f"joint '{name}': unknown joint type {jtype!r}")
+        if joint.find("mimic") is not None:
+            raise _fail(path, f"joint '{name}': mimic joints are not supported (every joint "
+                              "is an independent coordinate here)")
         ends = []
         for tag in ("parent", "child"):
             el = joint.find(tag)
@@ -343,8 +346,13 @@ def read_urdf(cls: type[Robot], path: Path, tip_link: str | None = None) -> Robo
         coulomb.append(f)
     assert tip is not None
     n = len(names)
-    gravity = meta.get("gravity", (0.0, 0.0, -9.81))
     armature = meta.get("armature", [0.0] * n)
+    if not isinstance(armature, list) or not all(isinstance(a, int | float) for a in armature):
+        raise _fail(path, f"soacosim comment: armature must be a list of {n} numbers, got "
+                          f"{armature!r}")
+    gravity = meta.get("gravity", (0.0, 0.0, -9.81))
+    if not isinstance(gravity, list | tuple) or len(gravity) != 3:
+        raise _fail(path, f"soacosim comment: gravity must be 3 numbers, got {gravity!r}")
     if len(armature) != n:
         raise _fail(path, f"soacosim comment: armature has {len(armature)} entries, "
                           f"expected {n}")

@@ -56,6 +56,7 @@ struct Instance {
   bool logging;
   unsigned phase = kInstantiated;
   unsigned last_good = kInstantiated;
+  bool step_failed = false;  // FMI 2.0 stepFailed: a doStep returned fmi2Discard
   Robot robot;
 };
 
@@ -249,6 +250,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
   FMI_BEGIN("fmi2Reset", kAnyAlive, -1)
   inst->robot.reset();
   inst->phase = kInstantiated;
+  inst->step_failed = false;
   return fmi2OK;
   FMI_END
 }
@@ -406,13 +408,14 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
   inst->robot.s.params_dirty = 1;  // the models are rebuilt from the restored parameters
   inst->robot.s.outputs_valid = 0;
   if (inst->phase == kError) inst->phase = inst->last_good;
+  inst->step_failed = false;
   return fmi2OK;
   FMI_END
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate* FMUstate) {
   FMI_BEGIN("fmi2FreeFMUstate", kAnyAlive, -1)
-  NEED(FMUstate);
+  if (!FMUstate) return fmi2OK;  // FMI 2.0: a null pointer is ignored
   delete static_cast<State*>(*FMUstate);
   *FMUstate = nullptr;
   return fmi2OK;
@@ -506,6 +509,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
   FMI_BEGIN("fmi2DoStep", kStepComplete, fmi2CoSimulation)
   (void)noSetFMUStatePriorToCurrentPoint;
+  if (inst->step_failed)
+    return fail(inst, kFn, "the previous step was discarded (stepFailed): restore a state "
+                           "with fmi2SetFMUstate or call fmi2Reset");
   Robot& r = inst->robot;
   const double t = r.s.time;
   if (!std::isfinite(currentCommunicationPoint) ||
@@ -513,7 +519,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     return fail(inst, kFn, "currentCommunicationPoint = " + std::to_string(currentCommunicationPoint) +
                                " differs from the FMU time " + std::to_string(t));
   r.s.time = currentCommunicationPoint;
-  return flush(inst, kFn, r.do_step(communicationStepSize));
+  const fmi2Status st = flush(inst, kFn, r.do_step(communicationStepSize));
+  inst->step_failed = st == fmi2Discard;
+  return st;
   FMI_END
 }
 

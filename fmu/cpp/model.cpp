@@ -494,11 +494,12 @@ Status Robot::directional_derivative(const unsigned* unknowns, size_t n_unknowns
     MVec dqdd(dy + 2 * n, n);
     soa::forward_dynamics(model_g0_, *data_, Vec(s.q, n), Vec(zero_, n), Vec(dtau, n), df, dqdd);
   }
-  if (any_state) {
+  double dmax = 0.0;
+  if (any_state)
+    for (int i = 0; i < 2 * n; ++i) dmax = std::max(dmax, std::abs(dx[i]));
+  if (any_state && dmax > 0.0) {  // an all-zero state seed contributes nothing
     // 4th-order central differences along the state seed, Coulomb friction frozen at
     // sign(qd) of the current point (its derivative is zero away from qd = 0).
-    double dmax = 0.0;
-    for (int i = 0; i < 2 * n; ++i) dmax = std::max(dmax, std::abs(dx[i]));
     const double e = 1e-3 / dmax;  // the step along the seed is 1e-3 in the largest state
     for (int k = 0; k < n; ++k) tau_eff_[k] = s.tau[k] - s.coulomb[k] * sgn(s.qd[k]);
     static const double kStep[4] = {2.0, 1.0, -1.0, -2.0};
