@@ -7,6 +7,9 @@ Reading maps a URDF kinematic tree that is a single chain onto `Robot`:
   transform is composed into whatever comes next (the next joint's origin, or the flange);
 - links before the first movable joint are the base: fixed to the world, their
   transforms prefix the first joint's origin and their inertia plays no part;
+- a revolute or prismatic joint without `<limit>` is read as unlimited (urdfdom would
+  reject the file); `write_urdf` writes an unlimited revolute joint as `continuous`;
+- mimic, planar and floating joints and branched trees are errors that name the joint;
 - the flange (tip frame) is `tip_link` if given, else the last link of the chain; a
   fixed link named "payload" at the very end of the chain, hanging from the flange, is
   read back as the robot's payload (the layout `write_urdf` produces).
