@@ -163,6 +163,16 @@ def analyze(robot: Robot, *, kp: Any = 100.0, kv: Any = 20.0, ts: float = 1e-3,
     return _json_num(result)
 
 
+def _save(fig: Any, out: Path, name: str) -> str:
+    """Write and close one figure; returns its file name."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: int,
                   alpha: float, loops: list[JointLoop],
                   comparison: StepComparison | None) -> list[str]:
@@ -209,10 +219,7 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
         handles, labels = ax_.get_legend_handles_labels()
         keep = {lab: h for h, lab in zip(handles, labels, strict=True)}
         ax_.legend(keep.values(), keep.keys(), fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "root_locus.png", dpi=110)
-    plt.close(fig)
-    written.append("root_locus.png")
+    written.append(_save(fig, out, "root_locus.png"))
 
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for kpj, kvj in distinct:
@@ -237,10 +244,7 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
     ax_m.set(ylabel="|alpha L| [dB]", title=f"loop at the plant input, alpha={alpha:g}")
     ax_p.set(ylabel="phase [deg]", xlabel="omega [rad/s]")
     ax_m.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "bode.png", dpi=110)
-    plt.close(fig)
-    written.append("bode.png")
+    written.append(_save(fig, out, "bode.png"))
 
     fig, ax = plt.subplots(figsize=(8, 5))
     t = np.arange(0, 1.0, ts)
@@ -251,10 +255,7 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
             ax.plot(resp.time, resp.outputs[0, 0], label=f"alpha={a:g}, kp={kpj:g}, kv={kvj:g}")
     ax.set(xlabel="t [s]", ylabel="q / step", title="sampled loop: step of q_d")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "step.png", dpi=110)
-    plt.close(fig)
-    written.append("step.png")
+    written.append(_save(fig, out, "step.png"))
 
     if comparison is not None:
         fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
@@ -271,10 +272,7 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
                       f"start={comparison.start}")
         ax2.set(xlabel="t [s]", ylabel="simulation - prediction")
         ax1.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "prediction.png", dpi=110)
-        plt.close(fig)
-        written.append("prediction.png")
+        written.append(_save(fig, out, "prediction.png"))
     return written
 
 
