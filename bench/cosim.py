@@ -75,7 +75,7 @@ def full_loop(seconds: float) -> tuple[float, float]:
 
 
 def thesis_timing() -> dict[str, float]:
-    from cosim.thesis import run_study
+    from cosim.study import run_study
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:

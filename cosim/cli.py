@@ -45,7 +45,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_thesis(args: argparse.Namespace) -> int:
     from .master import SimulationError
-    from .thesis import run_study
+    from .study import run_study
 
     if args.jobs < 1:
         print(f"soacosim thesis: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)

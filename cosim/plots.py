@@ -88,7 +88,7 @@ def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list
         paths.append(_save(fig, out / "masses.png"))
 
     if ctx.get("study") == "operational":
-        from .runner import flange_paths
+        from .metrics import flange_paths
 
         p_des, p_act = flange_paths(ctx["robot"], res)
         fig = plt.figure(figsize=(6, 5))

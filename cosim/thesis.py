@@ -8,14 +8,7 @@ recommended ACTC gain (per-link Gamma_i = gamma m_i^2, docs/references.md §3) b
 
 from __future__ import annotations
 
-import json
-import os
-import time
-from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from typing import Any
-
-from .scenario import SCENARIO_DIR, load
 
 JOINT_FACTORS = ("1", "1.5", "2", "0.5")
 ELLIPSE_FACTORS = ("1", "1.5", "2")
@@ -23,59 +16,6 @@ THESIS_CASES = [f"joint_{c}_x{f}" for f in JOINT_FACTORS for c in ("ctc", "actc"
     f"ellipse_{c}_x{f}" for f in ELLIPSE_FACTORS for c in ("ctc", "actc")]
 RECOMMENDED_CASES = [f"joint_actc-scaled_x{f}" for f in JOINT_FACTORS if f != "1"] + [
     f"ellipse_actc-scaled_x{f}" for f in ELLIPSE_FACTORS if f != "1"]
-
-
-def _one(args: tuple[str, str, bool]) -> dict[str, Any]:
-    name, out, plot = args
-    from .runner import run_scenario
-
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    sc = load(SCENARIO_DIR / f"{name}.toml")
-    _, rec = run_scenario(sc, Path(out) / name, plot=plot, progress=False)
-    return rec
-
-
-def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
-              recommended: bool = True, cases: list[str] | None = None,
-              echo: Any = print) -> dict[str, Any]:
-    """Run the study into `out`; writes summary.json, summary.png and report.md."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if cases is not None and not cases:
-        raise ValueError("run_study: cases is empty (None runs the thesis cases)")
-    names = list(cases or THESIS_CASES)
-    extra = [] if (cases or not recommended) else list(RECOMMENDED_CASES)
-    t0 = time.perf_counter()
-    todo = [(n, str(out), plot) for n in names + extra]
-    records: list[dict[str, Any]] = []
-    if jobs <= 1:
-        for i, a in enumerate(todo):
-            records.append(_one(a))
-            echo(f"[{i + 1}/{len(todo)}] {a[0]}: rms error "
-                 f"{records[-1]['rms_error_rad']:.3e} rad")
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for i, rec in enumerate(pool.map(_one, todo)):
-                records.append(rec)
-                echo(f"[{i + 1}/{len(todo)}] {rec['scenario']}: rms error "
-                     f"{rec['rms_error_rad']:.3e} rad ({rec['wall_time_s']:.1f} s)")
-    sim_wall = time.perf_counter() - t0
-    thesis = [r for r in records if r["scenario"] in names]
-    rec_extra = [r for r in records if r["scenario"] in extra]
-    (out / "summary.json").write_text(json.dumps(thesis, indent=1))
-    if rec_extra:
-        (out / "summary_recommended.json").write_text(json.dumps(rec_extra, indent=1))
-    figures = []
-    if plot:
-        from .plots import summary_figure
-
-        figures.append(summary_figure(thesis + rec_extra, out / "summary.png").name)
-    checks = acceptance(thesis)
-    report = _report(thesis, rec_extra, checks, figures, sim_wall)
-    (out / "report.md").write_text(report)
-    total = time.perf_counter() - t0
-    return {"records": thesis, "recommended": rec_extra, "checks": checks,
-            "wall_time_s": total, "simulation_wall_time_s": sim_wall}
 
 
 def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
@@ -122,3 +62,10 @@ def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],
         for f in r.get("figures", []):
             lines.append(f"![{r['scenario']} {f}]({r['scenario']}/{f})")
     return "\n".join(lines) + "\n"
+
+
+def run_study(*args: Any, **kwargs: Any) -> dict[str, Any]:
+    """The study runner (cosim/study.py), kept importable from here."""
+    from .study import run_study as run
+
+    return run(*args, **kwargs)

@@ -11,7 +11,8 @@ import pytest
 
 from cosim.cli import main
 from cosim.scenario import ScenarioError, build_diagram, check, load, shipped
-from cosim.thesis import RECOMMENDED_CASES, THESIS_CASES, acceptance, run_study
+from cosim.study import run_study
+from cosim.thesis import RECOMMENDED_CASES, THESIS_CASES, acceptance
 
 
 def test_shipped_scenarios_cover_the_thesis_study():

@@ -1,0 +1,273 @@
+"""Owned, atomic outputs: every file is written under a temporary name and renamed when
+complete; every output folder carries `manifest.json` saying what it holds and whether the
+work that wrote it finished.
+
+The contract (issue "Nothing lost, nothing silent", item 1):
+- `manifest.json`: `status` ("running" while work is under way, then "complete", "failed"
+  or "interrupted"), `command`, `version`, `started`, `finished`, `files` (a list of
+  `{path, size, sha256}`, paths relative to the folder, POSIX separators) and, for a study,
+  `runs` (a list of `{name, status}`, plus any fields the study adds).
+- A single run is written into a fresh temporary folder beside its target
+  (`.<name>.tmp-<pid>`) and renamed into place when it ends, whatever its outcome.
+- A target that exists and is not empty is refused (`OutputExistsError`) unless the caller
+  asks to overwrite (the old folder is replaced whole) or to resume (studies).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Iterator
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import IO, Any
+
+MANIFEST = "manifest.json"
+STATUSES = ("running", "complete", "failed", "interrupted")
+MODES = ("new", "overwrite", "resume")
+
+
+class OutputError(OSError):
+    """An output could not be written; the message names the file and the reason."""
+
+
+class OutputExistsError(OutputError):
+    """The target folder exists and is not empty, and neither overwrite nor resume was
+    asked for."""
+
+
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def _os_error(path: Path, exc: OSError) -> OutputError:
+    reason = exc.strerror or str(exc)
+    return OutputError(exc.errno, f"cannot write {path}: {reason}")
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
+    """Open a temporary file beside `path`; rename it to `path` when the block ends without
+    an exception. On any error the temporary file is removed (no truncated file is left)
+    and an OSError becomes an OutputError naming `path`."""
+    path = Path(path)
+    tmp = _tmp_name(path)
+    try:
+        fh = open(tmp, mode)  # noqa: SIM115 - closed below, before the rename
+    except OSError as exc:
+        raise _os_error(path, exc) from exc
+    try:
+        with fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise _os_error(path, exc) from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    with atomic_file(path, "wb") as fh:
+        fh.write(data)
+    return Path(path)
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def file_entries(folder: str | Path) -> list[dict[str, Any]]:
+    """`{path, size, sha256}` of every file in `folder`, recursively, except the folder's
+    own manifest, temporary files, and subfolders that carry a manifest of their own (a
+    study's runs list themselves)."""
+    folder = Path(folder)
+    out: list[dict[str, Any]] = []
+
+    def walk(d: Path) -> None:
+        for p in sorted(d.iterdir()):
+            if p.name.startswith(".") and ".tmp-" in p.name:
+                continue
+            if p.is_dir():
+                if not (p / MANIFEST).exists():
+                    walk(p)
+            elif p.is_file() and not (d == folder and p.name == MANIFEST):
+                out.append({"path": p.relative_to(folder).as_posix(),
+                            "size": p.stat().st_size, "sha256": sha256_file(p)})
+
+    walk(folder)
+    return out
+
+
+def now() -> str:
+    """Local time, ISO 8601 with the UTC offset, to the second."""
+    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+
+def package_version() -> str:
+    try:
+        return importlib_metadata.version("soacosim")
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def command_line() -> str:
+    """The command that is running, as the user typed it (best effort)."""
+    prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
+    return " ".join([prog, *sys.argv[1:]])
+
+
+def write_manifest(folder: str | Path, *, status: str, started: str,
+                   command: str | None = None, finished: str | None = None,
+                   runs: list[dict[str, Any]] | None = None,
+                   **extra: Any) -> dict[str, Any]:
+    """Write `folder/manifest.json` atomically, listing the files the folder holds now."""
+    if status not in STATUSES:
+        raise ValueError(f"manifest status {status!r}; allowed: {', '.join(STATUSES)}")
+    folder = Path(folder)
+    man: dict[str, Any] = {
+        "status": status,
+        "command": command if command is not None else command_line(),
+        "version": package_version(),
+        "started": started,
+        "finished": finished if finished is not None else (None if status == "running"
+                                                           else now()),
+        "files": file_entries(folder),
+    }
+    if runs is not None:
+        man["runs"] = runs
+    man.update(extra)
+    atomic_write_json(folder / MANIFEST, man)
+    return man
+
+
+def read_manifest(folder: str | Path) -> dict[str, Any] | None:
+    """The folder's manifest, or None when it has none or it cannot be read."""
+    try:
+        man = json.loads((Path(folder) / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    return man if isinstance(man, dict) else None
+
+
+def verify(folder: str | Path) -> bool:
+    """True when the folder's manifest says `complete` and every file it lists is there
+    with the listed size and SHA-256."""
+    folder = Path(folder)
+    man = read_manifest(folder)
+    if not man or man.get("status") != "complete":
+        return False
+    for f in man.get("files", []):
+        p = folder / f["path"]
+        try:
+            if p.stat().st_size != f["size"] or sha256_file(p) != f["sha256"]:
+                return False
+        except OSError:
+            return False
+    return True
+
+
+def is_empty_dir(path: Path) -> bool:
+    return path.is_dir() and not any(path.iterdir())
+
+
+def check_target(target: str | Path, mode: str = "new") -> Path:
+    """Refuse early what cannot become the output folder `target`: a file, a non-empty
+    folder without overwrite/resume, a parent that is not writable."""
+    if mode not in MODES:
+        raise ValueError(f"output mode {mode!r}; allowed: {', '.join(MODES)}")
+    target = Path(target)
+    if target.exists() and not target.is_dir():
+        raise OutputError(f"--out {target}: exists and is not a directory")
+    if mode == "new" and target.exists() and not is_empty_dir(target):
+        raise OutputExistsError(
+            f"--out {target}: exists and is not empty; pass --overwrite to replace it "
+            f"whole, or --resume to continue a study there")
+    parent = target.parent if not target.exists() else target
+    probe_dir = parent
+    while not probe_dir.exists():
+        probe_dir = probe_dir.parent
+    if not os.access(probe_dir, os.W_OK | os.X_OK):
+        raise OutputError(f"--out {target}: {probe_dir} is not writable")
+    return target
+
+
+class RunFolder:
+    """The owner of one run's output folder: work happens in `tmp` (a fresh folder beside
+    `target`), and `finish(status)` writes the manifest and renames `tmp` into place —
+    replacing an old target whole when `overwrite` was asked for.
+
+        with RunFolder("results/one", overwrite=False) as rf:
+            ... write into rf.tmp ...
+            rf.finish("complete")
+
+    Leaving the block without `finish` (an exception, KeyboardInterrupt) finishes the folder
+    as "failed" or "interrupted", so partial results are kept and marked, never mixed with
+    an earlier run's files.
+    """
+
+    def __init__(self, target: str | Path, *, overwrite: bool = False,
+                 command: str | None = None) -> None:
+        self.target = check_target(target, "overwrite" if overwrite else "new")
+        self.overwrite = overwrite
+        self.command = command
+        self.started = now()
+        self.tmp = _tmp_name(self.target)
+        self.manifest: dict[str, Any] | None = None
+
+    def __enter__(self) -> RunFolder:
+        if self.tmp.exists():
+            shutil.rmtree(self.tmp)
+        self.target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.tmp.mkdir()
+        except OSError as exc:
+            raise _os_error(self.tmp, exc) from exc
+        write_manifest(self.tmp, status="running", started=self.started,
+                       command=self.command)
+        return self
+
+    def finish(self, status: str, **extra: Any) -> dict[str, Any]:
+        """Write the manifest with `status` and move the folder into place."""
+        self.manifest = write_manifest(self.tmp, status=status, started=self.started,
+                                       command=self.command, **extra)
+        old = None
+        if self.target.exists():
+            if not (self.overwrite or is_empty_dir(self.target)):
+                raise OutputExistsError(f"{self.target}: appeared while the run was going; "
+                                        f"the run is kept in {self.tmp}")
+            old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
+            os.replace(self.target, old)
+        os.replace(self.tmp, self.target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return self.manifest
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: Any) -> None:
+        if self.manifest is not None or not self.tmp.exists():
+            return
+        status = "interrupted" if exc_type is not None and issubclass(
+            exc_type, KeyboardInterrupt | SystemExit) else "failed"
+        with contextlib.suppress(OSError):
+            self.finish(status, error=None if exc is None else f"{exc_type.__name__}: {exc}")
