@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 
 from . import _soa
+from .inertia import check_link_inertia
 
 REVOLUTE, PRISMATIC = "revolute", "prismatic"
-_TRIANGLE_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -70,26 +70,12 @@ def _array(
 
 
 def check_inertia(mass: float, inertia: np.ndarray, what: str) -> None:
-    """Raise ValueError unless (mass, inertia about the CoM) is physically consistent."""
-    if not np.isfinite(mass) or mass < 0.0:
-        raise ValueError(f"{what}: mass must be finite and >= 0, got {mass}")
-    if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-12):
-        raise ValueError(f"{what}: inertia is not symmetric: {inertia.tolist()}")
-    if mass == 0.0:
-        if np.any(np.abs(inertia) > 0.0):
-            raise ValueError(f"{what}: a massless link must have zero inertia")
-        return
-    moments = np.linalg.eigvalsh(inertia)
-    if moments[0] <= 0.0:
-        raise ValueError(
-            f"{what}: inertia is not positive definite (principal moments {moments.tolist()})"
-        )
-    scale = moments[-1]
-    if moments[0] + moments[1] < moments[2] - _TRIANGLE_TOL * scale:
-        raise ValueError(
-            f"{what}: inertia violates the triangle inequality "
-            f"(principal moments {moments.tolist()})"
-        )
+    """Raise ValueError unless (mass, inertia about the CoM) is physically consistent:
+    positive semi-definite and the triangle inequality (plant/inertia.py); a point mass
+    (zero inertia) is."""
+    problem = check_link_inertia(mass, inertia)
+    if problem is not None:
+        raise ValueError(f"{what}: {problem}")
 
 
 def rotation_rpy(rpy: Any) -> np.ndarray:
@@ -147,7 +133,13 @@ class Robot:
         position_limits: Any = None,
         velocity_limits: Any = None,
         torque_limits: Any = None,
-        provenance: dict[str, str] | None = None,
+        provenance: dict[str, Any] | None = None,
+        tip_name: str = "flange",
+        frames: dict[str, tuple[int, Any, Any]] | None = None,
+        locked: dict[str, float] | None = None,
+        inertia_source: list[str] | None = None,
+        inertia_repairs: dict[str, Any] | None = None,
+        loaded: dict[str, Any] | None = None,
     ) -> None:
         n = len(joint_types)
         if n < 1:
@@ -244,7 +236,28 @@ class Robot:
         for arr in (pos, vel, tor):
             arr.setflags(write=False)
         self.provenance = dict(provenance or {})
-        self._core = _soa.Core(self.description())
+        # Named frames: name -> (body index, -1 for the base; rotation; origin in that body).
+        self._tip_name = str(tip_name)
+        placed: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        for fname, (k, R, p) in (frames or {}).items():
+            k = int(k)
+            if not -1 <= k < n:
+                raise ValueError(f"frame '{fname}': body index {k} is not in [-1, {n - 1}]")
+            placed[str(fname)] = (k, _array(R, (3, 3), f"frame '{fname}' rotation"),
+                                  _array(p, (3,), f"frame '{fname}' origin"))
+        for k, lname in enumerate(self._link_names):
+            placed.setdefault(lname, (k, np.eye(3), np.zeros(3)))
+        placed[self._tip_name] = (n - 1, self._tip_rotation.copy(), self._tip_origin.copy())
+        self._frames = placed
+        self._locked = {str(k): float(v) for k, v in (locked or {}).items()}
+        if inertia_source is None:
+            inertia_source = ["given"] * n
+        if len(inertia_source) != n:
+            raise ValueError(f"inertia_source needs {n} entries, got {len(inertia_source)}")
+        self._inertia_source = [str(x) for x in inertia_source]
+        self._inertia_repairs = dict(inertia_repairs or {})
+        self._loaded = dict(loaded or {})
+        self._core = _soa.Core(self.description(), self._link_names)
         self._unit_scale = np.ones(len(self.mass_parameters))
 
     # ------------------------------------------------------------------ building
@@ -283,11 +296,38 @@ class Robot:
         )
 
     @classmethod
-    def from_urdf(cls, path: str | Path, *, tip_link: str | None = None) -> Robot:
-        """A serial chain from a URDF file; fixed joints are merged into their parent."""
+    def from_urdf(
+        cls,
+        path: str | Path,
+        *,
+        base: str | None = None,
+        tip: str | None = None,
+        lock: dict[str, float] | None = None,
+        estimate_inertia: dict[str, float] | None = None,
+        repair_inertia: bool = False,
+        package_dirs: Any = None,
+        tip_link: str | None = None,
+    ) -> Robot:
+        """The serial chain from `base` (default: the root link) to `tip` of a URDF tree.
+
+        Fixed joints and locked moving joints off the chain merge their links into the body
+        they hang from (the links stay named frames); `lock` gives joint values (default 0
+        clipped into range; mimic joints follow their leader). Without `tip` the chain ends
+        where the moving joints do and the flange is `tool0` if present (REP-199).
+        `estimate_inertia={"total_mass": kg}` or `{"density": kg/m^3}` estimates links
+        without inertia from their geometry (meshes' `package://` through `package_dirs`);
+        `repair_inertia=True` replaces non-physical link inertias by the nearest consistent
+        ones (plant/inertia.py). `tip_link` is the former name of `tip`. See plant/urdf.py.
+        """
         from .urdf import read_urdf
 
-        return read_urdf(cls, Path(path), tip_link=tip_link)
+        if tip_link is not None:
+            if tip is not None and tip != tip_link:
+                raise ValueError("pass tip= or tip_link= (its former name), not both")
+            tip = tip_link
+        return read_urdf(cls, Path(path), base=base, tip=tip, lock=lock,
+                         estimate_inertia=estimate_inertia, repair_inertia=repair_inertia,
+                         package_dirs=package_dirs)
 
     def to_urdf(self, path: str | Path) -> Path:
         """Write this robot as URDF (payload as a fixed link on the flange)."""
@@ -318,6 +358,12 @@ class Robot:
             velocity_limits=self._limits.velocity,
             torque_limits=self._limits.torque,
             provenance=self.provenance,
+            tip_name=self._tip_name,
+            frames=self._frames,
+            locked=self._locked,
+            inertia_source=self._inertia_source,
+            inertia_repairs=self._inertia_repairs,
+            loaded=self._loaded,
         )
         kwargs.update(changes)
         return Robot(**kwargs)
@@ -427,6 +473,78 @@ class Robot:
     def tip_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """(rotation, origin) of the flange in the last body frame."""
         return self._tip_rotation.copy(), self._tip_origin.copy()
+
+    @property
+    def tip_name(self) -> str:
+        """The name of the flange frame ("flange" unless the URDF tip was a named link)."""
+        return self._tip_name
+
+    @property
+    def frames(self) -> list[str]:
+        """Every named frame: the links of the loaded tree (moving bodies, the links merged
+        into them, the base's links) and the flange, base to tip."""
+        return list(self._frames)
+
+    @property
+    def frame_placements(self) -> dict[str, tuple[int, np.ndarray, np.ndarray]]:
+        """name -> (body index, -1 for the base; rotation; origin in that body's frame)."""
+        return {k: (b, R.copy(), p.copy()) for k, (b, R, p) in self._frames.items()}
+
+    def _frame(self, name: str) -> tuple[int, np.ndarray, np.ndarray]:
+        try:
+            return self._frames[name]
+        except KeyError:
+            raise ValueError(f"no frame {name!r}; frames: {', '.join(self._frames)}") from None
+
+    def frame_pose(self, q: Any, name: str) -> np.ndarray:
+        """(4, 4): the pose of frame `name` in the base frame."""
+        k, R, p = self._frame(name)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, p
+        if k < 0:
+            self.forward_kinematics(q)  # checks q
+            return T
+        return self.forward_kinematics(q)[k] @ T
+
+    def frame_jacobian(self, q: Any, name: str) -> np.ndarray:
+        """(6, n): [omega; v] of frame `name`'s origin = J qd, world axes (as `jacobian`)."""
+        k, R, p = self._frame(name)
+        fk = self.forward_kinematics(q)
+        J = np.zeros((6, self.dof))
+        if k < 0:
+            return J
+        point = fk[k, :3, :3] @ p + fk[k, :3, 3]
+        for j in range(k + 1):
+            h = fk[j, :3, :3] @ self._axis[j]  # the axis is fixed in its body
+            if self._joint_types[j] == REVOLUTE:
+                J[:3, j] = h
+                J[3:, j] = np.cross(h, point - fk[j, :3, 3])
+            else:
+                J[3:, j] = h
+        return J
+
+    @property
+    def locked(self) -> dict[str, float]:
+        """Joints of the source file held fixed (off the chain, or locked by request), by
+        name, at the value they were merged at."""
+        return dict(self._locked)
+
+    @property
+    def inertia_source(self) -> list[str]:
+        """Per body where its inertia comes from: "given" (constructor), "urdf", "repaired",
+        "estimated (...)" (from geometry), or several joined by "+"."""
+        return list(self._inertia_source)
+
+    @property
+    def inertia_repairs(self) -> dict[str, Any]:
+        """Per URDF link whose inertia `repair_inertia=True` replaced: before, after, the
+        problem and the distance (plant/inertia.py)."""
+        return json.loads(json.dumps(self._inertia_repairs))
+
+    @property
+    def loaded(self) -> dict[str, Any]:
+        """How a URDF was loaded: {"urdf", "base", "tip", "lock"}; empty otherwise."""
+        return json.loads(json.dumps(self._loaded))
 
     def description(self) -> dict[str, Any]:
         """Flat float arrays of every model parameter, as the C++ core and the FMU read them."""

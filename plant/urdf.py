@@ -1,24 +1,40 @@
-"""URDF reading and writing for serial chains (xml.etree only).
+"""URDF reading and writing (xml.etree only; meshes through trimesh when estimating inertia).
 
-Reading maps a URDF kinematic tree that is a single chain onto `Robot`:
-- revolute, continuous (a revolute without position limits) and prismatic joints become
-  the robot's joints; the child link of each is the body that joint moves;
-- a fixed joint merges its child link's inertia into the body it hangs from, and its
-  transform is composed into whatever comes next (the next joint's origin, or the flange);
-- links before the first movable joint are the base: fixed to the world, their
-  transforms prefix the first joint's origin and their inertia plays no part;
-- a revolute or prismatic joint without `<limit>` is read as unlimited (urdfdom would
-  reject the file); `write_urdf` writes an unlimited revolute joint as `continuous`;
-- mimic, planar and floating joints and branched trees are errors that name the joint;
-- the flange (tip frame) is `tip_link` if given, else the last link of the chain; a
-  fixed link named "payload" at the very end of the chain, hanging from the flange, is
-  read back as the robot's payload (the layout `write_urdf` produces).
+Reading takes the serial chain of moving joints out of a URDF kinematic tree, the way
+KDL's `getChain(base, tip)` does, and maps it onto `Robot`:
+- the chain is the path from `base` (default: the root link) to `tip`; its revolute,
+  continuous (a revolute without position limits) and prismatic joints become the robot's
+  joints, the child link of each is the body that joint moves;
+- every other link hangs from one chain body (or from the base) through fixed joints and
+  *locked* moving joints (fingers, a head, a second arm): its inertia is merged into that
+  body (mass, CoM and inertia combined exactly, parallel-axis theorem) and it stays a named
+  frame (`Robot.frames`, `Robot.frame_pose`, `Robot.frame_jacobian`);
+- a locked joint sits at `lock[name]`, else at 0 clipped into its range; a mimic joint
+  follows its leader's locked value (multiplier and offset honoured); a `<mimic>` on a fixed
+  joint is ignored (as Pinocchio does). A mimic joint on the chain, or one off the chain whose
+  leader moves on it, is refused: its value would not be an independent coordinate;
+- without `tip`: when the moving joints form one path, the chain ends at its last moving
+  body and the flange is `tool0` if that frame hangs from it (REP-199), else the body's
+  origin; when they branch, the error lists the candidate tips;
+- links before the first chain joint are the base: fixed to the world, their transforms
+  prefix the first joint's origin and their inertia plays no part;
+- a moving body without mass even after merging (a kinematics-only description) is refused
+  naming its links, unless `estimate_inertia` asks to estimate it from the geometry;
+- a link inertia that is not physical (not positive semi-definite, or against the triangle
+  inequality) is refused naming the link and `<inertia>`; `repair_inertia=True` replaces it by
+  the nearest consistent one instead (`plant.inertia.nearest_consistent`) and records it;
+- `<limit>` without `effort` or `velocity` (or with 0, how many exporters say "not given")
+  means no torque or speed limit (infinite, shown as "unlimited" by `soacosim robot info`);
+  a revolute or prismatic joint without `<limit>` is read as unlimited (urdfdom would reject
+  the file); planar and floating joints are errors that name the joint;
+- a fixed leaf link "payload" on the flange of a file `write_urdf` wrote is read back as the
+  robot's payload.
 
-URDF has no gravity, armature or infinity. `write_urdf` stores gravity, armature and
-provenance as JSON in a `<!-- soacosim: {...} -->` comment that `read_urdf` reads back;
-an infinite limit is written as +-DBL_MAX (urdfdom, Pinocchio's parser, rejects "inf"),
-and read back as infinite. Floats are written with `repr`, so a round trip is exact up
-to the rpy <-> rotation conversion (~1e-16).
+URDF has no gravity, armature or infinity. `write_urdf` stores gravity, armature, provenance,
+the tip frame's name, the locks and the inertia sources as JSON in a `<!-- soacosim: {...} -->`
+comment that `read_urdf` reads back; an infinite limit is written as +-DBL_MAX (urdfdom,
+Pinocchio's parser, rejects "inf"), and read back as infinite. Floats are written with `repr`,
+so a round trip is exact up to the rpy <-> rotation conversion (~1e-16).
 """
 
 from __future__ import annotations
@@ -26,12 +42,14 @@ from __future__ import annotations
 import json
 import sys
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .robot import PRISMATIC, REVOLUTE, Payload, check_inertia, rotation_rpy, rpy_from_rotation
+from .inertia import check_link_inertia, nearest_consistent
+from .robot import PRISMATIC, REVOLUTE, Payload, rotation_rpy, rpy_from_rotation
 
 if TYPE_CHECKING:
     from .robot import Robot
@@ -42,6 +60,7 @@ _BIG = sys.float_info.max  # stands for an infinite limit
 _META = "soacosim:"
 _PAYLOAD_LINK = "payload"
 _FLANGE_LINK = "flange"
+_REP199_TIP = "tool0"
 
 
 class _Body:
@@ -68,6 +87,55 @@ class _Body:
         self.inertia = (self.inertia + shift(self.mass, self.com - c) + inertia
                         + shift(mass, com - c))
         self.mass, self.com = total, c
+
+
+@dataclass
+class _Joint:
+    name: str
+    type: str
+    parent: str
+    child: str
+    R: np.ndarray
+    p: np.ndarray
+    axis: np.ndarray
+    elem: ET.Element
+    mimic: tuple[str, float, float] | None = None  # leader, multiplier, offset
+    lower: float = -np.inf
+    upper: float = np.inf
+
+    @property
+    def movable(self) -> bool:
+        return self.type in _MOVABLE
+
+
+@dataclass
+class _Tree:
+    links: dict[str, ET.Element]
+    joints: dict[str, _Joint]
+    parent_joint: dict[str, _Joint]
+    child_joints: dict[str, list[_Joint]] = field(default_factory=dict)
+    root: str = ""
+
+    def subtree(self, link: str) -> list[str]:
+        """`link` and every link outboard of it, parents before children."""
+        out, stack = [], [link]
+        while stack:
+            name = stack.pop()
+            out.append(name)
+            stack.extend(j.child for j in reversed(self.child_joints.get(name, [])))
+        return out
+
+    def path(self, base: str, tip: str) -> list[_Joint] | None:
+        """The joints from `base` out to `tip`, or None when `tip` is not outboard of it."""
+        out: list[_Joint] = []
+        link = tip
+        while link != base:
+            joint = self.parent_joint.get(link)
+            if joint is None:
+                return None
+            out.append(joint)
+            link = joint.parent
+        return out[::-1]
 
 
 def _fail(path: Path, msg: str) -> ValueError:
@@ -115,13 +183,15 @@ def _origin(elem: ET.Element | None, what: str, path: Path) -> tuple[np.ndarray,
     return rotation_rpy(rpy), xyz
 
 
-def _inertial(link: ET.Element, path: Path) -> tuple[float, np.ndarray, np.ndarray]:
-    """(mass, CoM, inertia about the CoM) of a link in its own frame."""
+def _inertial(link: ET.Element, path: Path, repair: bool, repairs: dict[str, Any]
+              ) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """(mass, CoM, inertia about the CoM) of a link in its own frame; None without
+    <inertial>."""
     name = link.get("name")
     what = f"link '{name}'"
     inertial = link.find("inertial")
     if inertial is None:
-        return 0.0, np.zeros(3), np.zeros((3, 3))
+        return None
     R, com = _origin(inertial.find("origin"), what + " inertial", path)
     mass_el = inertial.find("mass")
     if mass_el is None:
@@ -141,7 +211,16 @@ def _inertial(link: ET.Element, path: Path) -> tuple[float, np.ndarray, np.ndarr
             [v["ixz"], v["iyz"], v["izz"]],
         ]
     )
-    check_inertia(mass, inertia, f"{path}: {what}")
+    problem = check_link_inertia(mass, inertia, "<inertia>")
+    if problem is not None:
+        if not repair or mass <= 0.0:
+            hint = "" if mass <= 0.0 else " (or pass repair_inertia=True to use the nearest " \
+                                          "physically consistent inertia)"
+            raise _fail(path, f"{what} <inertial>: {problem}{hint}")
+        fixed, distance = nearest_consistent(inertia)
+        repairs[name] = {"before": inertia.tolist(), "after": fixed.tolist(),
+                         "distance": distance, "problem": problem}
+        inertia = fixed
     if not np.array_equal(R, np.eye(3)):
         inertia = R @ inertia @ R.T
     return mass, com, inertia
@@ -174,8 +253,7 @@ def _metadata(root: ET.Element, path: Path) -> dict[str, Any]:
     return {}
 
 
-def _chain(root: ET.Element, path: Path) -> tuple[dict[str, ET.Element], list[ET.Element], str]:
-    """Links by name, the joints from the root link outwards, and the root link's name."""
+def _tree(root: ET.Element, path: Path) -> _Tree:
     links: dict[str, ET.Element] = {}
     for link in root.findall("link"):
         name = link.get("name")
@@ -186,144 +264,300 @@ def _chain(root: ET.Element, path: Path) -> tuple[dict[str, ET.Element], list[ET
         links[name] = link
     if not links:
         raise _fail(path, "no <link> elements")
-    child_of: dict[str, ET.Element] = {}
-    children: dict[str, ET.Element] = {}
-    seen: set[str] = set()
-    for joint in root.findall("joint"):
-        name = joint.get("name")
+    joints: dict[str, _Joint] = {}
+    parent_joint: dict[str, _Joint] = {}
+    child_joints: dict[str, list[_Joint]] = {}
+    for el in root.findall("joint"):
+        name = el.get("name")
         if not name:
             raise _fail(path, "a <joint> has no name")
-        if name in seen:
+        if name in joints:
             raise _fail(path, f"joint '{name}' is defined twice")
-        seen.add(name)
-        jtype = joint.get("type")
+        what = f"joint '{name}'"
+        jtype = el.get("type")
         if jtype in _UNSUPPORTED:
-            raise _fail(path, f"joint '{name}': {jtype} joints are not supported "
+            raise _fail(path, f"{what}: {jtype} joints are not supported "
                               "(serial chains on a fixed base only)")
         if jtype not in _MOVABLE and jtype != "fixed":
-            raise _fail(path, f"joint '{name}': unknown joint type {jtype!r}")
-        if joint.find("mimic") is not None:
-            raise _fail(path, f"joint '{name}': mimic joints are not supported (every joint "
-                              "is an independent coordinate here)")
+            raise _fail(path, f"{what}: unknown joint type {jtype!r}")
         ends = []
         for tag in ("parent", "child"):
-            el = joint.find(tag)
-            link_name = None if el is None else el.get("link")
+            end = el.find(tag)
+            link_name = None if end is None else end.get("link")
             if not link_name:
-                raise _fail(path, f"joint '{name}': no <{tag} link=...>")
+                raise _fail(path, f"{what}: no <{tag} link=...>")
             if link_name not in links:
-                raise _fail(path, f"joint '{name}': {tag} link '{link_name}' is not defined")
+                raise _fail(path, f"{what}: {tag} link '{link_name}' is not defined")
             ends.append(link_name)
-        parent, child = ends
-        if child in child_of:
-            raise _fail(path, f"link '{child}' is the child of two joints, "
-                              f"'{child_of[child].get('name')}' and '{name}'")
-        if parent in children:
-            raise _fail(path, f"link '{parent}' has two child joints, "
-                              f"'{children[parent].get('name')}' and '{name}': "
-                              "a branched tree, not a serial chain")
-        child_of[child] = joint
-        children[parent] = joint
-    roots = [name for name in links if name not in child_of]
+        R, p = _origin(el.find("origin"), what, path)
+        axis = np.array([1.0, 0.0, 0.0])
+        joint = _Joint(name, jtype, ends[0], ends[1], R, p, axis, el)  # type: ignore[arg-type]
+        if joint.movable:
+            axis_el = el.find("axis")
+            joint.axis = _floats(axis_el.get("xyz") if axis_el is not None else "1 0 0", 3,
+                                 f"{what} axis", path)
+            if np.linalg.norm(joint.axis) < 1e-12:
+                raise _fail(path, f"{what}: axis has zero length")
+            lim = el.find("limit")
+            if lim is not None and jtype != "continuous":
+                # URDF's default for a missing lower/upper is 0.
+                joint.lower = _float(lim, "lower", f"{what} limit", path, 0.0)
+                joint.upper = _float(lim, "upper", f"{what} limit", path, 0.0)
+                if joint.lower > joint.upper:
+                    raise _fail(path, f"{what}: limit lower {joint.lower} is above upper "
+                                      f"{joint.upper}")
+            mimic = el.find("mimic")
+            if mimic is not None:  # ignored on a fixed joint, as Pinocchio does
+                leader = mimic.get("joint")
+                if not leader:
+                    raise _fail(path, f"{what}: <mimic> has no joint=")
+                joint.mimic = (leader,
+                               _float(mimic, "multiplier", f"{what} mimic", path, 1.0),
+                               _float(mimic, "offset", f"{what} mimic", path, 0.0))
+        if joint.child in parent_joint:
+            raise _fail(path, f"link '{joint.child}' is the child of two joints, "
+                              f"'{parent_joint[joint.child].name}' and '{name}'")
+        joints[name] = joint
+        parent_joint[joint.child] = joint
+        child_joints.setdefault(joint.parent, []).append(joint)
+    for joint in joints.values():
+        if joint.mimic is not None and joint.mimic[0] not in joints:
+            raise _fail(path, f"joint '{joint.name}': mimics joint '{joint.mimic[0]}', which "
+                              "is not defined")
+    roots = [name for name in links if name not in parent_joint]
     if len(roots) != 1:
         raise _fail(path, f"expected one root link, found {len(roots)}: {roots}")
-    order: list[ET.Element] = []
-    link = roots[0]
-    while link in children:
-        joint = children[link]
-        order.append(joint)
-        link = joint.find("child").get("link")  # type: ignore[union-attr]
-    if len(order) + 1 != len(links):
-        reached = {roots[0]} | {j.find("child").get("link") for j in order}  # type: ignore
+    tree = _Tree(links, joints, parent_joint, child_joints, roots[0])
+    reached = set(tree.subtree(roots[0]))
+    if len(reached) != len(links):
         raise _fail(path, f"links {sorted(set(links) - reached)} are not connected to the "
-                          f"chain from root link '{roots[0]}'")
-    return links, order, roots[0]
+                          f"tree from root link '{roots[0]}'")
+    return tree
 
 
-def read_urdf(cls: type[Robot], path: Path, tip_link: str | None = None) -> Robot:
-    """A `cls` (Robot) from a serial-chain URDF file; see the module docstring."""
+def _moving_below(tree: _Tree, link: str, locked: set[str]) -> bool:
+    for j in tree.child_joints.get(link, []):
+        if (j.movable and j.name not in locked) or _moving_below(tree, j.child, locked):
+            return True
+    return False
+
+
+def _default_tip(tree: _Tree, base: str, locked: set[str], path: Path) -> str:
+    """The chain's end when the moving joints form one path (see the module docstring)."""
+    link = base
+    last_body = None
+    while True:
+        branches = [j for j in tree.child_joints.get(link, [])
+                    if (j.movable and j.name not in locked) or _moving_below(tree, j.child, locked)]
+        if not branches:
+            break
+        if len(branches) > 1:
+            leaves = sorted(x for x in tree.subtree(link) if not tree.child_joints.get(x))
+            raise _fail(path, f"the moving joints branch at link '{link}' (into "
+                              f"{', '.join(repr(j.name) for j in branches)}): pass tip= one of: "
+                              f"{', '.join(leaves)} (or any link on the way); the joints off "
+                              "the chain are then locked (see lock=)")
+        joint = branches[0]
+        if joint.movable and joint.name not in locked:
+            last_body = joint.child
+        link = joint.child
+    if last_body is None:
+        raise _fail(path, f"no movable (revolute, continuous or prismatic) joint outboard of "
+                          f"link '{base}'")
+    if _REP199_TIP in tree.subtree(last_body):
+        between = tree.path(last_body, _REP199_TIP) or []
+        if all(not j.movable or j.name in locked for j in between):
+            return _REP199_TIP
+    return last_body
+
+
+def _check_lock(tree: _Tree, lock: dict[str, Any], path: Path) -> dict[str, float]:
+    out: dict[str, float] = {}
+    if not isinstance(lock, dict):
+        raise _fail(path, f"lock must be a dict of joint name -> value, got {lock!r}")
+    movable = [j.name for j in tree.joints.values() if j.movable]
+    for name, value in lock.items():
+        joint = tree.joints.get(name)
+        if joint is None:
+            raise _fail(path, f"lock: '{name}' is not a joint of this file; its moving joints "
+                              f"are: {', '.join(movable)}")
+        if not joint.movable:
+            raise _fail(path, f"lock: joint '{name}' is fixed already; lock only moving "
+                              f"joints ({', '.join(movable)})")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise _fail(path, f"lock: joint '{name}': value {value!r} is not a number") from None
+        if not np.isfinite(v):
+            raise _fail(path, f"lock: joint '{name}': value {v} is not finite")
+        if not joint.lower <= v <= joint.upper:
+            raise _fail(path, f"lock: joint '{name}': value {v} is outside its range "
+                              f"[{joint.lower}, {joint.upper}]")
+        out[name] = v
+    return out
+
+
+def _joint_transform(joint: _Joint, value: float) -> tuple[np.ndarray, np.ndarray]:
+    """(R, p) of the child link in the parent link at joint value `value`."""
+    if not joint.movable or value == 0.0:
+        return joint.R, joint.p
+    u = joint.axis / np.linalg.norm(joint.axis)
+    if joint.type == "prismatic":
+        return joint.R, joint.p + joint.R @ (u * value)
+    K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+    rot = np.eye(3) + np.sin(value) * K + (1.0 - np.cos(value)) * (K @ K)  # eq. 2.14
+    return joint.R @ rot, joint.p
+
+
+def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str | None = None,
+              lock: dict[str, Any] | None = None, estimate_inertia: dict[str, Any] | None = None,
+              repair_inertia: bool = False, package_dirs: Any = None) -> Robot:
+    """A `cls` (Robot) from a URDF file; see the module docstring and Robot.from_urdf."""
     path = Path(path)
     root = _parse(path)
     meta = _metadata(root, path)
-    links, joints, root_link = _chain(root, path)
-    movable = [k for k, j in enumerate(joints) if j.get("type") in _MOVABLE]
-    if not movable:
-        raise _fail(path, "no movable (revolute, continuous or prismatic) joint")
-    last = movable[-1]
-    chain_links = [root_link] + [j.find("child").get("link") for j in joints]  # type: ignore
-    if tip_link is not None:
-        if tip_link not in chain_links:
-            raise _fail(path, f"tip_link '{tip_link}' is not a link of the chain")
-        if chain_links.index(tip_link) < last + 1:
-            raise _fail(path, f"tip_link '{tip_link}' comes before the last movable joint "
-                              f"'{joints[last].get('name')}'")
-    # A trailing fixed link "payload" hanging from the flange is the robot's payload.
-    payload_joint = None
-    if (len(joints) > last + 1 and chain_links[-1] == _PAYLOAD_LINK
-            and tip_link in (None, chain_links[-2])):
-        payload_joint = len(joints) - 1
-        tip_link = chain_links[-2]
-    if tip_link is None:
-        tip_link = chain_links[-1]
+    tree = _tree(root, path)
+    locks = _check_lock(tree, lock or {}, path)
+    if base is None:
+        base = tree.root
+    elif base not in tree.links:
+        raise _fail(path, f"base '{base}' is not a link of this file (root link: "
+                          f"'{tree.root}')")
+    if tip is None:
+        tip = meta.get("tip") if meta.get("tip") in tree.links else None
+    if tip is None:
+        tip = _default_tip(tree, base, set(locks), path)
+    elif tip not in tree.links:
+        raise _fail(path, f"tip '{tip}' is not a link of this file")
+    route = tree.path(base, tip)
+    if route is None:
+        raise _fail(path, f"tip '{tip}' is not outboard of base '{base}'")
+    chain = [j for j in route if j.movable and j.name not in locks]
+    if not chain:
+        raise _fail(path, f"no movable (revolute, continuous or prismatic) joint between base "
+                          f"'{base}' and tip '{tip}' that is not locked")
+    chain_names = {j.name for j in chain}
+    for j in chain:
+        if j.mimic is not None:
+            raise _fail(path, f"joint '{j.name}' on the chain from '{base}' to '{tip}' mimics "
+                              f"joint '{j.mimic[0]}', so it is not an independent coordinate: "
+                              f"lock it (lock={{'{j.name}': value}}) or choose a tip that "
+                              "leaves it off the chain")
 
-    names: list[str] = []
-    link_names: list[str] = []
-    types: list[str] = []
-    origins: list[np.ndarray] = []
-    rotations: list[np.ndarray] = []
-    axes: list[np.ndarray] = []
-    bodies: list[_Body] = []
-    pos_limits: list[tuple[float, float]] = []
-    vel_limits: list[float] = []
-    tor_limits: list[float] = []
-    viscous: list[float] = []
-    coulomb: list[float] = []
-    # Transform from the current body frame (the base frame before the first joint) to
-    # the current link's frame, composed over the fixed joints passed since.
-    R_acc, p_acc = np.eye(3), np.zeros(3)
-    tip = (np.eye(3), np.zeros(3)) if tip_link == chain_links[last + 1] else None
-    payload: Payload | None = None
-    for k, joint in enumerate(joints):
-        name = joint.get("name")
-        what = f"joint '{name}'"
-        jtype = joint.get("type")
-        R_j, p_j = _origin(joint.find("origin"), what, path)
-        child = chain_links[k + 1]
-        mass, com, inertia = _inertial(links[child], path)
-        R_c = R_acc @ R_j  # child link frame (at zero joint value) in the body frame
-        p_c = p_acc + R_acc @ p_j
-        if jtype == "fixed":
-            if k == payload_joint:
-                payload = Payload(mass, p_j + R_j @ com, R_j @ inertia @ R_j.T)
+    # Values of the locked joints: given, mimicking their leader, or 0 clipped into range.
+    values: dict[str, float] = {}
+
+    def locked_value(joint: _Joint, seen: tuple[str, ...] = ()) -> float:
+        if joint.name in values:
+            return values[joint.name]
+        if joint.name in locks:
+            v = locks[joint.name]
+        elif joint.mimic is not None:
+            leader = tree.joints[joint.mimic[0]]
+            if leader.name in chain_names:
+                raise _fail(path, f"joint '{joint.name}' is off the chain (locked) but mimics "
+                                  f"joint '{leader.name}', which moves on it: lock it "
+                                  f"explicitly (lock={{'{joint.name}': value}}) or choose a "
+                                  f"tip on its branch")
+            if leader.name in seen:
+                raise _fail(path, f"joint '{joint.name}': mimic joints form a cycle")
+            v = joint.mimic[1] * locked_value(leader, (*seen, joint.name)) + joint.mimic[2]
+        else:
+            v = float(np.clip(0.0, joint.lower, joint.upper))
+        values[joint.name] = v
+        return v
+
+    # Every link outboard of base: the body it belongs to (-1 = the base) and its pose in
+    # that body's frame.
+    body_of: dict[str, int] = {base: -1}
+    pose: dict[str, tuple[np.ndarray, np.ndarray]] = {base: (np.eye(3), np.zeros(3))}
+    placement: list[tuple[np.ndarray, np.ndarray]] = []  # joint frame in the parent body
+    index = {j.name: k for k, j in enumerate(chain)}
+    locked_report: dict[str, float] = {}
+    for link in tree.subtree(base):
+        for joint in tree.child_joints.get(link, []):
+            R_l, p_l = pose[link]
+            if joint.name in index:
+                placement.append((R_l @ joint.R, p_l + R_l @ joint.p))
+                body_of[joint.child] = index[joint.name]
+                pose[joint.child] = (np.eye(3), np.zeros(3))
                 continue
-            R_acc, p_acc = R_c, p_c
-            if bodies:
-                bodies[-1].add(mass, p_c + R_c @ com, R_c @ inertia @ R_c.T)
-            if child == tip_link:
-                tip = (R_acc, p_acc)
+            v = locked_value(joint) if joint.movable else 0.0
+            if joint.movable:
+                locked_report[joint.name] = v
+            R_j, p_j = _joint_transform(joint, v)
+            body_of[joint.child] = body_of[link]
+            pose[joint.child] = (R_l @ R_j, p_l + R_l @ p_j)
+    n = len(chain)
+    assert len(placement) == n
+
+    # The payload of a file write_urdf wrote: a fixed leaf link on the flange.
+    payload: Payload | None = None
+    payload_joint = tree.parent_joint.get(_PAYLOAD_LINK)
+    if (meta and payload_joint is not None and payload_joint.type == "fixed"
+            and payload_joint.parent == tip and not tree.child_joints.get(_PAYLOAD_LINK)):
+        payload_link = _PAYLOAD_LINK
+    else:
+        payload_link = None
+
+    # Link inertias (checked, maybe repaired), then estimates for the missing ones.
+    repairs: dict[str, Any] = {}
+    inertials: dict[str, tuple[float, np.ndarray, np.ndarray] | None] = {}
+    for link in tree.subtree(base):
+        # The base's links are fixed to the world: their inertia plays no part (unchecked).
+        inertials[link] = (None if body_of[link] < 0 else
+                           _inertial(tree.links[link], path, repair_inertia, repairs))
+    source = {link: "urdf" for link, v in inertials.items() if v is not None and v[0] > 0.0}
+    for link in repairs:
+        source[link] = "repaired"
+    if estimate_inertia is not None:
+        from .inertia import estimate_link_inertias
+
+        moving = [x for x in tree.subtree(base) if body_of[x] >= 0 and x != payload_link]
+        missing = [x for x in moving if inertials[x] is None or inertials[x][0] == 0.0]
+        given = sum(inertials[x][0] for x in moving if x not in missing)  # type: ignore[index]
+        estimates, note = estimate_link_inertias(path, tree.links, missing, given,
+                                                 estimate_inertia, package_dirs)
+        for link, value in estimates.items():
+            inertials[link] = value
+            source[link] = note
+    if payload_link is not None:
+        value = inertials.pop(payload_link)
+        if value is not None:  # in the flange frame it hangs from
+            j = tree.parent_joint[payload_link]
+            payload = Payload(value[0], j.p + j.R @ value[1], j.R @ value[2] @ j.R.T)
+
+    bodies = [_Body() for _ in range(n)]
+    members: list[list[str]] = [[] for _ in range(n)]
+    for link in tree.subtree(base):
+        k = body_of[link]
+        if k < 0 or link == payload_link:
             continue
-        axis_el = joint.find("axis")
-        axis = _floats(axis_el.get("xyz") if axis_el is not None else "1 0 0", 3,
-                       f"{what} axis", path)
-        if np.linalg.norm(axis) < 1e-12:
-            raise _fail(path, f"{what}: axis has zero length")
-        names.append(name)  # type: ignore[arg-type]
-        link_names.append(child)
-        types.append(_MOVABLE[jtype])  # type: ignore[index]
-        rotations.append(R_c)
-        origins.append(p_c)
-        axes.append(axis)
-        body = _Body()
-        body.add(mass, com, inertia)
-        bodies.append(body)
-        R_acc, p_acc = np.eye(3), np.zeros(3)
-        lim = joint.find("limit")
-        lo, hi, eff, vel = -np.inf, np.inf, np.inf, np.inf
+        members[k].append(link)
+        value = inertials[link]
+        if value is None:
+            continue
+        mass, com, inertia = value
+        R_l, p_l = pose[link]
+        if link == chain[k].child:
+            bodies[k].add(mass, com, inertia)
+        else:
+            bodies[k].add(mass, p_l + R_l @ com, R_l @ inertia @ R_l.T)
+    empty = [k for k in range(n) if bodies[k].mass == 0.0]
+    if empty:
+        listed = "; ".join(f"joint '{chain[k].name}' moves link(s) "
+                           + ", ".join(f"'{x}'" for x in members[k]) for k in empty)
+        raise _fail(path, f"moving bodies without mass or inertia (a kinematics-only "
+                          f"description): {listed}. Give them <inertial>, or pass "
+                          "estimate_inertia={'total_mass': kg} (or {'density': kg/m^3}) to "
+                          "estimate them from their collision/visual geometry")
+
+    limits_pos, vel_limits, tor_limits, viscous, coulomb = [], [], [], [], []
+    for joint in chain:
+        what = f"joint '{joint.name}'"
+        lim = joint.elem.find("limit")
+        eff = vel = np.inf
         if lim is not None:
-            if jtype != "continuous":
-                # URDF's default for a missing lower/upper is 0.
-                lo = _float(lim, "lower", f"{what} limit", path, 0.0)
-                hi = _float(lim, "upper", f"{what} limit", path, 0.0)
             eff = _float(lim, "effort", f"{what} limit", path, np.inf)
             vel = _float(lim, "velocity", f"{what} limit", path, np.inf)
             for attr, value in (("effort", eff), ("velocity", vel)):
@@ -332,12 +566,10 @@ def read_urdf(cls: type[Robot], path: Path, tip_link: str | None = None) -> Robo
             # Many exporters write 0 for "not given".
             eff = np.inf if eff == 0.0 else eff
             vel = np.inf if vel == 0.0 else vel
-            if lo > hi:
-                raise _fail(path, f"{what}: limit lower {lo} is above upper {hi}")
-        pos_limits.append((lo, hi))
+        limits_pos.append((joint.lower, joint.upper))
         vel_limits.append(vel)
         tor_limits.append(eff)
-        dyn = joint.find("dynamics")
+        dyn = joint.elem.find("dynamics")
         d = f = 0.0
         if dyn is not None:
             d = _float(dyn, "damping", f"{what} dynamics", path, 0.0)
@@ -347,8 +579,7 @@ def read_urdf(cls: type[Robot], path: Path, tip_link: str | None = None) -> Robo
                                   f"and >= 0, got {d}, {f}")
         viscous.append(d)
         coulomb.append(f)
-    assert tip is not None
-    n = len(names)
+
     armature = meta.get("armature", [0.0] * n)
     if not isinstance(armature, list) or not all(isinstance(a, int | float) for a in armature):
         raise _fail(path, f"soacosim comment: armature must be a list of {n} numbers, got "
@@ -362,28 +593,54 @@ def read_urdf(cls: type[Robot], path: Path, tip_link: str | None = None) -> Robo
     provenance = meta.get("provenance")
     if provenance is None:
         provenance = {"source": f"URDF {path.name}"}
+    # What this load did, for `robot info`, `fmu info` and a round trip.
+    loaded = {"urdf": str(path), "base": base, "tip": tip,
+              "lock": dict(sorted(locked_report.items()))}
+    frames = {}
+    for link in tree.subtree(base):
+        if link == payload_link:
+            continue
+        R_l, p_l = pose[link]
+        frames[link] = (body_of[link], R_l, p_l)
+    inertia_source = [
+        "+".join(sorted({source[x] for x in members[k] if x in source})) or "urdf"
+        for k in range(n)
+    ]
+    if meta.get("inertia_source") and len(meta["inertia_source"]) == n:
+        inertia_source = list(meta["inertia_source"])
+    if meta.get("locked") is not None:
+        locked_report = {str(k): float(v) for k, v in meta["locked"].items()}
+    if meta.get("inertia_repairs") is not None:
+        repairs = meta["inertia_repairs"]
+    R_tip, p_tip = pose[tip]
     return cls(
         name=root.get("name", path.stem),
-        link_names=link_names,
-        joint_names=names,
-        joint_types=types,
-        joint_origin=origins,
-        joint_rotation=rotations,
-        axis=axes,
+        link_names=[j.child for j in chain],
+        joint_names=[j.name for j in chain],
+        joint_types=[_MOVABLE[j.type] for j in chain],
+        joint_origin=[pl[1] for pl in placement],
+        joint_rotation=[pl[0] for pl in placement],
+        axis=[j.axis for j in chain],
         mass=[b.mass for b in bodies],
         com=[b.com for b in bodies],
         inertia=[b.inertia for b in bodies],
-        tip_origin=tip[1],
-        tip_rotation=tip[0],
+        tip_origin=p_tip,
+        tip_rotation=R_tip,
+        tip_name=tip,
         gravity=gravity,
         payload=payload,
         viscous=viscous,
         coulomb=coulomb,
         armature=armature,
-        position_limits=pos_limits,
+        position_limits=limits_pos,
         velocity_limits=vel_limits,
         torque_limits=tor_limits,
         provenance=provenance,
+        frames=frames,
+        locked=locked_report,
+        inertia_source=inertia_source,
+        inertia_repairs=repairs,
+        loaded=loaded,
     )
 
 
@@ -426,24 +683,36 @@ def _unique(name: str, taken: set[str]) -> str:
 
 
 def write_urdf(robot: Robot, path: Path) -> Path:
-    """Write `robot` as URDF (see the module docstring); returns the path."""
+    """Write `robot` as URDF (see the module docstring); returns the path. The robot's
+    frames become massless links on fixed joints; locked joints are not written (their
+    links are frames)."""
     path = Path(path)
     n = robot.dof
     link_names = robot.link_names
-    if _PAYLOAD_LINK in link_names or _FLANGE_LINK in link_names:
-        raise ValueError(f"link names '{_FLANGE_LINK}' and '{_PAYLOAD_LINK}' are reserved "
-                         "for the flange and payload in URDF output")
-    taken = set(link_names) | {_PAYLOAD_LINK, _FLANGE_LINK} | set(robot.joint_names)
+    tip_name = robot.tip_name
+    frames = robot.frame_placements
+    if _PAYLOAD_LINK in frames or tip_name in link_names:
+        raise ValueError(f"link name '{_PAYLOAD_LINK}' is reserved for the payload, and the "
+                         f"tip frame '{tip_name}' may not be a body, in URDF output")
+    taken = set(frames) | {_PAYLOAD_LINK, tip_name} | set(robot.joint_names)
     root = ET.Element("robot", name=robot.name)
     meta = {
         "gravity": [float(g) for g in robot.gravity],
         "armature": [float(a) for a in robot.armature],
         "provenance": robot.provenance,
+        "tip": tip_name,
+        "locked": robot.locked,
+        "inertia_source": robot.inertia_source,
+        "inertia_repairs": robot.inertia_repairs,
     }
     # "--" may not appear in an XML comment; outside JSON strings it never does.
     text = json.dumps(meta).replace("--", "-\\u002d")
     root.append(ET.Comment(f" {_META} {text} "))
-    base = _unique("base_link", taken)
+    # The base link: the robot's base frame (identity in the base) if it has one.
+    base = next((name for name, (k, R, p) in frames.items()
+                 if k < 0 and np.array_equal(R, np.eye(3)) and not np.any(p)), None)
+    if base is None:
+        base = _unique("base_link", taken)
     ET.SubElement(root, "link", name=base)
     limits = robot.joint_limits
     viscous, coulomb = robot.friction
@@ -465,14 +734,21 @@ def write_urdf(robot: Robot, path: Path) -> Path:
         ET.SubElement(el, "limit", attrs)
         ET.SubElement(el, "dynamics", damping=_num(viscous[k]), friction=_num(coulomb[k]))
         parent = info["name"]
+    body_link = [base, *link_names]
+    for name, (k, R, p) in frames.items():
+        if name in link_names or name == base or name == tip_name:
+            continue
+        ET.SubElement(root, "link", name=name)
+        _add_joint(root, _unique(f"{name}_joint", taken), "fixed", body_link[k + 1], name, R, p)
     R_tip, p_tip = robot.tip_frame
-    ET.SubElement(root, "link", name=_FLANGE_LINK)
-    _add_joint(root, _unique("flange_joint", taken), "fixed", parent, _FLANGE_LINK, R_tip, p_tip)
+    ET.SubElement(root, "link", name=tip_name)
+    _add_joint(root, _unique(f"{tip_name}_joint", taken), "fixed", link_names[-1], tip_name,
+               R_tip, p_tip)
     pay = robot.payload
     if pay.mass > 0.0:
         link = ET.SubElement(root, "link", name=_PAYLOAD_LINK)
         _add_inertial(link, pay.mass, pay.com, pay.inertia)
-        _add_joint(root, _unique("payload_joint", taken), "fixed", _FLANGE_LINK, _PAYLOAD_LINK,
+        _add_joint(root, _unique("payload_joint", taken), "fixed", tip_name, _PAYLOAD_LINK,
                    np.eye(3), np.zeros(3))
     ET.indent(root, space="  ")
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from plant import Robot
 
@@ -120,11 +121,15 @@ def test_negative_mass():
         replace_link(2, "mass", -1.0)
 
 
-def test_inertia_not_positive_definite():
-    with pytest.raises(ValueError, match=rf"link '{NAME2}': inertia is not positive definite"):
+def test_inertia_not_positive_semi_definite():
+    with pytest.raises(ValueError, match=rf"link '{NAME2}': inertia izz = -0.1 is negative"):
         replace_link(2, "inertia", np.diag([1.0, 1.0, -0.1]))
-    with pytest.raises(ValueError, match=rf"link '{NAME2}': inertia is not positive definite"):
-        replace_link(2, "inertia", np.diag([1.0, 1.0, 0.0]))
+    R = Rotation.from_rotvec([0.3, -0.5, 0.2]).as_matrix()
+    with pytest.raises(ValueError, match=rf"link '{NAME2}': inertia is not positive semi-def"):
+        replace_link(2, "inertia", R @ np.diag([1.0, 1.0, -0.1]) @ R.T)
+    # Semi-definite is physical: a thin rod along z (I = diag(1, 1, 0)), a point mass (0).
+    replace_link(2, "inertia", np.diag([1.0, 1.0, 0.0]))
+    replace_link(2, "inertia", np.zeros((3, 3)))
 
 
 def test_inertia_triangle_inequality():
@@ -220,7 +225,7 @@ def test_model_transformations():
         ROBOT.with_masses(ROBOT.masses[:-1])
     with pytest.raises(ValueError, match="payload: mass must be finite and >= 0"):
         ROBOT.with_payload(-1.0)
-    with pytest.raises(ValueError, match="payload: inertia is not positive definite"):
+    with pytest.raises(ValueError, match="payload: inertia izz = -0.1 is negative"):
         ROBOT.with_payload(5.0, (0, 0, 0.1), np.diag([0.1, 0.1, -0.1]))
     with pytest.raises(ValueError, match="payload: inertia violates the triangle"):
         ROBOT.with_payload(5.0, (0, 0, 0.1), np.diag([0.1, 0.1, 0.3]))

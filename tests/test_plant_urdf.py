@@ -163,7 +163,7 @@ def test_fixed_joints_merged_like_pinocchio(tmp_path):
     rotated inertial frames: the dynamics must equal Pinocchio's reading of the file."""
     import pinocchio as pin
     path = write(tmp_path, HANDMADE)
-    robot = Robot.from_urdf(path)
+    robot = Robot.from_urdf(path, tip="tcp")
     assert robot.dof == 3 and robot.joint_types == ["revolute", "prismatic", "revolute"]
     assert robot.link_names == ["l1", "l2", "l3"]
     assert robot.joint_names == ["j1", "j2", "j3"]
@@ -171,7 +171,8 @@ def test_fixed_joints_merged_like_pinocchio(tmp_path):
     model = pin.buildModelFromUrdf(str(path))
     data = model.createData()
     tcp, tool0 = model.getFrameId("tcp"), model.getFrameId("tool0")
-    at_tool0 = Robot.from_urdf(path, tip_link="tool0")
+    at_tool0 = Robot.from_urdf(path)  # REP-199: the flange is tool0 unless tip= says
+    assert at_tool0.tip_name == "tool0" and robot.tip_name == "tcp"
     rng = np.random.default_rng(0)
     for _ in range(20):
         q, qd, qdd = rng.uniform(-0.4, 0.4, 3), rng.normal(size=3), rng.normal(size=3)
@@ -213,24 +214,38 @@ def test_continuous_and_missing_limits(tmp_path):
     assert np.isinf(robot.joint_limits.torque[2]) and np.isinf(robot.joint_limits.velocity[2])
 
 
-def fails(tmp_path, text: str, *patterns: str, tip_link: str | None = None) -> None:
+def fails(tmp_path, text: str, *patterns: str, **kwargs) -> None:
     path = write(tmp_path, text)
     with pytest.raises(ValueError) as info:
-        Robot.from_urdf(path, tip_link=tip_link)
+        Robot.from_urdf(path, **kwargs)
     msg = str(info.value)
     assert str(path) in msg, msg
     for p in patterns:
         assert p in msg, f"{p!r} not in {msg!r}"
 
 
-def test_branched_tree(tmp_path):
+def test_fixed_branch_is_a_frame(tmp_path):
+    """A fixed link off the chain (a camera) is merged and stays a frame."""
+    import pinocchio as pin
     text = HANDMADE.replace("</robot>", """
-  <link name="camera"/>
+  <link name="camera"><inertial><origin xyz="0.01 0.02 0.03"/><mass value="0.3"/>
+    <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial></link>
   <joint name="camera_mount" type="fixed">
-    <parent link="l2"/><child link="camera"/>
+    <parent link="l2"/><child link="camera"/><origin xyz="0.1 0.2 0.3" rpy="0.3 0.2 0.1"/>
   </joint>
 </robot>""")
-    fails(tmp_path, text, "link 'l2'", "'j3'", "'camera_mount'", "branched")
+    path = write(tmp_path, text)
+    robot = Robot.from_urdf(path)
+    assert "camera" in robot.frames
+    model = pin.buildModelFromUrdf(str(path))
+    data = model.createData()
+    q = np.array([0.3, -0.2, 0.7])
+    pin.framesForwardKinematics(model, data, q)
+    np.testing.assert_allclose(robot.frame_pose(q, "camera"),
+                               data.oMf[model.getFrameId("camera")].homogeneous, atol=1e-14)
+    M = pin.crba(model, data, q)
+    np.testing.assert_allclose(robot.mass_matrix(q), np.triu(M) + np.triu(M, 1).T,
+                               rtol=1e-12, atol=1e-14)
 
 
 @pytest.mark.parametrize("jtype", ["floating", "planar"])
@@ -260,7 +275,7 @@ def test_zero_axis(tmp_path):
 @pytest.mark.parametrize(("old", "new", "what"), [
     ('<mass value="3.0"/>', '<mass value="-3.0"/>', "mass must be finite and >= 0"),
     ('ixx="0.02" ixy="0" ixz="0" iyy="0.06"', 'ixx="-0.02" ixy="0" ixz="0" iyy="0.06"',
-     "not positive definite"),
+     "<inertia> ixx = -0.02 is negative"),
     ('ixx="0.02" ixy="0" ixz="0" iyy="0.06" iyz="0" izz="0.06"',
      'ixx="0.02" ixy="0" ixz="0" iyy="0.06" iyz="0" izz="0.09"', "triangle inequality"),
 ])
@@ -301,9 +316,10 @@ def test_chain_structure_errors(tmp_path):
         fixed_only = fixed_only.replace(f'name="{j}" type="revolute"', f'name="{j}" type="fixed"')
     fixed_only = fixed_only.replace('name="j2" type="prismatic"', 'name="j2" type="fixed"')
     fails(tmp_path, fixed_only, "no movable")
-    fails(tmp_path, HANDMADE, "tip_link 'nowhere'", tip_link="nowhere")
-    fails(tmp_path, HANDMADE, "tip_link 'l2'", "before the last movable joint 'j3'",
-          tip_link="l2")
+    fails(tmp_path, HANDMADE, "tip 'nowhere' is not a link", tip="nowhere")
+    fails(tmp_path, HANDMADE, "tip 'base_link'", "no movable", tip="base_link")
+    fails(tmp_path, HANDMADE, "base 'l9' is not a link", base="l9")
+    fails(tmp_path, HANDMADE, "tip 'l1' is not outboard of base 'l2'", base="l2", tip="l1")
 
 
 def test_missing_file(tmp_path):

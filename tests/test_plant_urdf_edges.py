@@ -50,8 +50,11 @@ URDF_MIMIC = """<robot name="m">
 def test_mimic_joint_is_rejected(tmp_path):
     p = tmp_path / "m.urdf"
     p.write_text(URDF_MIMIC)
-    with pytest.raises(ValueError, match="joint 'j2': mimic joints are not supported"):
+    with pytest.raises(ValueError, match="joint 'j2' on the chain from 'base' to 'b' mimics "
+                                         "joint 'j1'.*lock it \\(lock=\\{'j2': value\\}\\)"):
         Robot.from_urdf(p)
+    # Locked as the message says, it is a 1-joint chain.
+    assert Robot.from_urdf(p, tip="b", lock={"j2": 0.5}).joint_names == ["j1"]
 
 
 def test_bad_metadata_comment_is_a_clear_error(tmp_path):

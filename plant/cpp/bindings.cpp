@@ -6,11 +6,13 @@
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
 
 #include <chrono>
 #include <cmath>
 #include <cstring>
 #include <string>
+#include <vector>
 
 #include "nb_support.hpp"
 #include "soa.hpp"
@@ -28,8 +30,9 @@ class Core {
   soa::Data data;
   size_t n;
 
-  explicit Core(nb::dict d)
+  explicit Core(nb::dict d, std::vector<std::string> names)
       : model(model_from_description(d)),
+        link_names(std::move(names)),
         data(model),
         n(model.n),
         zero(soa::VecX::Zero(model.n)),
@@ -43,6 +46,7 @@ class Core {
         shape_6(nb::int_(6)),
         shape_10n(nb::int_(10 * n)) {}
 
+  std::vector<std::string> link_names;  // for error messages only
   soa::VecX zero;  // qd = 0 / qdd = 0 without an allocation per call
   nb::object shape_n, shape_nn, shape_6n, shape_W, shape_Y, shape_fk, shape_44, shape_6,
       shape_10n;
@@ -51,6 +55,22 @@ class Core {
     if (f_tip.is_none()) return nullptr;
     vec(keep, f_tip, 6, "f_tip");
     return keep.data();
+  }
+
+  // After forward_dynamics / mass_solve: a zero articulated-body pivot means a singular
+  // mass matrix and a non-finite result; raise naming the body instead of returning NaN.
+  void check_pivots(const char* what) const {
+    const int k = data.singular;
+    if (k < 0) return;
+    const std::string link = static_cast<size_t>(k) < link_names.size()
+                                 ? "'" + link_names[k] + "'"
+                                 : "#" + std::to_string(k);
+    throw nb::value_error((std::string(what) + ": the mass matrix is singular at this q: link " +
+                           link + " (with everything outboard of it) has no inertia about "
+                           "its joint axis, articulated-body pivot D = " +
+                           std::to_string(data.D[k]) +
+                           "; give the link mass and inertia off the axis, or armature")
+                              .c_str());
   }
 
   nb::object inverse_dynamics(nb::handle q, nb::handle qd, nb::handle qdd, nb::handle f_tip,
@@ -80,6 +100,7 @@ class Core {
     Out o(out, shape_n, {n});
     soa::mass_solve(model, data, MapVec(aq.data(), n), as.data(), MapVec(ab.data(), n),
                     MapOut(o.ptr, n));
+    check_pivots("mass_solve");
     return o.result();
   }
 
@@ -93,6 +114,7 @@ class Core {
     Out o(out, shape_n, {n});
     soa::forward_dynamics(model, data, MapVec(aq.data(), n), MapVec(av.data(), n),
                           MapVec(at.data(), n), f, MapOut(o.ptr, n));
+    check_pivots("forward_dynamics");
     return o.result();
   }
 
@@ -255,7 +277,8 @@ class Core {
 NB_MODULE(_soa, m) {
   m.doc() = "SOA dynamics core (C++17/Eigen). Use plant.Robot, not this module.";
   nb::class_<Core>(m, "Core")
-      .def(nb::init<nb::dict>(), "description"_a)
+      .def(nb::init<nb::dict, std::vector<std::string>>(), "description"_a,
+           "link_names"_a = std::vector<std::string>())
       .def_ro("dof", &Core::n)
       .def("inverse_dynamics", &Core::inverse_dynamics, "q"_a, "qd"_a, "qdd"_a,
            "f_tip"_a = nb::none(), "out"_a = nb::none())

@@ -92,6 +92,18 @@ inline Vec6 body_force(const Model& model, const Data& data, int k) {
   return F;
 }
 
+// A pivot D(k) of the articulated-body recursion counts as zero below this fraction of
+// the trace of the articulated inertia block it comes from (rounding of an exact zero is
+// ~1e-16 of it); NaN fails the test too.
+constexpr double kPivotTol = 1e-12;
+
+inline bool pivot_ok(const Model& model, int k, const Mat6& P, double D) {
+  const double scale = (model.type[k] == kRevolute ? P.topLeftCorner<3, 3>().trace()
+                                                   : P.bottomRightCorner<3, 3>().trace()) +
+                       model.armature[k];
+  return D > kPivotTol * scale;
+}
+
 inline double sgn(double x) { return (x > 0.0) - (x < 0.0); }
 
 inline double joint_friction(const Model& model, int k, double qd) {
@@ -399,6 +411,7 @@ void mass_matrix(const Model& model, Data& data, const CRefVec& q, RefMat Mq) {
 void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CRefVec& qd,
                       const CRefVec& tau, const double* f_tip, RefVec qdd) {
   const int n = model.n;
+  data.singular = -1;
   kinematics(model, data, q);
   velocities(model, data, qd);
   // Tip to base (docs/references.md §1, Jain's numbering reversed): articulated inertia P,
@@ -424,6 +437,7 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
     const Vec6 PH = model.type[k] == kRevolute ? Vec6(P.leftCols<3>() * data.h[k])
                                                 : Vec6(P.rightCols<3>() * data.h[k]);
     const double D = Ht(model, data, k, PH) + model.armature[k];
+    if (!pivot_ok(model, k, P, D) && data.singular < 0) data.singular = k;
     const Vec6 G = PH / D;
     const double eps = tau[k] - joint_friction(model, k, qd[k]) - Ht(model, data, k, z);
     data.D[k] = D;
@@ -438,6 +452,7 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
 void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* scale,
                 const CRefVec& b, RefVec y) {
   const int n = model.n;
+  data.singular = -1;
   kinematics(model, data, q);
   const double sp = model.payload_mass > 0.0 ? scale[n] : 0.0;
   Mat6 P, Pplus, Mp;
@@ -466,8 +481,10 @@ void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* 
     const Vec6 PH = model.type[k] == kRevolute ? Vec6(P.leftCols<3>() * data.h[k])
                                                 : Vec6(P.rightCols<3>() * data.h[k]);
     const double D = Ht(model, data, k, PH) + model.armature[k];
+    if (!pivot_ok(model, k, P, D) && data.singular < 0) data.singular = k;
     const Vec6 G = PH / D;
     const double eps = b[k] - Ht(model, data, k, z);
+    data.D[k] = D;
     data.G[k] = G;
     data.nu[k] = eps / D;
     Pplus.noalias() = P - G * PH.transpose();

@@ -84,6 +84,12 @@ struct Data {
   std::vector<Mat6> P;   // articulated / composite inertia
   std::vector<Vec6> z, G;
   std::vector<double> D, nu;
+  // Set by forward_dynamics() and mass_solve(): the index of the tip-most body whose
+  // articulated inertia about its joint axis, D(k), is not positive (relative to the
+  // body's articulated inertia), i.e. the mass matrix is singular and the result is not
+  // finite; -1 when every pivot was positive. The bindings (and the FMU) read it instead
+  // of throwing from the core.
+  int singular = -1;
   std::vector<Vec6> Mpay;   // scratch: payload unit-mass force (regressor)
   Mat6 M_payload;
 };
