@@ -127,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dot", action="store_true", help="print Graphviz DOT instead")
     p.set_defaults(func=_cmd_diagram)
 
+    from .robot_cli import register as register_robot
+    register_robot(sub)
     try:
         from fmu.cli import register as register_fmu
     except ImportError:  # pragma: no cover - fmu package without CLI

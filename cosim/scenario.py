@@ -59,6 +59,11 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "h_internal": (0.0, "float", None),
         "start": ("trajectory", "any", None),
         "start_offset": (0.0, "vec", None),
+        # A URDF robot (issue 10): Robot.from_urdf(urdf, tip=, lock=, estimate_inertia=).
+        "urdf": ("", "str", None),
+        "tip": ("", "str", None),
+        "lock": ({}, "any", None),
+        "estimate_inertia": ({}, "any", None),
     },
     "trajectory": {
         "type": ("sines", "str", ("sines", "ellipse", "quintic")),
@@ -285,13 +290,26 @@ def shipped() -> list[Path]:
 
 # ---------------------------------------------------------------------- building
 def robot_of(sc: Scenario) -> Robot:
-    r = sc["robot"]
-    if r["model"] == "irb6620":
+    r, p = sc["robot"], sc["plant"]
+    if r["model"] == "irb6620" and not p["urdf"]:
         return Robot.irb6620()
-    urdf = Path(r["urdf"])
+    where = _where(sc.path)
+    if p["urdf"] and r["urdf"] and p["urdf"] != r["urdf"]:
+        raise ScenarioError(f"{where}: [plant].urdf and [robot].urdf name different files; "
+                            "give one")
+    urdf = Path(p["urdf"] or r["urdf"])
     if not urdf.is_absolute() and sc.path is not None:
         urdf = sc.path.parent / urdf
-    return Robot.from_urdf(urdf)
+    for key in ("lock", "estimate_inertia"):
+        if not isinstance(p[key], dict):
+            raise ScenarioError(f"{where}: [plant].{key} must be a table, e.g. "
+                                + ("{ joint = 0.5 }" if key == "lock" else
+                                   "{ total_mass = 20.0 }") + f", got {p[key]!r}")
+    try:
+        return Robot.from_urdf(urdf, tip=p["tip"] or None, lock=p["lock"],
+                               estimate_inertia=p["estimate_inertia"] or None)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: [plant].urdf: {exc}") from None
 
 
 def _per_joint(value: Any, n: int, field: str, where: str) -> np.ndarray:
@@ -393,9 +411,9 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
             sc["plant"]["fmu"])
         if not Path(fmu_path).is_absolute() and sc.path is not None:  # as [robot].urdf
             fmu_path = sc.path.parent / fmu_path
-        if sc["robot"]["model"] != "irb6620" and sc["plant"]["fmu"] == "default":
-            raise ScenarioError(f"{where}: a URDF robot needs [plant].fmu = 'file.fmu' "
-                                "(build it with `soacosim fmu build --urdf ...`)")
+        if ((sc["robot"]["model"] != "irb6620" or sc["plant"]["urdf"])
+                and sc["plant"]["fmu"] == "default"):
+            fmu_path = _urdf_fmu(robot)  # the FMU of exactly this model
     params = fmu_parameters(plant)
     params["q0"] = q0
     params["qd0"] = np.asarray(qd0, dtype=float)
@@ -466,6 +484,19 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
                "fmu": str(fmu_path), "q0": q0, "log": log,
                "torque_limits": None if limit is None else limit.limits.copy()}
     return d, context
+
+
+def _urdf_fmu(robot: Robot) -> Path:
+    """An FMU of `robot` in a temporary folder removed at exit."""
+    import atexit
+    import shutil
+    import tempfile
+
+    import fmu as fmu_pkg
+
+    folder = tempfile.mkdtemp(prefix="soacosim_urdf_fmu_")
+    atexit.register(shutil.rmtree, folder, True)
+    return fmu_pkg.build(robot, Path(folder) / f"{robot.name}.fmu")
 
 
 def fmu_parameters(robot: Robot) -> dict[str, Any]:

@@ -78,6 +78,8 @@ def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
         "description": robot.description(),
         "position_limits": robot.joint_limits.position.tolist(),
     }
+    if robot.loaded:  # a URDF's file, tip and locks, for `fmu info`
+        spec["source"] = {k: robot.loaded[k] for k in ("urdf", "base", "tip", "lock")}
     if q0 is not None:
         spec["q0"] = list(map(float, q0))
     if qd0 is not None:

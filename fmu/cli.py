@@ -30,7 +30,14 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     from . import build
 
-    robot = Robot.from_urdf(args.urdf) if args.urdf else Robot.irb6620()
+    if (args.tip or args.lock) and not args.urdf:
+        raise ValueError("fmu build: --tip and --lock need --urdf")
+    if args.urdf:
+        from plant.urdf import parse_locks
+
+        robot = Robot.from_urdf(args.urdf, tip=args.tip, lock=parse_locks(args.lock))
+    else:
+        robot = Robot.irb6620()
     if args.q0 is not None and len(args.q0) != robot.dof:
         raise SystemExit(f"--q0 needs {robot.dof} values, got {len(args.q0)}")
     path = build(robot, args.out, q0=args.q0, h_internal=args.h_internal)
@@ -56,7 +63,22 @@ def cmd_info(args: argparse.Namespace) -> int:
     for r in rows:
         print("  ".join(c.ljust(w) for c, w in zip(r[:5], widths, strict=True)) + "  " + r[5])
     print(f"{len(rows) - 1} variables")
+    source = _source(args.file)
+    if source:
+        locks = ", ".join(f"{k}={v:g}" for k, v in source.get("lock", {}).items()) or "none"
+        print(f"built from {source.get('urdf')}: tip {source.get('tip')}, locked {locks}")
     return 0
+
+
+def _source(path: Path) -> dict:
+    """What `build` recorded about the robot's URDF (resources/source.json), if anything."""
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        if "resources/source.json" not in z.namelist():
+            return {}
+        return json.loads(z.read("resources/source.json"))
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -91,6 +113,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     src = b.add_mutually_exclusive_group()
     src.add_argument("--robot", choices=ROBOTS, default="irb6620", help="a built-in robot")
     src.add_argument("--urdf", type=Path, help="a serial-chain URDF file")
+    b.add_argument("--tip", help="with --urdf: the flange link (see soacosim robot info)")
+    b.add_argument("--lock", action="append", metavar="JOINT=VALUE",
+                   help="with --urdf: hold a joint at a value (repeatable)")
     b.add_argument("--out", type=Path, required=True, help="the .fmu to write")
     b.add_argument("--q0", type=_floats, help="start value of q0, e.g. '0,0.5,0,0,0,0'")
     b.add_argument("--h-internal", type=float, help="start value of h_internal [s]")

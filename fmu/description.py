@@ -233,6 +233,8 @@ def write_fmu(spec: dict[str, Any], binary: str | os.PathLike[str],
         z.writestr("modelDescription.xml", xml)
         z.write(binary, f"binaries/linux64/{BINARY_NAME}")
         z.writestr(f"resources/{RESOURCE_NAME}", res)
+        if spec.get("source"):  # where the robot came from (URDF file, tip, locks)
+            z.writestr("resources/source.json", json.dumps(spec["source"], indent=1) + "\n")
         z.writestr("documentation/index.html",
                    "<html><body><p>" + escape(spec.get("name", "robot")) +
                    ": soacosim SOA robot FMU. Variables: see fmu/README.md of soacosim."

@@ -397,6 +397,22 @@ def _check_lock(tree: _Tree, lock: dict[str, Any], path: Path) -> dict[str, floa
     return out
 
 
+def parse_locks(items: list[str] | None, what: str = "--lock") -> dict[str, float]:
+    """{"joint": value} from command-line items "joint=value"."""
+    out: dict[str, float] = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = None
+        if not sep or not name or value is None:
+            raise ValueError(f"{what} {item!r}: expected JOINT=VALUE, e.g. "
+                             f"{what} panda_finger_joint1=0.02")
+        out[name] = value
+    return out
+
+
 def _joint_transform(joint: _Joint, value: float) -> tuple[np.ndarray, np.ndarray]:
     """(R, p) of the child link in the parent link at joint value `value`."""
     if not joint.movable or value == 0.0:
@@ -594,8 +610,27 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
     if provenance is None:
         provenance = {"source": f"URDF {path.name}"}
     # What this load did, for `robot info`, `fmu info` and a round trip.
+    warnings = []
+    for j in chain:
+        norm = float(np.linalg.norm(j.axis))
+        if abs(norm - 1.0) > 1e-9:
+            warnings.append(f"joint '{j.name}': axis {j.axis.tolist()} is not a unit vector "
+                            f"(norm {norm:.6g}); normalized")
+        if j.lower == j.upper:
+            warnings.append(f"joint '{j.name}': zero range [{j.lower}, {j.upper}]")
+    for link in tree.subtree(base):
+        el = tree.links[link]
+        if (body_of[link] >= 0 and el.find("inertial") is None and link not in source
+                and (el.find("collision") is not None or el.find("visual") is not None)):
+            warnings.append(f"link '{link}' has geometry but no <inertial> (kinematics only): "
+                            "massless")
+    for link, r in repairs.items():
+        warnings.append(f"link '{link}': {r['problem']}; replaced by the nearest consistent "
+                        f"inertia (second-moment Frobenius distance {r['distance']:.3g})")
+    for link in sorted(x for x, v in source.items() if v.startswith("estimated")):
+        warnings.append(f"link '{link}': inertia {source[link]}")
     loaded = {"urdf": str(path), "base": base, "tip": tip,
-              "lock": dict(sorted(locked_report.items()))}
+              "lock": dict(sorted(locked_report.items())), "warnings": warnings}
     frames = {}
     for link in tree.subtree(base):
         if link == payload_link:
@@ -691,10 +726,17 @@ def write_urdf(robot: Robot, path: Path) -> Path:
     link_names = robot.link_names
     tip_name = robot.tip_name
     frames = robot.frame_placements
-    if _PAYLOAD_LINK in frames or tip_name in link_names:
-        raise ValueError(f"link name '{_PAYLOAD_LINK}' is reserved for the payload, and the "
-                         f"tip frame '{tip_name}' may not be a body, in URDF output")
-    taken = set(frames) | {_PAYLOAD_LINK, tip_name} | set(robot.joint_names)
+    if _PAYLOAD_LINK in frames:
+        raise ValueError(f"link name '{_PAYLOAD_LINK}' is reserved for the payload in URDF "
+                         "output")
+    R_tip, p_tip = robot.tip_frame
+    # The flange is the last body's own frame (no link of its own), or a link on it.
+    tip_is_body = (tip_name == link_names[-1] and np.array_equal(R_tip, np.eye(3))
+                   and not np.any(p_tip))
+    taken = set(frames) | {_PAYLOAD_LINK} | set(robot.joint_names)
+    if tip_name in link_names and not tip_is_body:
+        tip_name = _unique(_FLANGE_LINK, taken)
+    taken.add(tip_name)
     root = ET.Element("robot", name=robot.name)
     meta = {
         "gravity": [float(g) for g in robot.gravity],
@@ -740,10 +782,10 @@ def write_urdf(robot: Robot, path: Path) -> Path:
             continue
         ET.SubElement(root, "link", name=name)
         _add_joint(root, _unique(f"{name}_joint", taken), "fixed", body_link[k + 1], name, R, p)
-    R_tip, p_tip = robot.tip_frame
-    ET.SubElement(root, "link", name=tip_name)
-    _add_joint(root, _unique(f"{tip_name}_joint", taken), "fixed", link_names[-1], tip_name,
-               R_tip, p_tip)
+    if not tip_is_body:
+        ET.SubElement(root, "link", name=tip_name)
+        _add_joint(root, _unique(f"{tip_name}_joint", taken), "fixed", link_names[-1],
+                   tip_name, R_tip, p_tip)
     pay = robot.payload
     if pay.mass > 0.0:
         link = ET.SubElement(root, "link", name=_PAYLOAD_LINK)

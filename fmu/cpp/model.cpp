@@ -88,8 +88,9 @@ bool check_inertia(double m, const double* I6, std::string& why) {
   }
   Eigen::SelfAdjointEigenSolver<soa::Mat3> es(I, Eigen::EigenvaluesOnly);
   const soa::Vec3 ev = es.eigenvalues();  // ascending
-  if (!(ev[0] > 0.0)) {
-    why = "inertia is not positive definite (principal moments " + fmt(ev[0]) + ", " +
+  // Positive semi-definite (a point mass has zero inertia), as plant/inertia.py.
+  if (!(ev[0] >= -1e-9 * std::max(ev[2], 0.0))) {
+    why = "inertia is not positive semi-definite (principal moments " + fmt(ev[0]) + ", " +
           fmt(ev[1]) + ", " + fmt(ev[2]) + ")";
     return false;
   }
