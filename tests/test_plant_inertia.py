@@ -164,7 +164,9 @@ def test_nearest_consistent_inertia_against_brute_force():
         assert check_link_inertia(1.0, fixed) is None
         assert distance == pytest.approx(np.linalg.norm(sigma(fixed) - sigma(bad)), abs=1e-14)
 
-        def objective(x: np.ndarray, target: np.ndarray = sigma(bad)) -> float:
+        target = sigma(bad)
+
+        def objective(x: np.ndarray, target: np.ndarray = target) -> float:
             L = np.zeros((3, 3))
             L[np.tril_indices(3)] = x
             return float(np.linalg.norm(L @ L.T - target))
