@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings as _warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -625,8 +626,10 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
             warnings.append(f"link '{link}' has geometry but no <inertial> (kinematics only): "
                             "massless")
     for link, r in repairs.items():
-        warnings.append(f"link '{link}': {r['problem']}; replaced by the nearest consistent "
-                        f"inertia (second-moment Frobenius distance {r['distance']:.3g})")
+        text = (f"link '{link}': {r['problem']}; replaced by the nearest consistent "
+                f"inertia (second-moment Frobenius distance {r['distance']:.3g})")
+        warnings.append(text)
+        _warnings.warn(f"{path}: {text}", UserWarning, stacklevel=3)
     for link in sorted(x for x, v in source.items() if v.startswith("estimated")):
         warnings.append(f"link '{link}': inertia {source[link]}")
     loaded = {"urdf": str(path), "base": base, "tip": tip,

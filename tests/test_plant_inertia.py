@@ -167,14 +167,13 @@ def test_nearest_consistent_inertia_against_brute_force():
         target = sigma(bad)
 
         def objective(x: np.ndarray, target: np.ndarray = target) -> float:
-            L = np.zeros((3, 3))
+            L = np.zeros((3, 3))  # Sigma = L L^T: every PSD second-moment matrix
             L[np.tril_indices(3)] = x
-            return float(np.linalg.norm(L @ L.T - target))
+            return float(np.sum((L @ L.T - target) ** 2))
 
-        best = min(minimize(objective, rng.normal(size=6), method="Nelder-Mead",
-                            options={"xatol": 1e-12, "fatol": 1e-14, "maxiter": 20000}).fun
-                   for _ in range(6))
-        assert distance <= best + 1e-9, (distance, best)
+        best = min(minimize(objective, rng.normal(size=6), method="BFGS",
+                            options={"gtol": 1e-13}).fun for _ in range(3))
+        assert distance <= math.sqrt(best) + 1e-9, (distance, math.sqrt(best))
 
 
 def test_repair_inertia_in_urdf(tmp_path):
@@ -190,7 +189,9 @@ def test_repair_inertia_in_urdf(tmp_path):
     with pytest.raises(ValueError, match=r"link 'l2' <inertial>: <inertia> violates the "
                                          r"triangle inequality.*repair_inertia=True"):
         Robot.from_urdf(path)
-    robot = Robot.from_urdf(path, repair_inertia=True)
+    with pytest.warns(UserWarning, match="link 'l2': <inertia> violates the triangle "
+                                         "inequality.*replaced by the nearest consistent"):
+        robot = Robot.from_urdf(path, repair_inertia=True)
     fixed, distance = nearest_consistent(bad)
     link = robot.link(1)
     assert link["mass"] == 3.0 and np.array_equal(link["com"], [0.1, 0.2, 0.0])

@@ -28,6 +28,9 @@ corpus = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(corpus)
 
 NAMES = list(corpus.CORPUS)
+# The installed console script (`python -m cosim` from the repository root would import the
+# source folders, which lack the compiled extension).
+SOACOSIM = str(Path(sys.executable).with_name("soacosim"))
 
 
 def test_corpus_is_installed_with_meshes():
@@ -117,8 +120,7 @@ def build_fmu(name: str, out: Path, subprocess_cli: bool, h: float = 1e-3) -> Pa
     args = ["fmu", "build", "--urdf", *corpus.cli_args(name), "--out", str(out),
             "--h-internal", repr(h)]
     if subprocess_cli:  # the installed console command, as a user runs it
-        proc = subprocess.run([sys.executable, "-m", "cosim", *args], capture_output=True,
-                              text=True, timeout=120)
+        proc = subprocess.run([SOACOSIM, *args], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr
     else:
         assert cli_main(args) == 0
@@ -176,7 +178,7 @@ def test_robot_info(capsys):
     assert doc["total_mass"] == pytest.approx(robot.masses.sum(), rel=1e-15)
     assert [j["torque_limit"] for j in doc["joints"]] == robot.joint_limits.torque.tolist()
     # Without a tip, the branched hand is an error listing the candidates: one line, rc 2.
-    proc = subprocess.run([sys.executable, "-m", "cosim", "robot", "info",
+    proc = subprocess.run([SOACOSIM, "robot", "info",
                            str(corpus.ROBOTS / corpus.CORPUS["panda"][0])],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
