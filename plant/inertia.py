@@ -89,14 +89,15 @@ def sphere(radius: float) -> tuple[float, np.ndarray]:
 
 def resolve_mesh(filename: str, urdf: Path, package_dirs: Any) -> Path:
     """The file a URDF mesh name points to: `package://pkg/rest` is looked up as
-    DIR/pkg/rest or DIR/rest (DIR named pkg) in each of `package_dirs`; `file://` and
-    relative names are relative to the URDF's folder."""
+    DIR/pkg/rest or DIR/rest (DIR named pkg) in each of `package_dirs`, then in the folders
+    that contain the URDF (a ROS package holds its own meshes); `file://` and relative
+    names are relative to the URDF's folder."""
     dirs = [Path(d) for d in ([package_dirs] if isinstance(package_dirs, str | Path)
                               else list(package_dirs or []))]
     if filename.startswith("package://"):
         pkg, _, rest = filename[len("package://"):].partition("/")
         tried = []
-        for d in dirs:
+        for d in dirs + list(urdf.resolve().parents):
             for cand in (d / pkg / rest, d / rest if d.name == pkg else None):
                 if cand is not None:
                     tried.append(str(cand))

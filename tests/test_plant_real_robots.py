@@ -183,3 +183,63 @@ def test_robot_info(capsys):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
     assert "pass tip= one of: panda_hand_tcp, panda_leftfinger, panda_rightfinger" in proc.stderr
+
+
+def test_estimate_inertia_from_real_meshes(tmp_path, capsys):
+    """UR5 made kinematics-only (its <inertial> elements removed): refused, then estimated
+    from its collision STL meshes (package:// resolved through package_dirs) at one density
+    so that the moving links weigh the vendor's total."""
+    import re
+
+    file = corpus.ROBOTS / corpus.CORPUS["ur5"][0]
+    path = tmp_path / "ur5_kinematics_only.urdf"
+    path.write_text(re.sub(r"<inertial>.*?</inertial>", "", file.read_text(), flags=re.S))
+    with pytest.raises(ValueError, match="kinematics-only description.*'shoulder_link'"):
+        Robot.from_urdf(path)
+    vendor = corpus.load("ur5")
+    total = float(vendor.masses.sum())
+    share = corpus.ROBOTS.parent.parent  # holds the package folder "example-robot-data"
+    robot = Robot.from_urdf(path, estimate_inertia={"total_mass": total}, package_dirs=[share])
+    assert robot.masses.sum() == pytest.approx(total, rel=1e-12)
+    assert all(s.startswith("estimated (") and "mesh" in s for s in robot.inertia_source)
+    # Uniform density is not the vendor's motors-and-shells, but metres, the right mesh per
+    # link and the scale are: every link within a factor 2.5 of the vendor's mass.
+    ratio = robot.masses / vendor.masses
+    assert np.all((ratio > 0.4) & (ratio < 2.5)), ratio
+    assert cli_main(["robot", "info", str(path), "--estimate-mass", repr(total),
+                     "--package-dir", str(share)]) == 0
+    assert "warning: link 'shoulder_link': inertia estimated (" in capsys.readouterr().out
+
+
+def test_chain_from_a_base_link():
+    """base= fixes a link to the world: Baxter's right arm from its mount. Against Pinocchio's
+    model of the whole robot with every other joint locked at 0: poses relative to the mount,
+    the same M, and tau with gravity turned into the mount's axes."""
+    import pinocchio as pin
+
+    file = corpus.ROBOTS / corpus.CORPUS["baxter_right_arm"][0]
+    robot = Robot.from_urdf(file, base="right_arm_mount", tip="right_gripper")
+    assert robot.joint_names == ["right_s0", "right_s1", "right_e0", "right_e1", "right_w0",
+                                 "right_w1", "right_w2"]
+    assert robot.loaded["base"] == "right_arm_mount" and "head_pan" not in robot.frames
+    full = pin.buildModelFromUrdf(str(file))
+    lock = [j for j in range(1, full.njoints) if full.names[j] not in robot.joint_names]
+    model = pin.buildReducedModel(full, lock, pin.neutral(full))
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, pin.neutral(model))
+    base = data.oMf[model.getFrameId("right_arm_mount", pin.BODY)]
+    rigid = robot._replace(viscous=None, coulomb=None,
+                           gravity=base.rotation.T @ model.gravity.linear)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q, qd, qdd, _ = corpus.random_state(robot, rng)
+        pin.framesForwardKinematics(model, data, q)
+        for f in ("right_upper_shoulder", "right_wrist", "right_gripper"):
+            want = (base.inverse() * data.oMf[model.getFrameId(f, pin.BODY)]).homogeneous
+            assert np.max(np.abs(robot.frame_pose(q, f) - want)) <= 1e-12
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        assert np.max(np.abs(robot.mass_matrix(q) - M)) <= 1e-12 * np.max(np.abs(M))
+        tau = pin.rnea(model, data, q, qd, qdd)
+        assert np.max(np.abs(rigid.inverse_dynamics(q, qd, qdd) - tau)) <= 1e-12 * np.max(
+            np.abs(tau))
