@@ -110,10 +110,11 @@ def rk4(robot: Robot, x: np.ndarray, seconds: float, h: float) -> np.ndarray:
     return x
 
 
-# name -> the FMU's internal RK4 step: TIAGo's joint damping (1 N m s/rad on links of
-# ~1e-4 kg m^2) is too stiff for explicit RK4 at 1 ms.
-FMU_ROBOTS = {"ur5": 1e-3, "panda": 1e-3, "so101": 1e-3, "tiago_arm": 1e-4,
-              "talos_left_arm": 1e-3}
+# The FMU's internal RK4 step per robot: the joint damping of TIAGo (1 N m s/rad on links of
+# ~1e-4 kg m^2) and of the xArm7 is too stiff for explicit RK4 at 1 ms (it diverges; the FMU
+# then discards the step).
+STIFF = {"tiago_arm": 1e-4, "xarm7": 1e-4}
+FMU_ROBOTS = {name: STIFF.get(name, 1e-3) for name in NAMES}
 
 
 def build_fmu(name: str, out: Path, subprocess_cli: bool, h: float = 1e-3) -> Path:
@@ -139,7 +140,7 @@ def test_fmu_free_fall_equals_rk4(robots, name, tmp_path):
     assert source["urdf"] == str(corpus.ROBOTS / file)
     assert source["tip"] == robot.tip_name and source["lock"] == robot.locked
     lim = robot.joint_limits.position
-    q0 = np.where(np.isfinite(lim).all(axis=1), lim.mean(axis=1), 0.3)
+    q0 = np.where(np.isfinite(lim).all(axis=1), np.nan_to_num(lim).mean(axis=1), 0.3)
     with Session(path) as s:
         s.set(s.names("q0"), q0)
         s.initialize()
