@@ -325,3 +325,32 @@ def test_chain_structure_errors(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(ValueError, match="cannot read"):
         Robot.from_urdf(tmp_path / "nope.urdf")
+
+
+def test_robot_info_warnings_and_unlimited(tmp_path, capsys):
+    """`soacosim robot info`: a non-unit axis, a zero range, a link with geometry but no
+    inertia, and a <limit> without effort/velocity shown as unlimited."""
+    import json
+
+    from cosim.cli import main
+
+    text = HANDMADE.replace('<limit lower="-3" upper="3" effort="50" velocity="3"/>',
+                            '<limit lower="-3" upper="3"/>')
+    text = text.replace('<limit lower="-0.5" upper="0.5" effort="200" velocity="1"/>',
+                        '<limit lower="0.25" upper="0.25" effort="200" velocity="1"/>')
+    text = text.replace('<link name="tcp"/>', '<link name="tcp"><visual><geometry>'
+                        '<sphere radius="0.01"/></geometry></visual></link>')
+    path = write(tmp_path, text)
+    assert main(["robot", "info", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    j3 = doc["joints"][2]
+    assert j3["torque_limit"] == "unlimited" and j3["velocity_limit"] == "unlimited"
+    assert doc["tip"] == "tool0" and doc["base_links"] == ["world", "base_link"]
+    warnings = "\n".join(doc["warnings"])
+    assert "joint 'j2': axis [1.0, 1.0, 0.0] is not a unit vector" in warnings
+    assert "joint 'j2': zero range [0.25, 0.25]" in warnings
+    assert "link 'tcp' has geometry but no <inertial>" in warnings
+    assert main(["robot", "info", str(path), "--tip", "tcp"]) == 0
+    out = capsys.readouterr().out
+    assert "warning: joint 'j2': zero range" in out and "unlimited" in out
+    assert "merged into l3: tool0" in out
