@@ -321,10 +321,6 @@ def _tree(root: ET.Element, path: Path) -> _Tree:
         joints[name] = joint
         parent_joint[joint.child] = joint
         child_joints.setdefault(joint.parent, []).append(joint)
-    for joint in joints.values():
-        if joint.mimic is not None and joint.mimic[0] not in joints:
-            raise _fail(path, f"joint '{joint.name}': mimics joint '{joint.mimic[0]}', which "
-                              "is not defined")
     roots = [name for name in links if name not in parent_joint]
     if len(roots) != 1:
         raise _fail(path, f"expected one root link, found {len(roots)}: {roots}")
@@ -470,6 +466,10 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
         if joint.name in locks:
             v = locks[joint.name]
         elif joint.mimic is not None:
+            if joint.mimic[0] not in tree.joints:
+                raise _fail(path, f"joint '{joint.name}': mimics joint '{joint.mimic[0]}', "
+                                  f"which is not defined; lock it (lock={{'{joint.name}': "
+                                  "value})")
             leader = tree.joints[joint.mimic[0]]
             if leader.name in chain_names:
                 raise _fail(path, f"joint '{joint.name}' is off the chain (locked) but mimics "

@@ -315,3 +315,11 @@ def test_singular_mass_matrix_is_an_error_naming_the_link():
     # The same point mass off the axis is regular, and its answer is finite.
     regular = two_link(1.0, [0.1, 0, 0.3], np.zeros((3, 3)))
     assert np.all(np.isfinite(regular.forward_dynamics(q, qd, tau)))
+
+
+def test_mimic_of_an_undefined_joint_matters_only_when_used(tmp_path):
+    text = TWO_FINGERS.replace('<mimic joint="finger1"', '<mimic joint="nowhere"')
+    fails(tmp_path, text, r"joint 'finger2': mimics joint 'nowhere', which is not defined; "
+                          r"lock it", tip="palm")
+    path = write(tmp_path, text)
+    assert Robot.from_urdf(path, tip="palm", lock={"finger2": 0.5}).locked["finger2"] == 0.5
