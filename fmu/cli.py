@@ -30,12 +30,13 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     from . import build
 
-    if (args.tip or args.lock) and not args.urdf:
-        raise ValueError("fmu build: --tip and --lock need --urdf")
+    if (args.tip or args.lock or args.repair_inertia) and not args.urdf:
+        raise ValueError("fmu build: --tip, --lock and --repair-inertia need --urdf")
     if args.urdf:
         from plant.urdf import parse_locks
 
-        robot = Robot.from_urdf(args.urdf, tip=args.tip, lock=parse_locks(args.lock))
+        robot = Robot.from_urdf(args.urdf, tip=args.tip, lock=parse_locks(args.lock),
+                                repair_inertia=args.repair_inertia)
     else:
         robot = Robot.irb6620()
     if args.q0 is not None and len(args.q0) != robot.dof:
@@ -116,6 +117,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     b.add_argument("--tip", help="with --urdf: the flange link (see soacosim robot info)")
     b.add_argument("--lock", action="append", metavar="JOINT=VALUE",
                    help="with --urdf: hold a joint at a value (repeatable)")
+    b.add_argument("--repair-inertia", action="store_true",
+                   help="with --urdf: use the nearest consistent inertia for non-physical ones")
     b.add_argument("--out", type=Path, required=True, help="the .fmu to write")
     b.add_argument("--q0", type=_floats, help="start value of q0, e.g. '0,0.5,0,0,0,0'")
     b.add_argument("--h-internal", type=float, help="start value of h_internal [s]")

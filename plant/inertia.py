@@ -23,6 +23,9 @@ from typing import Any
 import numpy as np
 
 TRIANGLE_TOL = 1e-9  # relative to the largest principal moment
+# Plus an absolute 1e-18 kg m^2 (1 g at 30 um): exporters write point masses with rounding
+# noise such as ixz = 2.4e-35 (iCub's head), an indefinite matrix of no physical size.
+INERTIA_ATOL = 1e-18
 _NAMES = ("ixx", "iyy", "izz")
 
 
@@ -37,15 +40,15 @@ def check_link_inertia(mass: float, inertia: np.ndarray, label: str = "inertia")
         if np.any(np.abs(inertia) > 0.0):
             return "a massless link must have zero inertia"
         return None
-    for i, name in enumerate(_NAMES):
-        if inertia[i, i] < 0.0:
-            return f"{label} {name} = {inertia[i, i]} is negative"
     moments = np.linalg.eigvalsh(inertia)
-    scale = max(moments[-1], 0.0)
-    if moments[0] < -TRIANGLE_TOL * scale:
+    tol = TRIANGLE_TOL * max(moments[-1], 0.0) + INERTIA_ATOL
+    for i, name in enumerate(_NAMES):
+        if inertia[i, i] < -tol:
+            return f"{label} {name} = {inertia[i, i]} is negative"
+    if moments[0] < -tol:
         return (f"{label} is not positive semi-definite (principal moments "
                 f"{moments.tolist()})")
-    if moments[0] + moments[1] < moments[2] - TRIANGLE_TOL * scale:
+    if moments[0] + moments[1] < moments[2] - tol:
         return (f"{label} violates the triangle inequality I1 + I2 >= I3 (principal moments "
                 f"{moments.tolist()})")
     return None

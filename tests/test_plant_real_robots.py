@@ -6,6 +6,7 @@ to_urdf and reloaded (1e-12), and built into an FMU with `soacosim fmu build --u
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import math
@@ -113,8 +114,10 @@ def rk4(robot: Robot, x: np.ndarray, seconds: float, h: float) -> np.ndarray:
 # The FMU's internal RK4 step per robot: the joint damping of TIAGo (1 N m s/rad on links of
 # ~1e-4 kg m^2) and of the xArm7 is too stiff for explicit RK4 at 1 ms (it diverges; the FMU
 # then discards the step).
-STIFF = {"tiago_arm": 1e-4, "xarm7": 1e-4}
-FMU_ROBOTS = {name: STIFF.get(name, 1e-3) for name in NAMES}
+# The Allegro finger's friction (damping 3-10 N m s/rad, Coulomb 5-12 N m on links of
+# ~1e-5 kg m^2: a time constant of ~1 us) no explicit step follows; it is not run.
+STIFF = {"tiago_arm": 1e-4, "xarm7": 1e-4, "icub_right_arm": 1e-4}
+FMU_ROBOTS = {name: STIFF.get(name, 1e-3) for name in NAMES if name != "allegro_index"}
 
 
 def build_fmu(name: str, out: Path, subprocess_cli: bool, h: float = 1e-3) -> Path:
@@ -132,7 +135,10 @@ def build_fmu(name: str, out: Path, subprocess_cli: bool, h: float = 1e-3) -> Pa
 def test_fmu_free_fall_equals_rk4(robots, name, tmp_path):
     robot = robots[name]
     h = FMU_ROBOTS[name]
-    path = build_fmu(name, tmp_path / f"{name}.fmu", subprocess_cli=name == "panda", h=h)
+    repaired = corpus.CORPUS[name][1].get("repair_inertia", False)
+    with (pytest.warns(UserWarning, match="replaced by the nearest consistent inertia")
+          if repaired else contextlib.nullcontext()):
+        path = build_fmu(name, tmp_path / f"{name}.fmu", subprocess_cli=name == "panda", h=h)
     assert validate_fmu(str(path)) == []
     with zipfile.ZipFile(path) as z:
         source = json.loads(z.read("resources/source.json"))

@@ -88,13 +88,14 @@ bool check_inertia(double m, const double* I6, std::string& why) {
   }
   Eigen::SelfAdjointEigenSolver<soa::Mat3> es(I, Eigen::EigenvaluesOnly);
   const soa::Vec3 ev = es.eigenvalues();  // ascending
-  // Positive semi-definite (a point mass has zero inertia), as plant/inertia.py.
-  if (!(ev[0] >= -1e-9 * std::max(ev[2], 0.0))) {
+  // Positive semi-definite (a point mass has zero inertia), tolerances as plant/inertia.py.
+  const double tol = 1e-9 * std::max(ev[2], 0.0) + 1e-18;
+  if (!(ev[0] >= -tol)) {
     why = "inertia is not positive semi-definite (principal moments " + fmt(ev[0]) + ", " +
           fmt(ev[1]) + ", " + fmt(ev[2]) + ")";
     return false;
   }
-  if (ev[0] + ev[1] < ev[2] - 1e-9 * ev[2]) {
+  if (ev[0] + ev[1] < ev[2] - tol) {
     why = "inertia violates the triangle inequality (principal moments " + fmt(ev[0]) + ", " +
           fmt(ev[1]) + ", " + fmt(ev[2]) + ")";
     return false;

@@ -10,6 +10,9 @@ model by construction of two independent programs.
 
 from __future__ import annotations
 
+import tempfile
+import warnings
+import xml.etree.ElementTree as ET
 from importlib.metadata import distribution
 from pathlib import Path
 from typing import Any
@@ -41,6 +44,19 @@ CORPUS: dict[str, tuple[str, dict[str, Any]]] = {
     "baxter_right_arm": ("baxter_description/urdf/baxter.urdf", {"tip": "right_gripper"}),
     "tiago_arm": ("tiago_description/robots/tiago.urdf", {"tip": "arm_tool_link"}),
     "double_pendulum": ("double_pendulum_description/urdf/double_pendulum.urdf", {}),
+    # Arms of humanoids and mobile manipulators: everything off the chain locked.
+    "talos_full_left_arm": ("talos_data/robots/talos_full_v2.urdf", {"tip": "arm_left_7_link"}),
+    "g1_left_arm": ("g1_description/urdf/g1_29dof_rev_1_0.urdf", {"tip": "left_rubber_hand"}),
+    "icub_right_arm": ("icub_description/robots/icub.urdf", {"tip": "r_hand"}),
+    "romeo_right_arm": ("romeo_description/urdf/romeo.urdf", {"tip": "r_wrist"}),
+    "anymal_kinova": ("anymal_b_simple_description/robots/anymal-kinova.urdf",
+                      {"tip": "j2s6s200_end_effector"}),
+    # Vendor inertias against the triangle inequality (PR2's sensor mount and stereo head,
+    # an Allegro finger link): repaired; Pinocchio gets the same repaired values.
+    "pr2_right_arm": ("pr2_description/urdf/pr2.urdf",
+                      {"tip": "r_gripper_palm_link", "repair_inertia": True}),
+    "allegro_index": ("allegro_hand_description/urdf/allegro_right_hand.urdf",
+                      {"tip": "link_3.0_tip", "repair_inertia": True}),
 }
 
 TOL = 1e-9
@@ -49,7 +65,26 @@ QUANTITIES = ("tau", "M", "qdd", "frame poses", "flange J", "frame J")
 
 def load(name: str) -> Robot:
     file, kwargs = CORPUS[name]
-    return Robot.from_urdf(ROBOTS / file, **kwargs)
+    with warnings.catch_warnings():  # the repairs are expected (and tested) here
+        warnings.simplefilter("ignore", UserWarning)
+        return Robot.from_urdf(ROBOTS / file, **kwargs)
+
+
+def with_repairs(urdf: Path, repairs: dict[str, Any]) -> Path:
+    """A copy of `urdf` with the repaired link inertias written in (for Pinocchio)."""
+    if not repairs:
+        return urdf
+    tree = ET.parse(urdf)
+    for link in tree.getroot().findall("link"):
+        if link.get("name") in repairs:
+            after = np.array(repairs[link.get("name")]["after"])
+            el = link.find("inertial/inertia")
+            for key, (i, j) in {"ixx": (0, 0), "ixy": (0, 1), "ixz": (0, 2), "iyy": (1, 1),
+                                "iyz": (1, 2), "izz": (2, 2)}.items():
+                el.set(key, repr(float(after[i, j])))
+    out = Path(tempfile.mkdtemp(prefix="repaired_")) / urdf.name
+    tree.write(out)
+    return out
 
 
 def cli_args(name: str) -> list[str]:
@@ -60,6 +95,8 @@ def cli_args(name: str) -> list[str]:
         args += ["--tip", kwargs["tip"]]
     for j, v in kwargs.get("lock", {}).items():
         args += ["--lock", f"{j}={v!r}"]
+    if kwargs.get("repair_inertia"):
+        args.append("--repair-inertia")
     return args
 
 
@@ -67,7 +104,7 @@ class Reduced:
     """Pinocchio's model of the same file with our locked joints locked at our values."""
 
     def __init__(self, robot: Robot, urdf: Path) -> None:
-        full = pin.buildModelFromUrdf(str(urdf))
+        full = pin.buildModelFromUrdf(str(with_repairs(urdf, robot.inertia_repairs)))
         q_ref = pin.neutral(full)
         lock_ids = []
         locked = robot.locked
