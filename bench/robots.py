@@ -84,17 +84,17 @@ def main(argv: list[str] | None = None) -> int:
             "worst_rel_diff": worst, "pass": all(v <= corpus.TOL for v in worst.values()),
             "fd_ns": ours, "pin_aba_ns": theirs, "fd_ratio": ours / theirs,
         })
-    head = (f"{'robot':17s} {'dof':>3s} {'tip':30s} {'lock':>4s} {'kg':>6s} "
+    head = (f"{'robot':19s} {'dof':>3s} {'tip':30s} {'lock':>4s} {'kg':>6s} "
             + " ".join(f"{q:>11s}" for q in corpus.QUANTITIES) + f" {'FD/aba':>6s}  result")
     print(head)
     for r in rows:
         w = r["worst_rel_diff"]
-        print(f"{r['robot']:17s} {r['dof']:3d} {r['tip']:30s} {r['locked']:4d} "
+        print(f"{r['robot']:19s} {r['dof']:3d} {r['tip']:30s} {r['locked']:4d} "
               f"{r['mass_kg']:6.2f} " + " ".join(f"{w[q]:11.1e}" for q in corpus.QUANTITIES)
               + f" {r['fd_ratio']:6.2f}  {'PASS' if r['pass'] else 'FAIL'}")
     print("\nwithout tip/lock options (Robot.from_urdf(file)):")
     for r in rows:
-        print(f"  {r['robot']:17s} {r['default_load']}")
+        print(f"  {r['robot']:19s} {r['default_load']}")
     print(f"\n{sum(r['pass'] for r in rows)}/{len(rows)} robots within {corpus.TOL:g} of "
           f"Pinocchio over {args.states} states each (relative, worst state)")
     doc = {"python": platform.python_version(), "pinocchio": pin.__version__,
