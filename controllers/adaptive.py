@@ -32,6 +32,12 @@ except ImportError:  # pragma: no cover - a build without it runs the numpy refe
 from .ctc import pd_gains
 
 THESIS_GAMMA = 500.0  # thesis §6.5: Gamma = 500 I
+ADAPTATIONS = ("gradient", "composite")
+# Defaults of the composite law (docs/references.md §3): a weak prior (the data outweigh it
+# within the first tenth of a second, so the model's own wrong masses do not set the rate)
+# and bounded-gain forgetting with a 10 s memory.
+COMPOSITE_PRIOR = 1000.0
+COMPOSITE_FORGETTING = 0.1
 
 
 def lyapunov_P(kp: Any, kv: Any, Q: Any = None, dof: int | None = None) -> np.ndarray:
@@ -68,9 +74,13 @@ def lyapunov_P(kp: Any, kv: Any, Q: Any = None, dof: int | None = None) -> np.nd
     return P
 
 
-def _gamma(gamma: Any, r: int, who: str) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """(diagonal, None) or (None, matrix) for an SPD adaptation gain Gamma (eq. 5.11)."""
+def _gamma(gamma: Any, r: int, who: str, allow_zero: bool = False
+           ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(diagonal, None) or (None, matrix) for an SPD adaptation gain Gamma (eq. 5.11);
+    with `allow_zero`, gamma = 0 (no gradient term) is accepted too."""
     g = np.array(gamma, dtype=float)
+    if allow_zero and g.ndim == 0 and float(g) == 0.0:
+        return np.zeros(r), None
     if not np.all(np.isfinite(g)):
         raise ValueError(f"{who}: gamma is not finite: {g.tolist()}")
     if g.ndim == 0:
@@ -126,7 +136,7 @@ class _MassEstimator(BlockBase):
     """Shared parameter handling: estimates, bounds, gain, projection, sigma-modification."""
 
     def _init_estimator(self, model: Robot, gamma: Any, m_min: Any, m_max: Any, sigma: float,
-                        adapt_payload: bool, name: str) -> None:
+                        adapt_payload: bool, name: str, allow_zero_gamma: bool = False) -> None:
         if not isinstance(model, Robot):
             raise ValueError(f"{name}: model must be a plant.Robot, got {type(model).__name__}")
         n = model.dof
@@ -156,7 +166,7 @@ class _MassEstimator(BlockBase):
         sigma = float(sigma)
         if not (math.isfinite(sigma) and sigma >= 0.0):
             raise ValueError(f"{name}: sigma must be finite and >= 0, got {sigma}")
-        self._gdiag, self._gmat = _gamma(gamma, r, name)
+        self._gdiag, self._gmat = _gamma(gamma, r, name, allow_zero_gamma)
         self.model = model
         self.dof, self._r, self._c = n, r, c
         self._theta0 = theta0
@@ -274,11 +284,19 @@ class AdaptiveCTC(_MassEstimator):
 
     def __init__(self, model: Robot, kp: Any, kv: Any, gamma: Any, m_min: Any, m_max: Any,
                  sigma: float = 0.0, adapt_payload: bool = False, *, Q: Any = None,
+                 adaptation: str = "gradient", forgetting: float = COMPOSITE_FORGETTING,
+                 ls_prior: float = COMPOSITE_PRIOR, torque_scale: Any = None,
                  sample_time: float = 1e-3, native: bool = True, name: str = "actc") -> None:
         n = model.dof if isinstance(model, Robot) else None
         self.kp, self.kv = pd_gains(kp, kv, n, name)
-        self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
+        if adaptation not in ADAPTATIONS:
+            raise ValueError(f"{name}: adaptation = {adaptation!r}; allowed: "
+                             f"{', '.join(ADAPTATIONS)}")
+        composite = adaptation == "composite"
+        self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name,
+                             allow_zero_gamma=composite)
         _check_sample_time(sample_time, name)
+        self.adaptation = adaptation
         self.P = lyapunov_P(self.kp, self.kv, Q)
         self._P21 = np.ascontiguousarray(self.P[n:, :n])
         self._P22 = np.ascontiguousarray(self.P[n:, n:])
@@ -305,14 +323,83 @@ class AdaptiveCTC(_MassEstimator):
         self._y = np.empty(n)
         self._g = np.empty(self._r)
         self._prepare_gains()
+        self._tracking = not (self._gdiag is not None and not np.any(self._gdiag))
+        if composite:
+            self._init_least_squares(model, forgetting, ls_prior, torque_scale, name)
         if native and _adaptive_native is not None:
             # The same law compiled (tests/test_controllers_native.py checks they agree).
             gain = self._gdt if self._gdt is not None else self._gmdt
             self._kernel = _adaptive_native.ActcKernel(
                 model.description(), self.kp, self.kv, self._P21, self._P22, gain, self._lo,
                 self._hi, self._sdt, self._theta0, self._r)
+            if composite:
+                self._kernel.configure_ls(self._sqrt_r, np.diag(self._Pls0).copy(),
+                                          self._fdt, self._tracking)
         self.parameters["native"] = self._kernel is not None
         self.reset(0.0)
+
+    def _init_least_squares(self, model: Robot, forgetting: float, ls_prior: float,
+                            torque_scale: Any, name: str) -> None:
+        """The least-squares prediction-error step of the composite law (see the class
+        docstring): torque weights R = diag(1 / tau_ref^2), initial gain
+        P0 = diag((ls_prior m_0)^2), bounded-gain forgetting rate `forgetting` [1/s]."""
+        n, r = self.dof, self._r
+        forgetting, ls_prior = float(forgetting), float(ls_prior)
+        if not (math.isfinite(forgetting) and forgetting >= 0.0):
+            raise ValueError(f"{name}: forgetting must be finite and >= 0 [1/s], got "
+                             f"{forgetting}")
+        if not (math.isfinite(ls_prior) and ls_prior > 0.0):
+            raise ValueError(f"{name}: ls_prior must be finite and > 0, got {ls_prior}")
+        if torque_scale is None:
+            lim = model.joint_limits.torque
+            torque_scale = lim if np.all(np.isfinite(lim)) else np.ones(n)
+        ref = as_vector(torque_scale, n, f"{name}: torque_scale")
+        if np.any(ref <= 0.0):
+            raise ValueError(f"{name}: torque_scale must be > 0, got {ref.tolist()}")
+        self._sqrt_r = 1.0 / ref
+        self._Pls0 = np.diag((ls_prior * self._theta0[:r]) ** 2)
+        self._Pls = self._Pls0.copy()
+        self._trace_max = float(np.trace(self._Pls0))
+        self._fdt = forgetting * self.sample_time
+        self._eps = np.empty(n)
+        self.parameters.update({"adaptation": "composite", "forgetting": forgetting,
+                                "ls_prior": ls_prior, "torque_scale": ref.copy()})
+
+    def _least_squares_step(self, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """One recursive least-squares step on the torque prediction error of this
+        instant (Slotine & Li 1989, bounded-gain forgetting), then the projection."""
+        eps = self._eps
+        np.dot(self._W, self._theta, out=eps)            # predicted: W(q, qd, qdd) theta
+        if self._known:
+            self._known_terms(eps, qd, qdd)              # + armature qdd + friction(qd)
+        np.subtract(self._tau, eps, out=eps)             # applied - predicted
+        eps *= self._sqrt_r
+        Wr = self._sqrt_r[:, None] * self._W[:, : self._r]
+        PWt = self._Pls @ Wr.T
+        S = Wr @ PWt
+        S[np.diag_indices_from(S)] += 1.0
+        K = scipy.linalg.solve(S, PWt.T, assume_a="pos").T
+        th = self._th_r
+        th += K @ eps
+        self._Pls -= K @ PWt.T
+        self._Pls = 0.5 * (self._Pls + self._Pls.T)
+        lam = self._fdt * (1.0 - np.trace(self._Pls) / self._trace_max)
+        if lam > 0.0:
+            self._Pls *= 1.0 + lam
+        np.maximum(th, self._lo, out=th)
+        np.minimum(th, self._hi, out=th)
+
+    @property
+    def gain(self) -> np.ndarray | None:
+        """The least-squares gain P of the composite law (None for the gradient law)."""
+        if self.adaptation != "composite":
+            return None
+        return self._kernel.gain() if self._kernel is not None else self._Pls.copy()
+
+    def reset(self, t0: float) -> None:
+        super().reset(t0)
+        if getattr(self, "adaptation", "gradient") == "composite":
+            self._Pls = self._Pls0.copy()
 
     gamma_thesis = THESIS_GAMMA
 
@@ -354,6 +441,8 @@ class AdaptiveCTC(_MassEstimator):
             except (KeyError, AttributeError, TypeError, ValueError) as exc:
                 self._fail(inputs, exc)
             return
+        if self.adaptation == "composite" and t != self._t_cache:
+            self.outputs(t, inputs)  # the prediction error needs this instant's torque
         try:
             q, qd, qdd = inputs["q"], inputs["qd"], inputs["qdd"]
             if t != self._t_cache:
@@ -367,14 +456,19 @@ class AdaptiveCTC(_MassEstimator):
             elif qdd.shape != self._shape_n:
                 self._fail(inputs)
             self._mreg(q, qd, qdd, self._W)              # true W at the measured qdd
-            # y = M_hat(q)^-1 B^T P psi, M_hat = sum_i (m_hat_i / m_i) M_i(q) + armature
-            w = self._wcol
-            np.multiply(self._theta, self._inv_m0, out=w)
-            y = self._msolve(q, self._bview, w, self._y)
+            if self._tracking:
+                # y = M_hat(q)^-1 B^T P psi, M_hat = sum_i (m_hat_i / m_i) M_i(q) + armature
+                w = self._wcol
+                np.multiply(self._theta, self._inv_m0, out=w)
+                y = self._msolve(q, self._bview, w, self._y)
+                np.dot(self._WTr, y, out=self._g)        # W^T M_hat^-1 B^T P psi
+            else:
+                self._g.fill(0.0)
         except (KeyError, AttributeError, TypeError, ValueError) as exc:
             self._fail(inputs, exc)
-        np.dot(self._WTr, y, out=self._g)                # W^T M_hat^-1 B^T P psi
         self._step_estimates(self._g)
+        if self.adaptation == "composite":
+            self._least_squares_step(qd, qdd)
 
 
 class SlotineLi(_MassEstimator):

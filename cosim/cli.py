@@ -58,12 +58,13 @@ def _cmd_thesis(args: argparse.Namespace) -> int:
     except SimulationError as exc:
         print(f"soacosim thesis: a run failed: {exc}", file=sys.stderr)
         return 1
-    print(f"\n{'scenario':28s} {'RMS error [rad]':>16s} {'max error [rad]':>16s} "
-          f"{'tip RMS [m]':>12s} {'saturation':>10s}")
-    for r in out["records"] + out["recommended"]:
+    print(f"\n{'scenario':30s} {'RMS error [rad]':>16s} {'settled [rad]':>14s} "
+          f"{'tip RMS [m]':>12s} {'saturation':>10s} {'diverged':>8s}")
+    for r in out["records"]:
         tip = f"{r['tip_rms_error_m']:.3e}" if r["tip_rms_error_m"] is not None else "-"
-        print(f"{r['scenario']:28s} {r['rms_error_rad']:16.3e} {r['max_error_rad']:16.3e} "
-              f"{tip:>12s} {r['saturation_ratio']:10.3f}")
+        print(f"{r['scenario']:30s} {r['rms_error_rad']:16.3e} "
+              f"{r['rms_error_settled_rad']:14.3e} {tip:>12s} {r['saturation_ratio']:10.3f} "
+              f"{'yes' if r['diverged'] else 'no':>8s}")
     print()
     for name, ok in out["checks"].items():
         print(f"{'PASS' if ok else 'FAIL'}  {name}")

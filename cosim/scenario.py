@@ -43,7 +43,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
     "": {
         "name": ("", "str", None),
         "description": ("", "str", None),
-        "study": ("custom", "str", ("joint", "operational", "custom")),
+        "study": ("custom", "str", ("joint", "operational", "payload", "custom")),
     },
     "robot": {
         "model": ("irb6620", "str", ("irb6620", "urdf")),
@@ -84,8 +84,12 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "m_min_factor": (0.1, "float", None),
         "m_max_factor": (10.0, "float", None),
         "sigma": (0.0, "float", None),
+        "adaptation": ("gradient", "str", ("gradient", "composite")),
+        "forgetting": (0.1, "float", None),
+        "ls_prior": (1000.0, "float", None),
         "lambda": (10.0, "vec", None),
         "kd": (None, "vec", None),
+        "kd_inertia": (20.0, "float", None),
     },
     "limits": {
         "torque": (True, "any", None),
@@ -188,8 +192,13 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     for key in ("kp", "kv", "lambda"):
         if np.any(np.asarray(c[key]) <= 0):
             raise ScenarioError(f"{where}: [controller].{key} must be > 0, got {c[key]}")
-    if c["gamma"] <= 0:
-        raise ScenarioError(f"{where}: [controller].gamma must be > 0, got {c['gamma']}")
+    if c["gamma"] < 0 or (c["gamma"] == 0 and c["adaptation"] != "composite"):
+        raise ScenarioError(f"{where}: [controller].gamma must be > 0 (or 0 with adaptation = "
+                            f"'composite': no gradient term), got {c['gamma']}")
+    for key in ("forgetting", "ls_prior", "kd_inertia"):
+        if c[key] < 0 or (key != "forgetting" and c[key] == 0):
+            raise ScenarioError(f"{where}: [controller].{key} must be "
+                                f"{'>= 0' if key == 'forgetting' else '> 0'}, got {c[key]}")
     if not 0 < c["m_min_factor"] < c["m_max_factor"]:
         raise ScenarioError(
             f"{where}: need 0 < [controller].m_min_factor < m_max_factor, got "
@@ -428,8 +437,13 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         # The controller knows only its own model: gains and bounds scale with its masses.
         gamma = (ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
                  if c["gamma_mode"] == "scaled" else c["gamma"])
-        actc = ctl.AdaptiveCTC(model, kp, kv, gamma, m_min=c["m_min_factor"] * m_nom,
-                               m_max=c["m_max_factor"] * m_nom, sigma=c["sigma"], name="actc")
+        if c["adaptation"] == "composite" and c["gamma"] == 0:
+            gamma = 0.0
+        bounds = (c["m_min_factor"] * m_nom, c["m_max_factor"] * m_nom)
+        actc = ctl.AdaptiveCTC(model, kp, kv, gamma, m_min=bounds[0], m_max=bounds[1],
+                               sigma=c["sigma"], adaptation=c["adaptation"],
+                               forgetting=c["forgetting"], ls_prior=c["ls_prior"],
+                               name="actc")
         d.add(actc)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"actc.{s}")
@@ -440,11 +454,15 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     elif kind == "slotine":
         m_nom = model.masses
         lam = _per_joint(c["lambda"], n, "[controller].lambda", where)
-        kd = _per_joint(c["kd"] if c["kd"] is not None else kv, n, "[controller].kd", where)
+        # K_D scaled by the model's inertia (K_D,i = kd_inertia M_hat_ii(q0)): a plain
+        # K_D = K_v = 20 is negligible on joints with M_ii of 300-470 kg m^2 (issue 12).
+        kd = (_per_joint(c["kd"], n, "[controller].kd", where) if c["kd"] is not None
+              else c["kd_inertia"] * np.diag(model.mass_matrix(q0)))
         gamma = (ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
                  if c["gamma_mode"] == "scaled" else c["gamma"])
-        sl = ctl.SlotineLi(model, lam, kd, gamma, m_min=c["m_min_factor"] * m_nom,
-                           m_max=c["m_max_factor"] * m_nom, name="slotine")
+        bounds = (c["m_min_factor"] * m_nom, c["m_max_factor"] * m_nom)
+        sl = ctl.SlotineLi(model, lam, kd, gamma, m_min=bounds[0], m_max=bounds[1],
+                           sigma=c["sigma"], name="slotine")
         d.add(sl)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"slotine.{s}")
@@ -460,10 +478,12 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("plant.qd", "pd.qd")
         d.connect("pd.tau", tau_sink)
     # Logged besides the connected signals: saturation flags and mass estimates.
+    if kind in ("ctc", "pd"):
+        bounds = None
     log = [f"{b}.{p}" for b, p in (("limit", "saturated"), ("actc", "m_hat"),
                                     ("slotine", "m_hat")) if b in d.blocks]
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
-               "fmu": str(fmu_path), "q0": q0, "log": log,
+               "fmu": str(fmu_path), "q0": q0, "log": log, "estimate_bounds": bounds,
                "torque_limits": None if limit is None else limit.limits.copy()}
     return d, context
 

@@ -49,19 +49,16 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
                 echo(f"[{i + 1}/{len(todo)}] {rec['scenario']}: rms error "
                      f"{rec['rms_error_rad']:.3e} rad ({rec['wall_time_s']:.1f} s)")
     sim_wall = time.perf_counter() - t0
-    thesis = [r for r in records if r["scenario"] in names]
-    rec_extra = [r for r in records if r["scenario"] in extra]
-    (out / "summary.json").write_text(json.dumps(thesis, indent=1))
-    if rec_extra:
-        (out / "summary_recommended.json").write_text(json.dumps(rec_extra, indent=1))
+    # One summary of every controller (field `controller`), thesis cases first.
+    (out / "summary.json").write_text(json.dumps(records, indent=1))
     figures = []
     if plot:
         from .plots import summary_figure
 
-        figures.append(summary_figure(thesis + rec_extra, out / "summary.png").name)
-    checks = acceptance(thesis)
-    report = _report(thesis, rec_extra, checks, figures, sim_wall)
+        figures.append(summary_figure(records, out / "summary.png").name)
+    checks = acceptance(records)
+    report = _report(records, [], checks, figures, sim_wall)
     (out / "report.md").write_text(report)
     total = time.perf_counter() - t0
-    return {"records": thesis, "recommended": rec_extra, "checks": checks,
+    return {"records": records, "checks": checks,
             "wall_time_s": total, "simulation_wall_time_s": sim_wall}

@@ -2,8 +2,10 @@
 
 Fourteen runs (thesis §6.6 and §6.7): joint-space sines with controller masses x1, x1.5,
 x2, x0.5 and the operational-space ellipse with x1, x1.5, x2, each with CTC and with
-ACTC at the thesis's settings (Kp = 100, Kv = 20, Gamma = 500 I). The report adds the
-recommended ACTC gain (per-link Gamma_i = gamma m_i^2, docs/references.md §3) beside them.
+ACTC at the thesis's settings (Kp = 100, Kv = 20, Gamma = 500 I). Beside them, in the
+same summary: ACTC with the recommended default adaptation (`actc-recommended`: composite
+least squares on the torque prediction error, docs/references.md §3) and Slotine-Li
+(`slotine-li`, K_D scaled by the model's inertia) in the same seven cases.
 """
 
 from __future__ import annotations
@@ -14,25 +16,98 @@ JOINT_FACTORS = ("1", "1.5", "2", "0.5")
 ELLIPSE_FACTORS = ("1", "1.5", "2")
 THESIS_CASES = [f"joint_{c}_x{f}" for f in JOINT_FACTORS for c in ("ctc", "actc")] + [
     f"ellipse_{c}_x{f}" for f in ELLIPSE_FACTORS for c in ("ctc", "actc")]
-RECOMMENDED_CASES = [f"joint_actc-scaled_x{f}" for f in JOINT_FACTORS if f != "1"] + [
-    f"ellipse_actc-scaled_x{f}" for f in ELLIPSE_FACTORS if f != "1"]
+# The default adaptive setting and Slotine-Li in every thesis case.
+RECOMMENDED_CASES = [f"joint_{c}_x{f}" for c in ("actc-recommended", "slotine-li")
+                     for f in JOINT_FACTORS] + [
+    f"ellipse_{c}_x{f}" for c in ("actc-recommended", "slotine-li") for f in ELLIPSE_FACTORS]
+
+# Acceptance (issue 12): against CTC in the same mismatched case.
+WHOLE_GAIN = 10.0          # actc-recommended: whole-run RMS at least 10x below CTC's
+SETTLED_GAIN = 100.0       # actc-recommended: settled RMS at least 100x below CTC's
+SLOTINE_SETTLED_GAIN = 10.0
+ESTIMATE_TOLERANCE = 0.05  # links 3-6 within 5 % at x1.5 and x2
+CONVERGED_LINKS = (2, 3, 4, 5)
+STUDY_NAMES = {"joint": "joint", "operational": "ellipse"}
 
 
 def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
-    """The study's claims: ACTC beats CTC in every mismatched case; both small when exact."""
+    """The study's claims, one check per claim and case (only for the runs present)."""
     out: dict[str, bool] = {}
     for study in ("joint", "operational"):
         rows = [r for r in records if r["study"] == study]
         for f in sorted({r["mass_factor"] for r in rows}):
             by = {r["controller"]: r for r in rows if r["mass_factor"] == f}
-            if "ctc" in by and "actc" in by:
+            case = f"{study} x{f:g}"
+            for ctrl, r in by.items():
+                if "diverged" in r:
+                    out[f"{case}: {ctrl} did not diverge"] = not r["diverged"]
+            ctc = by.get("ctc")
+            if ctc is None:
+                continue
+            if "actc" in by:
                 if f == 1.0:
-                    out[f"{study} x{f:g}: both small (< 1e-3 rad)"] = (
-                        by["ctc"]["rms_error_rad"] < 1e-3 and by["actc"]["rms_error_rad"] < 1e-3)
+                    out[f"{case}: both small (< 1e-3 rad)"] = (
+                        ctc["rms_error_rad"] < 1e-3 and by["actc"]["rms_error_rad"] < 1e-3)
                 else:
-                    out[f"{study} x{f:g}: ACTC below CTC"] = (
-                        by["actc"]["rms_error_rad"] < by["ctc"]["rms_error_rad"])
+                    out[f"{case}: ACTC below CTC"] = (
+                        by["actc"]["rms_error_rad"] < ctc["rms_error_rad"])
+            if f == 1.0:
+                continue
+            rec = by.get("actc-recommended")
+            if rec is not None:
+                out[f"{case}: actc-recommended >= {WHOLE_GAIN:g}x below CTC (whole RMS)"] = (
+                    WHOLE_GAIN * rec["rms_error_rad"] <= ctc["rms_error_rad"])
+                out[f"{case}: actc-recommended >= {SETTLED_GAIN:g}x below CTC (settled RMS)"] = (
+                    SETTLED_GAIN * rec["rms_error_settled_rad"] <= ctc["rms_error_settled_rad"])
+                out[f"{case}: actc-recommended never saturates"] = rec["saturation_ratio"] == 0.0
+                if f in (1.5, 2.0):
+                    ratios = rec["estimate_ratio"]
+                    out[f"{case}: actc-recommended links 3-6 within "
+                        f"{ESTIMATE_TOLERANCE:.0%} of the truth"] = all(
+                        abs(ratios[k] - 1.0) <= ESTIMATE_TOLERANCE for k in CONVERGED_LINKS)
+            sl = by.get("slotine-li")
+            if sl is not None:
+                out[f"{case}: slotine-li >= {SLOTINE_SETTLED_GAIN:g}x below CTC (settled RMS)"] = (
+                    SLOTINE_SETTLED_GAIN * sl["rms_error_settled_rad"]
+                    <= ctc["rms_error_settled_rad"])
+                out[f"{case}: slotine-li never saturates"] = sl["saturation_ratio"] == 0.0
     return out
+
+
+def _ratio(ctc: dict[str, Any] | None, r: dict[str, Any], key: str) -> str:
+    if ctc is None or r is ctc or r[key] <= 0.0:
+        return "-"
+    x = ctc[key] / r[key]
+    return f"{x:.0f}x" if x >= 10.0 else f"{x:.2g}x"
+
+
+CONTROLLER_ORDER = {"ctc": 0, "actc": 1, "actc-recommended": 2, "slotine-li": 3}
+
+
+def table(records: list[dict[str, Any]]) -> list[str]:
+    """The markdown table of the study: whole and settled RMS side by side, per case and
+    controller, with the factor below CTC in the same case."""
+    lines = ["| study | mass factor | controller | RMS 0-20 s [rad] | settled RMS [rad] | "
+             "vs CTC (whole / settled) | max error [rad] | tip RMS [m] | saturation | "
+             "diverged | final mass error |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = sorted(records, key=lambda r: (r["study"] != "joint", r["study"],
+                                          ("1", "1.5", "2", "0.5").index(f"{r['mass_factor']:g}")
+                                          if f"{r['mass_factor']:g}" in ("1", "1.5", "2", "0.5")
+                                          else 9,
+                                          CONTROLLER_ORDER.get(r["controller"], 9)))
+    for r in rows:
+        ctc = next((c for c in records if c["study"] == r["study"] and
+                    c["mass_factor"] == r["mass_factor"] and c["controller"] == "ctc"), None)
+        tip = f"{r['tip_rms_error_m']:.3e}" if r["tip_rms_error_m"] is not None else "-"
+        settled = r.get("rms_error_settled_rad", r.get("rms_error_last_half_rad"))
+        vs = (f"{_ratio(ctc, r, 'rms_error_rad')} / {_ratio(ctc, r, 'rms_error_settled_rad')}"
+              if "rms_error_settled_rad" in r else "-")
+        lines.append(f"| {r['study']} | x{r['mass_factor']:g} | {r['controller']} | "
+                     f"{r['rms_error_rad']:.3e} | {settled:.3e} | {vs} | "
+                     f"{r['max_error_rad']:.3e} | {tip} | {r['saturation_ratio']:.3f} | "
+                     f"{'yes' if r.get('diverged') else 'no'} | {r['final_mass_error']:.3f} |")
+    return lines
 
 
 def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],
@@ -41,18 +116,14 @@ def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],
              "Settings: Kp = 100, Kv = 20 (thesis §6.4), ACTC Gamma = 500 I (thesis §6.5), "
              "1 kHz, torque limits of thesis Table 6.2, plant = the IRB 6620 estimate "
              "(plant/data/irb6620.json); the controller's model has every mass and inertia "
-             "scaled by the mass factor.", "",
-             "| study | mass factor | controller | RMS error [rad] | max error [rad] | "
-             "tip RMS [m] | saturation | final mass error |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in records + extra:
-        tip = f"{r['tip_rms_error_m']:.3e}" if r["tip_rms_error_m"] is not None else "-"
-        ctrl = r["controller"] + ("-scaled" if r.get("gamma_mode") == "scaled" else "")
-        lines.append(f"| {r['study']} | x{r['mass_factor']:g} | {ctrl} | "
-                     f"{r['rms_error_rad']:.3e} | {r['max_error_rad']:.3e} | {tip} | "
-                     f"{r['saturation_ratio']:.3f} | {r['final_mass_error']:.3f} |")
-    lines += ["", "Rows marked `actc-scaled` use the recommended per-link gain Gamma_i = "
-              "gamma m_i^2 (docs/references.md §3), not the thesis's scalar Gamma.", "",
+             "scaled by the mass factor. Settled RMS: over the last half (10-20 s).", ""]
+    lines += table(records + extra)
+    lines += ["", "Controllers: `ctc` computed torque (thesis ch. 4); `actc` adaptive CTC at "
+              "the thesis's Gamma = 500 I (eq. 5.19); `actc-recommended` the default adaptive "
+              "setting: composite adaptation, a bounded least-squares gain with forgetting on "
+              "the torque prediction error (Slotine & Li 1989; docs/references.md §3), whose "
+              "rate does not depend on the model's own masses; `slotine-li` Slotine & Li "
+              "(1987) with K_D,i = 20 M_hat_ii(q0) and Gamma_i = m_i^2.", "",
               "## Checks", ""]
     lines += [f"- {'PASS' if ok else 'FAIL'}: {name}" for name, ok in checks.items()]
     lines += ["", f"Simulation wall time: {wall:.1f} s.", ""]

@@ -4,6 +4,8 @@
 // that both give the same torques and estimates.
 #include <nanobind/nanobind.h>
 
+#include <Eigen/Cholesky>
+
 #include <string>
 
 #include "nb_support.hpp"
@@ -53,7 +55,31 @@ class ActcKernel {
     rate_ = soa::VecX(r_);
   }
 
-  void reset() { theta_ = theta0_; }
+  void reset() {
+    theta_ = theta0_;
+    if (ls_) Pls_ = Pls0_;
+  }
+
+  // Switch on the least-squares prediction-error step (composite adaptation, see
+  // controllers/adaptive.py): sqrt_r (n,) torque weights R^1/2, p0 (r,) the diagonal of
+  // the initial gain, forgetting_dt = lambda_0 dt of the bounded-gain forgetting.
+  void configure_ls(nb::handle sqrt_r, nb::handle p0, double forgetting_dt, bool tracking) {
+    sqrt_r_ = read(sqrt_r, n_, "sqrt_r");
+    Pls0_ = read(p0, r_, "p0").asDiagonal();
+    Pls_ = Pls0_;
+    trace_max_ = Pls0_.trace();
+    forgetting_dt_ = forgetting_dt;
+    tracking_ = tracking;
+    ls_ = true;
+    Wr_ = soa::MatX(n_, r_);
+    PWt_ = soa::MatX(r_, n_);
+    S_ = soa::MatX(n_, n_);
+    K_ = soa::MatX(r_, n_);
+    Kt_ = soa::MatX(n_, r_);
+    llt_ = Eigen::LLT<soa::MatX>(n_);
+    eps_ = soa::VecX(n_);
+    tau_last_ = soa::VecX::Zero(n_);
+  }
 
   // tau = W(q, qd, u) m_hat + armature u + friction(qd), u = qdd_d + K_v e' + K_p e;
   // also B^T P psi for the update at the same instant.
@@ -82,6 +108,7 @@ class ActcKernel {
               model_.coulomb[k] * ((v > 0.0) - (v < 0.0));
     }
     MapOut(mhat.ptr, r_) = theta_.head(r_);
+    if (ls_) tau_last_ = T;
   }
 
   // theta += dt (Gamma W(q, qd, qdd)^T M_hat^-1 B^T P psi - sigma (theta - theta0)),
@@ -92,16 +119,56 @@ class ActcKernel {
     vec(aqd_, qd, n_, "qd");
     vec(aqdd, qdd, n_, "qdd");
     const MapVec Q(aq_.data(), n_), QD(aqd_.data(), n_);
-    soa::mass_regressor(model_, data_, Q, QD, MapVec(aqdd.data(), n_), W_);
-    w_ = theta_.cwiseProduct(inv_m0_);
-    soa::mass_solve(model_, data_, Q, w_.data(), b_, y_);
-    const soa::VecX g = W_.leftCols(r_).transpose() * y_;
-    if (gdiag_.size())
-      rate_ = gdiag_.cwiseProduct(g);
-    else
-      rate_.noalias() = gmat_ * g;
+    const MapVec QDD(aqdd.data(), n_);
+    soa::mass_regressor(model_, data_, Q, QD, QDD, W_);
+    if (!ls_ || tracking_) {
+      w_ = theta_.cwiseProduct(inv_m0_);
+      soa::mass_solve(model_, data_, Q, w_.data(), b_, y_);
+      const soa::VecX g = W_.leftCols(r_).transpose() * y_;
+      if (gdiag_.size())
+        rate_ = gdiag_.cwiseProduct(g);
+      else
+        rate_.noalias() = gmat_ * g;
+    } else {
+      rate_.setZero();
+    }
     if (sigma_dt_ > 0.0) rate_ -= sigma_dt_ * (theta_.head(r_) - theta0_.head(r_));
     theta_.head(r_) = (theta_.head(r_) + rate_).cwiseMax(lo_).cwiseMin(hi_);
+    if (ls_) least_squares_step(QD, QDD);
+  }
+
+  nb::object gain() const {
+    Out o(nb::none(), nb::make_tuple(r_, r_), {static_cast<size_t>(r_), static_cast<size_t>(r_)});
+    Eigen::Map<soa::MatX>(o.ptr, r_, r_) = Pls_;
+    return o.result();
+  }
+
+  // The prediction error of the torque applied at this instant, eps = tau - known(qd, qdd)
+  // - W(q, qd, qdd) theta, weighted by R^1/2; one recursive least-squares step with
+  // bounded-gain forgetting (Slotine & Li 1989), then the projection onto the bounds.
+  void least_squares_step(const MapVec& QD, const MapVec& QDD) {
+    eps_.noalias() = tau_last_ - W_ * theta_;
+    for (int k = 0; k < n_; ++k) {
+      const double v = QD[k];
+      eps_[k] -= model_.armature[k] * QDD[k] + model_.viscous[k] * v +
+                 model_.coulomb[k] * ((v > 0.0) - (v < 0.0));
+    }
+    eps_ = eps_.cwiseProduct(sqrt_r_);
+    Wr_ = sqrt_r_.asDiagonal() * W_.leftCols(r_);
+    PWt_.noalias() = Pls_ * Wr_.transpose();
+    S_.noalias() = Wr_ * PWt_;
+    S_.diagonal().array() += 1.0;
+    llt_.compute(S_);                      // S = I + Wr P Wr^T, SPD
+    Kt_ = PWt_.transpose();
+    llt_.solveInPlace(Kt_);                // K^T = S^-1 Wr P
+    K_ = Kt_.transpose();
+    theta_.head(r_).noalias() += K_ * eps_;
+    Pls_.noalias() -= K_ * PWt_.transpose();
+    for (int i = 0; i < r_; ++i)           // keep P symmetric against round-off
+      for (int j = 0; j < i; ++j) Pls_(i, j) = Pls_(j, i) = 0.5 * (Pls_(i, j) + Pls_(j, i));
+    const double lam = forgetting_dt_ * (1.0 - Pls_.trace() / trace_max_);
+    if (lam > 0.0) Pls_ *= 1.0 + lam;
+    theta_.head(r_) = theta_.head(r_).cwiseMax(lo_).cwiseMin(hi_);
   }
 
   nb::object theta() const {
@@ -131,6 +198,12 @@ class ActcKernel {
       rate_;
   soa::MatX P21_, P22_, gmat_, W_;
   double sigma_dt_ = 0.0;
+  // least-squares prediction-error step (configure_ls)
+  bool ls_ = false, tracking_ = true;
+  soa::VecX sqrt_r_, eps_, tau_last_;
+  soa::MatX Pls_, Pls0_, Wr_, PWt_, S_, K_, Kt_;
+  Eigen::LLT<soa::MatX> llt_;
+  double trace_max_ = 0.0, forgetting_dt_ = 0.0;
   Arg aq_, aqd_;
 };
 
@@ -147,5 +220,8 @@ NB_MODULE(_adaptive_native, m) {
       .def("outputs", &ActcKernel::outputs, "q_d"_a, "qd_d"_a, "qdd_d"_a, "q"_a, "qd"_a,
            "tau"_a, "m_hat"_a)
       .def("update", &ActcKernel::update, "q"_a, "qd"_a, "qdd"_a)
-      .def("theta", &ActcKernel::theta);
+      .def("theta", &ActcKernel::theta)
+      .def("gain", &ActcKernel::gain)
+      .def("configure_ls", &ActcKernel::configure_ls, "sqrt_r"_a, "p0"_a, "forgetting_dt"_a,
+           "tracking"_a);
 }
