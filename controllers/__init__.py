@@ -5,7 +5,15 @@ sample_time, parameters, reset, outputs, update) and works alone on numpy arrays
 """
 
 from ._ports import Port
-from .adaptive import THESIS_GAMMA, AdaptiveCTC, SlotineLi, lyapunov_P, slotine_li_regressor
+from .adaptive import (
+    THESIS_GAMMA,
+    AdaptiveCTC,
+    SlotineLi,
+    lyapunov_P,
+    sampled_gain_limit,
+    sampled_update_radius,
+    slotine_li_regressor,
+)
 from .ctc import InverseDynamicsInnerLoop, PDOuterLoop
 from .limits import TorqueLimit
 from .pd import PDGravity
@@ -32,5 +40,7 @@ __all__ = [
     "Trajectory",
     "TrajectoryError",
     "lyapunov_P",
+    "sampled_gain_limit",
+    "sampled_update_radius",
     "slotine_li_regressor",
 ]

@@ -581,3 +581,66 @@ class SlotineLi(_MassEstimator):
                 self._fail(inputs, exc)
         np.dot(self._WTr, self._v2, out=self._g)         # Y^T s / 2
         self._step_estimates(self._g)
+
+
+def sampled_update_radius(model: Robot, kp: Any, kv: Any, gamma: Any, q: Any, qd: Any,
+                          qdd: Any, sample_time: float = 1e-3) -> float:
+    """Spectral radius of the sampled ACTC loop (gradient law, eq. 5.19) frozen at one
+    state (q, qd, qdd) of the trajectory: > 1 means the Euler update at this gain is
+    unstable there (docs/references.md §3, "stability of the sampled update").
+
+    The tracking error obeys eq. 5.5, e'' = -K_p e - K_v e' + G m~ with
+    G = M_hat(q)^-1 W(q, qd, qdd) and m~ = m - m_hat; the torque is held over a sample,
+    so e, e' advance as a double integrator driven by the held e''; the estimates take
+    one Euler step of eq. 5.19, m~+ = m~ - dt Gamma G^T B^T P psi. With x = [e; e'; m~]
+    that is x+ = Phi x, and Phi's spectral radius decides the frozen loop's stability."""
+    kp_v, kv_v = pd_gains(kp, kv, model.dof, "sampled_update_radius")
+    n, dt = model.dof, float(sample_time)
+    _check_sample_time(dt, "sampled_update_radius")
+    W = model.mass_regressor(q, qd, qdd)
+    r = W.shape[1]
+    gd, gm = _gamma(gamma, r, "sampled_update_radius")
+    Gam = np.diag(gd) if gd is not None else gm
+    G = np.linalg.solve(model.mass_matrix(q), W)
+    P = lyapunov_P(kp_v, kv_v)
+    BtP = P[n:, :]                                    # B^T P, (n, 2n)
+    # e'' held over the sample: [-K_p, -K_v, G] x
+    acc = np.hstack([-np.diag(kp_v), -np.diag(kv_v), G])
+    Phi = np.eye(2 * n + r)
+    Phi[:n, :] += 0.5 * dt * dt * acc
+    Phi[:n, n:2 * n] += dt * np.eye(n)
+    Phi[n:2 * n, :] += dt * acc
+    Phi[2 * n:, :2 * n] -= dt * Gam @ G.T @ BtP
+    return float(np.max(np.abs(np.linalg.eigvals(Phi))))
+
+
+def sampled_gain_limit(model: Robot, kp: Any, kv: Any, gamma_shape: Any, states: Any,
+                       sample_time: float = 1e-3, *, quantile: float = 0.5) -> float:
+    """The largest multiplier c for which Gamma = c gamma_shape keeps the frozen sampled
+    loop (`sampled_update_radius`) stable, taken as the `quantile` over the states
+    (q, qd, qdd) of a trajectory: the loop is time-varying, and it diverges once the gain
+    is unstable over a good part of the path, not at its single worst instant (the median
+    predicts the measured boundary; docs/references.md §3)."""
+    limits = []
+    for q, qd, qdd in states:
+        def unstable(c: float, q=q, qd=qd, qdd=qdd) -> bool:
+            shape = np.asarray(gamma_shape, dtype=float)
+            return sampled_update_radius(model, kp, kv, c * shape, q, qd, qdd,
+                                         sample_time) > 1.0 + 1e-9
+        lo, hi = 1e-6, 1.0
+        while not unstable(hi):
+            lo, hi = hi, hi * 4.0
+            if hi > 1e12:
+                break
+        for _ in range(40):
+            mid = math.sqrt(lo * hi)
+            if unstable(mid):
+                hi = mid
+            else:
+                lo = mid
+            if hi / lo < 1.001:
+                break
+        limits.append(lo)
+    if not limits:
+        raise ValueError("sampled_gain_limit: no states given")
+    return float(np.quantile(limits, quantile))

@@ -8,6 +8,7 @@ also carries the per-link estimate ratios and a divergence flag (see `divergence
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -19,13 +20,22 @@ from .scenario import Scenario
 ESTIMATE_SIGNALS = ("actc.m_hat", "slotine.m_hat")
 
 # Divergence test (docs/references.md §3, "stability of the sampled update"): a run has
-# diverged when an estimate sits on a bound of its projection for at least this share of
-# the settled window, or when the tracking error's Lyapunov term grows over the run's
-# last windows (V of the last window this many times the window before it, and above the
-# floor below, so that numerical noise about an exact model never counts).
+# diverged when an estimate sits on a bound of its projection for at least PINNED_SHARE of
+# the settled window, or when the tracking error's Lyapunov term rises: over windows of a
+# tenth of the run, the mean square error of a window exceeds V_GROWTH times the smallest
+# of the windows before it (the first, the start-up transient, left out) and the floor
+# below, so that numerical noise about an exact model never counts. An unstable sampled
+# update shows as bursts of growing error where the frozen loop is unstable; a converging
+# or periodic run keeps V falling or flat (measured ratios <= 3.3 just below the bound).
 PINNED_SHARE = 0.05
+V_WINDOWS = 10
 V_GROWTH = 4.0
-V_FLOOR_RAD = 1e-4
+V_FLOOR_RAD = 2e-4
+# ... or when the settled error oscillates fast: its equivalent frequency
+# sqrt(rms(second difference) / rms) / (2 pi dt) above this, while the trajectories move at
+# 0.2-0.25 Hz (measured: 0.3-1.1 Hz for every stable run, 3.6-4.2 Hz once the gain is
+# above the sampled-update bound).
+OSCILLATION_HZ = 2.0
 
 
 def flange_paths(robot: Any, res: Result) -> tuple[np.ndarray, np.ndarray]:
@@ -52,31 +62,35 @@ def divergence(times: np.ndarray, err: np.ndarray, est: np.ndarray | None,
                lo: np.ndarray | None, hi: np.ndarray | None, settled_from: float
                ) -> dict[str, Any]:
     """Whether a run diverged, and why: estimates pinned at their projection bounds over
-    the settled window, or the tracking error growing window over window at the end.
-
-    V here is the mean squared joint error over a window of a tenth of the run (the
-    psi^T P psi of eq. 5.10 up to its constant weights); a converging or periodic run
-    keeps it flat or falling."""
+    the settled window, or the tracking error's V (the mean square joint error of a
+    window, psi^T P psi of eq. 5.10 up to its constant weights) rising window over window.
+    """
     why: list[str] = []
     settled = times >= settled_from
     if est is not None and lo is not None and hi is not None and np.any(settled):
-        e = est[settled]
-        tol_lo, tol_hi = 1e-9 * np.abs(lo), 1e-9 * np.abs(hi)
-        pinned = (e <= lo + tol_lo) | (e >= hi - tol_hi)
+        e = est[settled][:, : lo.size]
+        pinned = (e <= lo * (1 + 1e-9)) | (e >= hi * (1 - 1e-9))
         share = pinned.mean(axis=0)
         links = np.flatnonzero(share >= PINNED_SHARE)
         if links.size:
             why.append("estimates pinned at a bound: " + ", ".join(
                 f"parameter {k} ({share[k]:.0%} of the settled window)" for k in links))
-    win = max(1, times.size // 10)
-    if times.size >= 3 * win:
-        v_last = float(np.mean(err[-win:] ** 2))
-        v_prev = float(np.mean(err[-2 * win:-win] ** 2))
-        v_prev2 = float(np.mean(err[-3 * win:-2 * win] ** 2))
-        if (v_last > V_FLOOR_RAD**2 and v_last > V_GROWTH * v_prev
-                and v_prev > v_prev2):
-            why.append(f"tracking error growing: mean square {v_prev:.3g} -> {v_last:.3g} "
-                       f"rad^2 over the last two windows")
+    e_set = err[settled]
+    rms = float(np.sqrt(np.mean(e_set**2))) if e_set.size else 0.0
+    if e_set.shape[0] >= 3 and rms > V_FLOOR_RAD:
+        dt = float(times[1] - times[0])
+        d2 = float(np.sqrt(np.mean(np.diff(e_set, 2, axis=0) ** 2)))
+        f_eq = math.sqrt(d2 / rms) / (2.0 * math.pi * dt)
+        if f_eq > OSCILLATION_HZ:
+            why.append(f"settled error oscillating at about {f_eq:.1f} Hz")
+    if times.size >= 3 * V_WINDOWS:
+        V = np.array([np.mean(w**2) for w in np.array_split(err, V_WINDOWS)])
+        for k in range(2, V_WINDOWS):
+            before = float(np.min(V[1:k]))
+            if V[k] > V_FLOOR_RAD**2 and V[k] > V_GROWTH * before:
+                why.append(f"tracking error rising: mean square {V[k]:.3g} rad^2 in window "
+                           f"{k + 1}/{V_WINDOWS}, {V[k] / before:.1f}x the smallest before")
+                break
     return {"diverged": bool(why), "divergence_reason": "; ".join(why) or None}
 
 
@@ -132,5 +146,9 @@ def metrics(sc: Scenario, res: Result, ctx: dict[str, Any], *,
     rec["estimate_ratio"] = (last / true[: last.size]).tolist()
     bounds = ctx.get("estimate_bounds")
     lo, hi = (bounds if bounds is not None else (None, None))
+    # How far the gradient gain could grow before the sampled update turns unstable
+    # (< 1: above the bound; None: no gradient term), from the scenario's guard.
+    margin = ctx.get("gain_margin")
+    rec["stable_gain_margin"] = None if margin is None else float(margin)
     rec.update(divergence(times, err, est, lo, hi, settled_from))
     return rec

@@ -422,6 +422,7 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("limit.tau", "plant.tau")
     tau_sink = "limit.tau_in" if limit is not None else "plant.tau"
     kind = c["type"]
+    gain_margin = None
     if kind == "ctc":
         outer = ctl.PDOuterLoop(kp, kv, name="outer")
         inner = ctl.InverseDynamicsInnerLoop(model, name="inner")
@@ -445,6 +446,8 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
                                forgetting=c["forgetting"], ls_prior=c["ls_prior"],
                                name="actc")
         d.add(actc)
+        if not (c["adaptation"] == "composite" and c["gamma"] == 0):
+            gain_margin = _gain_guard(sc, plant, kp, kv, gamma, traj, where)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"actc.{s}")
         d.connect("plant.q", "actc.q")
@@ -484,8 +487,34 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
                                     ("slotine", "m_hat")) if b in d.blocks]
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
                "fmu": str(fmu_path), "q0": q0, "log": log, "estimate_bounds": bounds,
+               "gain_margin": gain_margin,
                "torque_limits": None if limit is None else limit.limits.copy()}
     return d, context
+
+
+GUARD_SAMPLES = 41
+
+
+def _gain_guard(sc: Scenario, plant: Robot, kp: np.ndarray, kv: np.ndarray, gamma: Any,
+                traj: Any, where: str) -> float:
+    """The stability guard of the sampled ACTC update (docs/references.md §3): the factor
+    by which the gradient gain could grow before the sampled loop, frozen along the
+    desired trajectory at the estimates' converged point (the plant's masses), turns
+    unstable (`controllers.sampled_gain_limit`). Below 1 the gain is above the bound:
+    warn, and the run will most likely be flagged diverged."""
+    import warnings
+
+    import controllers as ctl
+
+    times = np.linspace(0.0, sc["master"]["duration"], GUARD_SAMPLES)
+    states = zip(*traj.sample(times), strict=True)
+    margin = ctl.sampled_gain_limit(plant, kp, kv, gamma, states, sc["master"]["step"])
+    if margin < 1.0:
+        warnings.warn(f"{where}: [controller].gamma is {1.0 / margin:.2g}x above the stable "
+                      f"gain of the sampled adaptive update at [master].step = "
+                      f"{sc['master']['step']} s (docs/references.md §3); expect the "
+                      f"estimates to diverge", stacklevel=3)
+    return margin
 
 
 def fmu_parameters(robot: Robot) -> dict[str, Any]:
