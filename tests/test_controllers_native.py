@@ -29,7 +29,8 @@ def _inputs(robot: Robot, steps: int) -> list[dict[str, np.ndarray]]:
     return seq
 
 
-@pytest.mark.parametrize("case", ["thesis", "scaled_sigma", "payload_matrix", "friction"])
+@pytest.mark.parametrize("case", ["thesis", "scaled_sigma", "payload_matrix", "friction",
+                                  "composite", "composite_tracking_friction"])
 def test_native_step_equals_numpy_reference(case):
     robot = Robot.irb6620()
     kwargs = {}
@@ -43,6 +44,14 @@ def test_native_step_equals_numpy_reference(case):
         g = np.diag(AdaptiveCTC.gamma_scaled(model.mass_parameters, 3.0))
         gamma, kwargs = g + 0.1 * np.sqrt(np.outer(np.diag(g), np.diag(g))), {
             "adapt_payload": True}
+    elif case == "composite":
+        model, gamma = robot.scaled(2.0), 0.0
+        kwargs = {"adaptation": "composite", "forgetting": 0.5, "ls_prior": 10.0}
+    elif case == "composite_tracking_friction":
+        model = robot.scaled(0.5)._replace(viscous=np.full(6, 5.0), coulomb=np.full(6, 2.0),
+                                            armature=np.linspace(0.5, 2.0, 6))
+        gamma = AdaptiveCTC.gamma_scaled(model.masses, 1.0)
+        kwargs = {"adaptation": "composite", "ls_prior": 10.0}
     else:
         model = robot.scaled(1.5)._replace(viscous=np.full(6, 5.0), coulomb=np.full(6, 2.0),
                                             armature=np.linspace(0.5, 2.0, 6))
@@ -51,14 +60,20 @@ def test_native_step_equals_numpy_reference(case):
     blocks = [AdaptiveCTC(model, 100.0, 20.0, gamma, 0.1 * m, 10 * m, native=nat, **kwargs)
               for nat in (True, False)]
     assert blocks[0].parameters["native"] and not blocks[1].parameters["native"]
+    # the least-squares step (a 6x6 Cholesky solve and a gain update each sample) carries
+    # round-off of order cond(S) eps from step to step: allow 1e-9 there
+    rtol = 1e-9 if kwargs.get("adaptation") == "composite" else 1e-11
     for k, x in enumerate(_inputs(robot, 400)):
         outs = [b.outputs(k * DT, x) for b in blocks]
-        np.testing.assert_allclose(outs[0]["tau"], outs[1]["tau"], rtol=1e-11, atol=1e-9)
-        np.testing.assert_allclose(outs[0]["m_hat"], outs[1]["m_hat"], rtol=1e-11)
+        np.testing.assert_allclose(outs[0]["tau"], outs[1]["tau"], rtol=rtol, atol=1e-9)
+        np.testing.assert_allclose(outs[0]["m_hat"], outs[1]["m_hat"], rtol=rtol)
         for b in blocks:
             b.update(k * DT, x)
     est = [b.estimates for b in blocks]
-    np.testing.assert_allclose(est[0], est[1], rtol=1e-11)
+    np.testing.assert_allclose(est[0], est[1], rtol=rtol)
+    if kwargs.get("adaptation") == "composite":  # the least-squares gains agree too
+        np.testing.assert_allclose(blocks[0].gain, blocks[1].gain, rtol=1e-9,
+                                   atol=1e-12 * np.abs(blocks[1].gain).max())
     assert np.max(np.abs(est[0] - m) / m) > 1e-4, "the estimates moved"
     for b in blocks:
         b.reset(0.0)
