@@ -644,3 +644,154 @@ def sampled_gain_limit(model: Robot, kp: Any, kv: Any, gamma_shape: Any, states:
     if not limits:
         raise ValueError("sampled_gain_limit: no states given")
     return float(np.quantile(limits, quantile))
+
+
+def pseudo_inertia(pi: Any) -> np.ndarray:
+    """The 4x4 pseudo-inertia J = [[Sigma, h], [h^T, m]] of a body's inertial parameters
+    pi = [m, h = m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] (inertia about the body origin),
+    Sigma = 1/2 tr(I) 1 - I. J > 0 is exactly physical consistency: m > 0, inertia about
+    the CoM positive definite with the triangle inequality (Wensing, Kim & Slotine,
+    IEEE RA-L 3(1):60-67, 2018)."""
+    p = np.asarray(pi, dtype=float)
+    ixx, ixy, ixz, iyy, iyz, izz = p[4:10]
+    inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    J = np.empty((4, 4))
+    J[:3, :3] = 0.5 * np.trace(inertia) * np.eye(3) - inertia
+    J[:3, 3] = J[3, :3] = p[1:4]
+    J[3, 3] = p[0]
+    return J
+
+
+def _from_pseudo_inertia(J: np.ndarray, out: np.ndarray) -> None:
+    sigma = J[:3, :3]
+    inertia = np.trace(sigma) * np.eye(3) - sigma
+    out[0] = J[3, 3]
+    out[1:4] = J[:3, 3]
+    out[4:10] = inertia[(0, 0, 0, 1, 1, 2), (0, 1, 2, 1, 2, 2)]
+
+
+class PayloadAdaptiveCTC(BlockBase):
+    """Adaptive CTC that estimates an unknown flange payload on line: its ten inertial
+    parameters pi_p = [m, m c, I_O] (mass, first moment and inertia about the last body's
+    origin, last-body axes), the link parameters being the model's.
+
+    tau = ID_model(q, qd, u) + Y_n(q, qd, u) pi_p_hat, u = qdd_d + K_v e' + K_p e, with
+    Y_n the last link's ten columns of the standard regressor (Atkeson, An & Hollerbach
+    1986; docs/references.md §2): a payload rigidly on the flange adds its parameters to
+    the last link's. Update: weighted least squares with forgetting (as the composite law
+    of `AdaptiveCTC`, here in information form) on the payload torque
+    tau - ID_model(q, qd, qdd) = Y_n(q, qd, qdd) pi_p, then the projection onto physically
+    consistent parameters: the pseudo-inertia's eigenvalues clipped to >= `min_eigenvalue`
+    (Wensing, Kim & Slotine 2018), so every estimate has m > 0 and a positive-definite
+    inertia obeying the triangle inequality.
+    numpy only (one regressor and one inverse dynamics call per evaluation).
+    """
+
+    def __init__(self, model: Robot, kp: Any, kv: Any, *, forgetting: float = 0.1,
+                 ls_prior: float = 1000.0, torque_scale: Any = None,
+                 min_eigenvalue: float = 1e-6, sample_time: float = 1e-3,
+                 name: str = "actc") -> None:
+        if not isinstance(model, Robot):
+            raise ValueError(f"{name}: model must be a plant.Robot, got {type(model).__name__}")
+        n = model.dof
+        self.kp, self.kv = pd_gains(kp, kv, n, name)
+        _check_sample_time(sample_time, name)
+        if model.payload.mass > 0.0:
+            raise ValueError(f"{name}: the model must not have a payload (it is estimated)")
+        ins, outs = tracking_inputs(n) + (Port("qdd", n, (), "rad/s^2",
+                                               "measured accelerations (read by update only)"),), (
+            Port("tau", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "N m", "joint torques"),
+            Port("pi_hat", 10, (), "kg, kg m, kg m^2",
+                 "payload estimate [m, m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] about the last "
+                 "body's origin, its axes"),
+        )
+        self.model, self.dof = model, n
+        self._init_block(name, ins, outs, sample_time, {
+            "kp": self.kp.copy(), "kv": self.kv.copy(), "model": model.name,
+            "forgetting": float(forgetting), "ls_prior": float(ls_prior)})
+        if torque_scale is None:
+            lim = model.joint_limits.torque
+            torque_scale = lim if np.all(np.isfinite(lim)) else np.ones(n)
+        self._sqrt_r = 1.0 / as_vector(torque_scale, n, f"{name}: torque_scale")
+        if not (math.isfinite(float(forgetting)) and forgetting >= 0.0 and ls_prior > 0.0):
+            raise ValueError(f"{name}: need forgetting >= 0 and ls_prior > 0")
+        self._info0 = np.eye(10) / float(ls_prior) ** 2  # prior information P0^-1
+        self._fdt = float(forgetting) * sample_time
+        self._eig_min = float(min_eigenvalue)
+        self._cols = slice(10 * (n - 1), 10 * n)
+        self._Y = np.empty((n, 10 * n))
+        self._tau, self._pi = self._out["tau"], self._out["pi_hat"]
+        self._u = np.empty(n)
+        self._t_cache = math.nan
+        self.consistent_steps = 0  # steps whose estimate was checked consistent (J > 0)
+        self.reset(0.0)
+
+    def reset(self, t0: float) -> None:
+        self._theta = np.zeros(10)
+        self._theta[0] = self._eig_min  # start at "no payload", just inside J > 0
+        self._project()
+        self._info = self._info0.copy()
+        self._rhs = np.zeros(10)
+        self._t_cache = math.nan
+        self.consistent_steps = 0
+
+    @property
+    def estimates(self) -> np.ndarray:
+        return self._theta.copy()
+
+    def payload(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """(mass, CoM in flange axes, inertia about the CoM in flange axes) of the estimate
+        (the inverse of Robot.with_payload's placement)."""
+        m = float(self._theta[0])
+        R_tip, p_tip = self.model.tip_frame
+        c_body = self._theta[1:4] / m
+        J = pseudo_inertia(self._theta)
+        sigma_c = J[:3, :3] - m * np.outer(c_body, c_body)
+        inertia_c = np.trace(sigma_c) * np.eye(3) - sigma_c
+        return m, R_tip.T @ (c_body - p_tip), R_tip.T @ inertia_c @ R_tip
+
+    def _project(self) -> None:
+        w, V = np.linalg.eigh(pseudo_inertia(self._theta))
+        if w[0] < self._eig_min:
+            J = (V * np.maximum(w, self._eig_min)) @ V.T
+            _from_pseudo_inertia(0.5 * (J + J.T), self._theta)
+
+    def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        try:
+            self._check_shapes(inputs)
+            q, qd = inputs["q"], inputs["qd"]
+            u = self._u
+            np.subtract(inputs["q_d"], q, out=u)
+            u *= self.kp
+            u += self.kv * (inputs["qd_d"] - qd) + inputs["qdd_d"]
+            self.model.inverse_dynamics(q, qd, u, None, self._tau)
+            self.model.regressor(q, qd, u, self._Y)
+            self._tau += self._Y[:, self._cols] @ self._theta
+        except (KeyError, AttributeError, TypeError, ValueError) as exc:
+            self._fail(inputs, exc)
+        self._pi[:] = self._theta
+        self._t_cache = t
+        return self._out
+
+    def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        if t != self._t_cache:
+            self.outputs(t, inputs)
+        try:
+            q, qd, qdd = inputs["q"], inputs["qd"], inputs["qdd"]
+            eps = self._tau - self.model.inverse_dynamics(q, qd, qdd)
+            self.model.regressor(q, qd, qdd, self._Y)
+        except (KeyError, AttributeError, TypeError, ValueError) as exc:
+            self._fail(inputs, exc)
+        # information form (numerically robust with 10 parameters and 6 equations a
+        # sample): Lambda = Lambda_0 + sum W_r^T W_r, b = Lambda_0 theta_0 + sum W_r^T y_r,
+        # the sums forgotten at rate `forgetting` (toward the prior, so Lambda >= Lambda_0)
+        Wr = self._sqrt_r[:, None] * self._Y[:, self._cols]
+        keep = 1.0 - self._fdt
+        self._info *= keep
+        self._info += (1.0 - keep) * self._info0 + Wr.T @ Wr
+        self._rhs *= keep
+        self._rhs += Wr.T @ (self._sqrt_r * eps)
+        self._theta[:] = scipy.linalg.solve(self._info, self._rhs, assume_a="pos")
+        self._project()
+        if np.linalg.eigvalsh(pseudo_inertia(self._theta))[0] > 0.0:
+            self.consistent_steps += 1

@@ -45,7 +45,7 @@ def test_shipped_scenarios_cover_the_thesis_study():
         ({"trajectory": {"type": "circle"}}, r"allowed values: sines, ellipse, quintic"),
         ({"limits": {"torque": "yes"}}, r"\[limits\]\.torque must be true, false or a list"),
         ({"robot": {"model": "urdf"}}, r"needs \[robot\]\.urdf"),
-        ({"study": "both"}, r"study = 'both'; allowed values: joint, operational, custom"),
+        ({"study": "both"}, r"study = 'both'; allowed values: joint, operational, payload, custom"),
         ({"plant": {"start": "rest"}}, r"\[plant\]\.start must be 'trajectory' or a list"),
         ({"plant": 3}, r"\[plant\] must be a table"),
     ],
