@@ -791,7 +791,7 @@ class PayloadAdaptiveCTC(BlockBase):
         self._info += (1.0 - keep) * self._info0 + Wr.T @ Wr
         self._rhs *= keep
         self._rhs += Wr.T @ (self._sqrt_r * eps)
-        self._theta[:] = scipy.linalg.solve(self._info, self._rhs, assume_a="pos")
+        self._theta[:] = np.linalg.solve(self._info, self._rhs)
         self._project()
         if np.linalg.eigvalsh(pseudo_inertia(self._theta))[0] > 0.0:
             self.consistent_steps += 1

@@ -52,6 +52,8 @@ def controller_label(controller: dict[str, Any]) -> str:
     "actc-scaled" (the per-link gradient gain Gamma_i = gamma m_i^2), "slotine-li", "pd"."""
     kind = controller["type"]
     if kind == "actc":
+        if controller["estimate"] == "payload":
+            return "payload-adaptive"
         if controller["adaptation"] == "composite":
             return "actc-recommended"
         return {"thesis": "actc", "scaled": "actc-scaled"}[controller["gamma_mode"]]
@@ -92,6 +94,26 @@ def divergence(times: np.ndarray, err: np.ndarray, est: np.ndarray | None,
                            f"{k + 1}/{V_WINDOWS}, {V[k] / before:.1f}x the smallest before")
                 break
     return {"diverged": bool(why), "divergence_reason": "; ".join(why) or None}
+
+
+def payload_metrics(ctx: dict[str, Any], pi_hat: np.ndarray) -> dict[str, Any]:
+    """The payload estimate at the end (mass, CoM in flange axes) against the plant's, and
+    whether every logged estimate was physically consistent (pseudo-inertia > 0)."""
+    from controllers import pseudo_inertia
+
+    pay = ctx["plant"].payload
+    R_tip, p_tip = ctx["model"].tip_frame
+    last = pi_hat[-1]
+    mass = float(last[0])
+    com = R_tip.T @ (last[1:4] / mass - p_tip) if mass > 0 else np.full(3, np.nan)
+    least = min(float(np.linalg.eigvalsh(pseudo_inertia(p))[0]) for p in pi_hat)
+    return {
+        "payload_mass_estimate": mass,
+        "payload_com_estimate_m": com.tolist(),
+        "payload_mass_error": abs(mass - pay.mass) / pay.mass if pay.mass > 0 else None,
+        "payload_com_error_m": float(np.linalg.norm(com - pay.com)),
+        "payload_consistent": least > 0.0,
+    }
 
 
 def metrics(sc: Scenario, res: Result, ctx: dict[str, Any], *,
@@ -146,6 +168,8 @@ def metrics(sc: Scenario, res: Result, ctx: dict[str, Any], *,
     rec["estimate_ratio"] = (last / true[: last.size]).tolist()
     bounds = ctx.get("estimate_bounds")
     lo, hi = (bounds if bounds is not None else (None, None))
+    if "actc.pi_hat" in res:
+        rec.update(payload_metrics(ctx, res["actc.pi_hat"]))
     # How far the gradient gain could grow before the sampled update turns unstable
     # (< 1: above the bound; None: no gradient term), from the scenario's guard.
     margin = ctx.get("gain_margin")

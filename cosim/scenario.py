@@ -54,6 +54,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "fmu": ("default", "str", None),
         "payload_mass": (0.0, "float", None),
         "payload_com": ([0.0, 0.0, 0.0], "vec", None),
+        "payload_inertia": (None, "vec", None),
         "viscous": (0.0, "vec", None),
         "coulomb": (0.0, "vec", None),
         "h_internal": (0.0, "float", None),
@@ -85,6 +86,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "m_max_factor": (10.0, "float", None),
         "sigma": (0.0, "float", None),
         "adaptation": ("gradient", "str", ("gradient", "composite")),
+        "estimate": ("masses", "str", ("masses", "payload")),
         "forgetting": (0.1, "float", None),
         "ls_prior": (1000.0, "float", None),
         "lambda": (10.0, "vec", None),
@@ -318,7 +320,11 @@ def plant_robot(sc: Scenario, robot: Robot) -> Robot:
     where = _where(sc.path)
     plant = robot.scaled(p["mass_factor"]) if p["mass_factor"] != 1.0 else robot
     if p["payload_mass"] > 0:
-        plant = plant.with_payload(p["payload_mass"], p["payload_com"])
+        inertia = None
+        if p["payload_inertia"] is not None:  # principal moments about the CoM, flange axes
+            inertia = np.diag(_per_joint(p["payload_inertia"], 3, "[plant].payload_inertia",
+                                         where))
+        plant = plant.with_payload(p["payload_mass"], p["payload_com"], inertia)
     visc = _per_joint(p["viscous"], robot.dof, "[plant].viscous", where)
     coul = _per_joint(p["coulomb"], robot.dof, "[plant].coulomb", where)
     if np.any(visc) or np.any(coul):
@@ -433,6 +439,17 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("plant.qd", "outer.qd", "inner.qd")
         d.connect("outer.u", "inner.u")
         d.connect("inner.tau", tau_sink)
+    elif kind == "actc" and c["estimate"] == "payload":
+        # the model has no payload; its ten parameters are estimated (docs/references.md §3)
+        actc = ctl.PayloadAdaptiveCTC(model, kp, kv, forgetting=c["forgetting"],
+                                      ls_prior=c["ls_prior"], name="actc")
+        d.add(actc)
+        for s in ("q_d", "qd_d", "qdd_d"):
+            d.connect(f"traj.{s}", f"actc.{s}")
+        d.connect("plant.q", "actc.q")
+        d.connect("plant.qd", "actc.qd")
+        d.connect("plant.qdd", "actc.qdd")
+        d.connect("actc.tau", tau_sink)
     elif kind == "actc":
         m_nom = model.masses
         # The controller knows only its own model: gains and bounds scale with its masses.
@@ -481,10 +498,11 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("plant.qd", "pd.qd")
         d.connect("pd.tau", tau_sink)
     # Logged besides the connected signals: saturation flags and mass estimates.
-    if kind in ("ctc", "pd"):
+    if kind in ("ctc", "pd") or (kind == "actc" and c["estimate"] == "payload"):
         bounds = None
     log = [f"{b}.{p}" for b, p in (("limit", "saturated"), ("actc", "m_hat"),
-                                    ("slotine", "m_hat")) if b in d.blocks]
+                                    ("actc", "pi_hat"), ("slotine", "m_hat"))
+           if b in d.blocks and p in {q.name for q in d.blocks[b].output_ports}]
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
                "fmu": str(fmu_path), "q0": q0, "log": log, "estimate_bounds": bounds,
                "gain_margin": gain_margin,

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from .scenario import SCENARIO_DIR, load
-from .thesis import RECOMMENDED_CASES, THESIS_CASES, _report, acceptance
+from .thesis import PAYLOAD_CASES, RECOMMENDED_CASES, THESIS_CASES, _report, acceptance
 
 
 def _one(args: tuple[str, str, bool]) -> dict[str, Any]:
@@ -33,7 +33,7 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     if cases is not None and not cases:
         raise ValueError("run_study: cases is empty (None runs the thesis cases)")
     names = list(cases or THESIS_CASES)
-    extra = [] if (cases or not recommended) else list(RECOMMENDED_CASES)
+    extra = [] if (cases or not recommended) else list(RECOMMENDED_CASES + PAYLOAD_CASES)
     t0 = time.perf_counter()
     todo = [(n, str(out), plot) for n in names + extra]
     records: list[dict[str, Any]] = []

@@ -20,6 +20,12 @@ THESIS_CASES = [f"joint_{c}_x{f}" for f in JOINT_FACTORS for c in ("ctc", "actc"
 RECOMMENDED_CASES = [f"joint_{c}_x{f}" for c in ("actc-recommended", "slotine-li")
                      for f in JOINT_FACTORS] + [
     f"ellipse_{c}_x{f}" for c in ("actc-recommended", "slotine-li") for f in ELLIPSE_FACTORS]
+# The payload study: the rated 150 kg at an offset CoM, the controller's model without it.
+PAYLOAD_CASES = [f"payload_{c}" for c in ("ctc", "actc-recommended", "payload-adaptive")]
+PAYLOAD_MASS_TOLERANCE = 0.05   # relative
+PAYLOAD_COM_TOLERANCE_M = 0.01
+PAYLOAD_SETTLED_GAIN = 10.0
+ADAPTIVE = ("actc", "actc-recommended", "slotine-li")
 
 # Acceptance (issue 12): against CTC in the same mismatched case.
 WHOLE_GAIN = 10.0          # actc-recommended: whole-run RMS at least 10x below CTC's
@@ -39,7 +45,7 @@ def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
             by = {r["controller"]: r for r in rows if r["mass_factor"] == f}
             case = f"{study} x{f:g}"
             for ctrl, r in by.items():
-                if "diverged" in r:
+                if "diverged" in r and ctrl in ADAPTIVE:
                     out[f"{case}: {ctrl} did not diverge"] = not r["diverged"]
             ctc = by.get("ctc")
             if ctc is None:
@@ -71,6 +77,20 @@ def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
                     SLOTINE_SETTLED_GAIN * sl["rms_error_settled_rad"]
                     <= ctc["rms_error_settled_rad"])
                 out[f"{case}: slotine-li never saturates"] = sl["saturation_ratio"] == 0.0
+    by = {r["controller"]: r for r in records if r["study"] == "payload"}
+    pay, ctc = by.get("payload-adaptive"), by.get("ctc")
+    if pay is not None:
+        out["payload: payload-adaptive did not diverge"] = not pay["diverged"]
+        out["payload: estimates physically consistent at every logged step"] = pay[
+            "payload_consistent"]
+        out[f"payload: mass within {PAYLOAD_MASS_TOLERANCE:.0%}"] = (
+            pay["payload_mass_error"] <= PAYLOAD_MASS_TOLERANCE)
+        out[f"payload: CoM within {100 * PAYLOAD_COM_TOLERANCE_M:g} cm"] = (
+            pay["payload_com_error_m"] <= PAYLOAD_COM_TOLERANCE_M)
+        if ctc is not None:
+            out[f"payload: payload-adaptive >= {PAYLOAD_SETTLED_GAIN:g}x below CTC "
+                f"(settled RMS)"] = (PAYLOAD_SETTLED_GAIN * pay["rms_error_settled_rad"]
+                                     <= ctc["rms_error_settled_rad"])
     return out
 
 
@@ -81,7 +101,8 @@ def _ratio(ctc: dict[str, Any] | None, r: dict[str, Any], key: str) -> str:
     return f"{x:.0f}x" if x >= 10.0 else f"{x:.2g}x"
 
 
-CONTROLLER_ORDER = {"ctc": 0, "actc": 1, "actc-recommended": 2, "slotine-li": 3}
+CONTROLLER_ORDER = {"ctc": 0, "actc": 1, "actc-recommended": 2, "slotine-li": 3,
+                    "payload-adaptive": 4}
 
 
 def table(records: list[dict[str, Any]]) -> list[str]:
@@ -91,7 +112,9 @@ def table(records: list[dict[str, Any]]) -> list[str]:
              "vs CTC (whole / settled) | max error [rad] | tip RMS [m] | saturation | "
              "diverged | final mass error |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    rows = sorted(records, key=lambda r: (r["study"] != "joint", r["study"],
+    rows = sorted(records, key=lambda r: (("joint", "operational", "payload").index(r["study"])
+                                          if r["study"] in ("joint", "operational", "payload")
+                                          else 9, r["study"],
                                           ("1", "1.5", "2", "0.5").index(f"{r['mass_factor']:g}")
                                           if f"{r['mass_factor']:g}" in ("1", "1.5", "2", "0.5")
                                           else 9,
@@ -123,7 +146,18 @@ def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],
               "setting: composite adaptation, a bounded least-squares gain with forgetting on "
               "the torque prediction error (Slotine & Li 1989; docs/references.md §3), whose "
               "rate does not depend on the model's own masses; `slotine-li` Slotine & Li "
-              "(1987) with K_D,i = 20 M_hat_ii(q0) and Gamma_i = m_i^2.", "",
+              "(1987) with K_D,i = 20 M_hat_ii(q0) and Gamma_i = m_i^2; `payload-adaptive` "
+              "(payload study: the rated 150 kg at CoM [0.1, 0, 0.2] m in flange axes, a "
+              "0.1 m sphere, the model without it) adaptive CTC estimating the payload's ten "
+              "parameters with a pseudo-inertia projection.", ""]
+    pay = [r for r in records + extra if r.get("payload_mass_estimate") is not None]
+    for r in pay:
+        lines.append(f"Payload estimate after {r['settled_from_s'] * 2:g} s: mass "
+                     f"{r['payload_mass_estimate']:.2f} kg (error {r['payload_mass_error']:.2%}), "
+                     f"CoM {[round(x, 4) for x in r['payload_com_estimate_m']]} m (error "
+                     f"{1000 * r['payload_com_error_m']:.2f} mm), physically consistent at "
+                     f"every logged step: {'yes' if r['payload_consistent'] else 'no'}.")
+    lines += ["",
               "## Checks", ""]
     lines += [f"- {'PASS' if ok else 'FAIL'}: {name}" for name, ok in checks.items()]
     lines += ["", f"Simulation wall time: {wall:.1f} s.", ""]
