@@ -12,7 +12,9 @@ from controllers import (
     AdaptiveCTC,
     InverseDynamicsInnerLoop,
     JointSines,
+    PayloadAdaptiveCTC,
     PDOuterLoop,
+    pseudo_inertia,
     sampled_gain_limit,
     sampled_update_radius,
 )
@@ -96,3 +98,36 @@ def test_sampled_update_radius_matches_the_iterated_loop(robot, traj):
         assert (rho > 1.0) == unstable, (mult, rho)
         sim = _simulated_radius(robot, 100.0, 20.0, mult * c * shape, q, qd, qdd)
         assert sim == pytest.approx(rho, rel=2e-3), (mult, sim, rho)
+
+
+def test_payload_adaptive_identifies_an_offset_payload(robot, traj):
+    """150 kg at CoM (0.1, 0, 0.2) m in flange axes, a 0.1 m sphere: the estimate from a
+    model without payload reaches the plant's payload (the oracle: Robot.with_payload),
+    and the pseudo-inertia stays positive definite at every step (checked by the block
+    and here on the final estimate)."""
+    inertia = np.diag([0.6, 0.6, 0.6])
+    plant = robot.with_payload(150.0, com=(0.1, 0.0, 0.2), inertia=inertia)
+    blk = PayloadAdaptiveCTC(robot, 100.0, 20.0)
+    rms = _run(plant, traj, blk, 3.0, "actc")
+    mass, com, inertia_hat = blk.payload()
+    assert mass == pytest.approx(150.0, rel=1e-3)
+    np.testing.assert_allclose(com, [0.1, 0.0, 0.2], atol=1e-3)
+    np.testing.assert_allclose(inertia_hat, inertia, atol=0.1)
+    assert blk.consistent_steps == 3000
+    assert np.linalg.eigvalsh(pseudo_inertia(blk.estimates))[0] > 0.0
+    ctc = _run(plant, traj, (PDOuterLoop(100.0, 20.0, dof=6), InverseDynamicsInnerLoop(robot)),
+               3.0, "ctc")
+    assert rms < ctc / 10.0, (rms, ctc)
+
+
+def test_pseudo_inertia_is_consistency():
+    """J > 0 for real bodies (every IRB 6620 link), not for a body breaking the triangle
+    inequality (Ixx > Iyy + Izz about the CoM) though its inertia is positive definite."""
+    robot = Robot.irb6620()
+    pi = robot.inertial_parameters.reshape(6, 10)
+    for p in pi:
+        assert np.linalg.eigvalsh(pseudo_inertia(p))[0] > 0.0
+    bad = np.array([1.0, 0, 0, 0, 3.0, 0, 0, 1.0, 0, 1.0])  # Ixx = 3 > Iyy + Izz = 2
+    assert np.all(np.linalg.eigvalsh(bad[4:].take([0, 1, 2, 1, 3, 4, 2, 4, 5]).reshape(3, 3))
+                  > 0)
+    assert np.linalg.eigvalsh(pseudo_inertia(bad))[0] < 0.0

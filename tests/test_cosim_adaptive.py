@@ -116,3 +116,16 @@ def test_acceptance_checks_the_recommended_and_slotine_rows():
     checks = acceptance(recs)
     assert not checks["joint x2: actc-recommended did not diverge"]
     assert not checks["joint x2: actc-recommended links 3-6 within 5% of the truth"]
+
+
+def test_payload_case_through_the_fmu():
+    """The plant FMU carries the 150 kg payload (its parameters set from the scenario); the
+    controller's model has none and estimates it: mass and CoM against the scenario's."""
+    sc, res, rec, _ = _run("payload_payload-adaptive", master={"duration": 4.0})
+    assert sc["plant"]["payload_mass"] == 150.0 and rec["study"] == "payload"
+    assert rec["controller"] == "payload-adaptive" and not rec["diverged"]
+    assert abs(rec["payload_mass_estimate"] - 150.0) < 0.05 * 150.0
+    np.testing.assert_allclose(rec["payload_com_estimate_m"], sc["plant"]["payload_com"],
+                               atol=0.01)
+    assert rec["payload_consistent"]
+    assert res["actc.pi_hat"].shape == (res.time.size, 10)
