@@ -21,14 +21,15 @@ ESTIMATE_SIGNALS = ("actc.m_hat", "slotine.m_hat")
 
 # Divergence test (docs/references.md §3, "stability of the sampled update"): a run has
 # diverged when an estimate sits on a bound of its projection for at least PINNED_SHARE of
-# the settled window, or when the tracking error's Lyapunov term rises: over windows of a
-# tenth of the run, the mean square error of a window exceeds V_GROWTH times the smallest
-# of the windows before it (the first, the start-up transient, left out) and the floor
+# the settled window, or when the tracking error's Lyapunov term rises: over windows of
+# V_WINDOW_S (no shorter than the trajectories' periods, 4-5 s, so that V of a periodic
+# error is flat), the mean square error of a window exceeds V_GROWTH times the smallest of
+# the windows before it (the first, the start-up transient, left out) and the floor
 # below, so that numerical noise about an exact model never counts. An unstable sampled
 # update shows as bursts of growing error where the frozen loop is unstable; a converging
 # or periodic run keeps V falling or flat (measured ratios <= 3.3 just below the bound).
 PINNED_SHARE = 0.05
-V_WINDOWS = 10
+V_WINDOW_S = 5.0
 V_GROWTH = 4.0
 V_FLOOR_RAD = 2e-4
 # ... or when the settled error oscillates fast: its equivalent frequency
@@ -64,9 +65,9 @@ def divergence(times: np.ndarray, err: np.ndarray, est: np.ndarray | None,
                lo: np.ndarray | None, hi: np.ndarray | None, settled_from: float
                ) -> dict[str, Any]:
     """Whether a run diverged, and why: estimates pinned at their projection bounds over
-    the settled window, or the tracking error's V (the mean square joint error of a
-    window, psi^T P psi of eq. 5.10 up to its constant weights) rising window over window.
-    """
+    the settled window, the tracking error's V (the mean square joint error of a window,
+    psi^T P psi of eq. 5.10 up to its constant weights) rising window over window (runs of
+    at least 3 windows), or the settled error oscillating fast."""
     why: list[str] = []
     settled = times >= settled_from
     if est is not None and lo is not None and hi is not None and np.any(settled):
@@ -85,13 +86,14 @@ def divergence(times: np.ndarray, err: np.ndarray, est: np.ndarray | None,
         f_eq = math.sqrt(d2 / rms) / (2.0 * math.pi * dt)
         if f_eq > OSCILLATION_HZ:
             why.append(f"settled error oscillating at about {f_eq:.1f} Hz")
-    if times.size >= 3 * V_WINDOWS:
-        V = np.array([np.mean(w**2) for w in np.array_split(err, V_WINDOWS)])
-        for k in range(2, V_WINDOWS):
+    windows = int((times[-1] - times[0]) // V_WINDOW_S) if times.size > 1 else 0
+    if windows >= 3:
+        V = np.array([np.mean(w**2) for w in np.array_split(err, windows)])
+        for k in range(2, windows):
             before = float(np.min(V[1:k]))
             if V[k] > V_FLOOR_RAD**2 and V[k] > V_GROWTH * before:
                 why.append(f"tracking error rising: mean square {V[k]:.3g} rad^2 in window "
-                           f"{k + 1}/{V_WINDOWS}, {V[k] / before:.1f}x the smallest before")
+                           f"{k + 1}/{windows}, {V[k] / before:.1f}x the smallest before")
                 break
     return {"diverged": bool(why), "divergence_reason": "; ".join(why) or None}
 

@@ -75,7 +75,7 @@ def test_divergence_detector_on_signals():
     converging = periodic * np.exp(-t / 3.0)[:, None]
     assert not divergence(t, converging, None, None, None, 10.0)["diverged"]
     burst = converging.copy()
-    burst[14000:15000] += 5e-3 * np.sin(2 * np.pi * 0.3 * t[14000:15000])[:, None]
+    burst[14000:15000] += 1e-2 * np.sin(2 * np.pi * 0.3 * t[14000:15000])[:, None]
     out = divergence(t, burst, None, None, None, 10.0)
     assert out["diverged"] and "rising" in out["divergence_reason"]
     chatter = converging + 1e-3 * np.sin(2 * np.pi * 40.0 * t)[:, None]
