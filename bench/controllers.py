@@ -62,6 +62,8 @@ def main() -> None:
     inner = InverseDynamicsInnerLoop(model)
     inner_in = {"u": outer.outputs(0.0, x)["u"], "q": x["q"], "qd": x["qd"]}
     actc = AdaptiveCTC(model, 100.0, 20.0, AdaptiveCTC.gamma_scaled(m0, 5.0), 0.1 * m0, 3 * m0)
+    # the recommended default: composite least squares on the prediction error (issue 12)
+    actc_ls = AdaptiveCTC(model, 100.0, 20.0, 0.0, 0.1 * m0, 10 * m0, adaptation="composite")
     K_D = 10.0 * np.diag(model.mass_matrix(x["q"]))
     sl = SlotineLi(model, 10.0, K_D, AdaptiveCTC.gamma_scaled(m0, 0.5), 0.1 * m0, 3 * m0)
     limit = TorqueLimit.for_robot(robot)
@@ -100,6 +102,20 @@ def main() -> None:
         actc.outputs(0.0, x)
         actc.update(0.0, x)
 
+    def actc_ls_step() -> None:
+        actc_ls.outputs(0.0, x)
+        actc_ls.update(0.0, x)
+
+    kernel_ls = actc_ls._kernel
+
+    def core_actc_ls() -> None:
+        if kernel_ls is not None:
+            kernel_ls.outputs(x["q_d"], x["qd_d"], x["qdd_d"], q, qd, tau_buf, mhat_buf)
+            kernel_ls.update(q, qd, qdd)
+        else:
+            model.mass_regressor(q, qd, u, W)
+            model.mass_regressor(q, qd, qdd, W)
+
     def sl_step() -> None:
         sl.outputs(0.0, x)
         sl.update(0.0, x)
@@ -124,6 +140,9 @@ def main() -> None:
         ("ACTC (outputs + update)", actc_step, core_actc,
          "compiled step: 2 W + 1 M^-1 b" if kernel is not None else "2 W + 1 M^-1 b",
          {"mass_regressor": 2, "mass_solve": 1}),
+        ("ACTC composite LS (outputs + update)", actc_ls_step, core_actc_ls,
+         "compiled step: 2 W + LS step" if kernel_ls is not None else "2 W",
+         {"mass_regressor": 2}),
         ("Slotine-Li (outputs + update)", sl_step, core_sl, "2 W", {"mass_regressor": 2}),
         ("TorqueLimit outputs", lambda: limit.outputs(0.0, lim_in), None, "-", {}),
         ("JointSines outputs", lambda: traj.outputs(1.234, {}), None, "-", {}),
