@@ -9,7 +9,9 @@ update laws here use the true W.
 
 Discrete time: the estimates are integrated by explicit Euler at the block's
 `sample_time` (default 1 ms, the thesis's 1 kHz), projected onto [m_min, m_max] after
-each step.
+each step; `sampled_gain_limit` gives the largest stable gradient gain of that update.
+ACTC's composite option adds a least-squares step on the torque prediction error (the
+recommended default); `PayloadAdaptiveCTC` estimates a flange payload's ten parameters.
 """
 
 from __future__ import annotations
@@ -272,7 +274,17 @@ class AdaptiveCTC(_MassEstimator):
     and M_hat >= min_i(m_hat_i / m_i) M(q) > 0 with M(q) the model's own mass matrix.
 
     Gamma: a scalar (thesis: `THESIS_GAMMA` = 500, Gamma = 500 I), a diagonal vector
-    or an SPD matrix; recommended `AdaptiveCTC.gamma_scaled(model.masses, gamma=5)`.
+    or an SPD matrix. Above `sampled_gain_limit` the sampled (Euler) update is unstable.
+
+    `adaptation="composite"` (the recommended default of the study, docs/references.md
+    §3; Slotine & Li 1989): after the gradient step above (skipped with gamma = 0, the
+    recommended setting), one recursive least-squares step on the prediction error of the
+    torque just applied, eps = tau - W(q, qd, qdd) m_hat - known(qd, qdd), weighted by
+    R = diag(1 / torque_scale^2) (default: the model's torque limits):
+        K = P W_r^T (I + W_r P W_r^T)^-1,  m_hat += K R^1/2 eps,  P -= K W_r P,
+    then P *= 1 + lambda dt, lambda = forgetting (1 - tr P / tr P0) >= 0 (bounded-gain
+    forgetting), P0 = diag((ls_prior m_0)^2), and the projection. The data set P, so the
+    rate does not depend on the model's own masses or on the excitation's scale.
 
     `native=True` (default) runs each step as one compiled call
     (controllers/cpp/adaptive_native.cpp, the same law on the same core); `native=False`
