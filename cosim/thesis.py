@@ -66,11 +66,15 @@ def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
                 out[f"{case}: actc-recommended >= {SETTLED_GAIN:g}x below CTC (settled RMS)"] = (
                     SETTLED_GAIN * rec["rms_error_settled_rad"] <= ctc["rms_error_settled_rad"])
                 out[f"{case}: actc-recommended never saturates"] = rec["saturation_ratio"] == 0.0
+                ratios = rec["estimate_ratio"]
                 if f in (1.5, 2.0):
-                    ratios = rec["estimate_ratio"]
                     out[f"{case}: actc-recommended links 3-6 within "
                         f"{ESTIMATE_TOLERANCE:.0%} of the truth"] = all(
                         abs(ratios[k] - 1.0) <= ESTIMATE_TOLERANCE for k in CONVERGED_LINKS)
+                # stricter than issue 12 asks of this trajectory: links 1 and 2 too
+                out[f"{case}: actc-recommended all six links within "
+                    f"{ESTIMATE_TOLERANCE:.0%} of the truth"] = all(
+                    abs(x - 1.0) <= ESTIMATE_TOLERANCE for x in ratios[:6])
             sl = by.get("slotine-li")
             if sl is not None:
                 out[f"{case}: slotine-li >= {SLOTINE_SETTLED_GAIN:g}x below CTC (settled RMS)"] = (
