@@ -5,7 +5,17 @@ sample_time, parameters, reset, outputs, update) and works alone on numpy arrays
 """
 
 from ._ports import Port
-from .adaptive import THESIS_GAMMA, AdaptiveCTC, SlotineLi, lyapunov_P, slotine_li_regressor
+from .adaptive import (
+    THESIS_GAMMA,
+    AdaptiveCTC,
+    PayloadAdaptiveCTC,
+    SlotineLi,
+    lyapunov_P,
+    pseudo_inertia,
+    sampled_gain_limit,
+    sampled_update_radius,
+    slotine_li_regressor,
+)
 from .ctc import InverseDynamicsInnerLoop, PDOuterLoop
 from .limits import TorqueLimit
 from .pd import PDGravity
@@ -25,6 +35,7 @@ __all__ = [
     "JointSines",
     "PDGravity",
     "PDOuterLoop",
+    "PayloadAdaptiveCTC",
     "Port",
     "QuinticWaypoints",
     "SlotineLi",
@@ -32,5 +43,8 @@ __all__ = [
     "Trajectory",
     "TrajectoryError",
     "lyapunov_P",
+    "pseudo_inertia",
+    "sampled_gain_limit",
+    "sampled_update_radius",
     "slotine_li_regressor",
 ]

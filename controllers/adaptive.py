@@ -9,7 +9,9 @@ update laws here use the true W.
 
 Discrete time: the estimates are integrated by explicit Euler at the block's
 `sample_time` (default 1 ms, the thesis's 1 kHz), projected onto [m_min, m_max] after
-each step.
+each step; `sampled_gain_limit` gives the largest stable gradient gain of that update.
+ACTC's composite option adds a least-squares step on the torque prediction error (the
+recommended default); `PayloadAdaptiveCTC` estimates a flange payload's ten parameters.
 """
 
 from __future__ import annotations
@@ -32,6 +34,12 @@ except ImportError:  # pragma: no cover - a build without it runs the numpy refe
 from .ctc import pd_gains
 
 THESIS_GAMMA = 500.0  # thesis §6.5: Gamma = 500 I
+ADAPTATIONS = ("gradient", "composite")
+# Defaults of the composite law (docs/references.md §3): a weak prior (the data outweigh it
+# within the first tenth of a second, so the model's own wrong masses do not set the rate)
+# and bounded-gain forgetting with a 10 s memory.
+COMPOSITE_PRIOR = 1000.0
+COMPOSITE_FORGETTING = 0.1
 
 
 def lyapunov_P(kp: Any, kv: Any, Q: Any = None, dof: int | None = None) -> np.ndarray:
@@ -68,9 +76,13 @@ def lyapunov_P(kp: Any, kv: Any, Q: Any = None, dof: int | None = None) -> np.nd
     return P
 
 
-def _gamma(gamma: Any, r: int, who: str) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """(diagonal, None) or (None, matrix) for an SPD adaptation gain Gamma (eq. 5.11)."""
+def _gamma(gamma: Any, r: int, who: str, allow_zero: bool = False
+           ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(diagonal, None) or (None, matrix) for an SPD adaptation gain Gamma (eq. 5.11);
+    with `allow_zero`, gamma = 0 (no gradient term) is accepted too."""
     g = np.array(gamma, dtype=float)
+    if allow_zero and g.ndim == 0 and float(g) == 0.0:
+        return np.zeros(r), None
     if not np.all(np.isfinite(g)):
         raise ValueError(f"{who}: gamma is not finite: {g.tolist()}")
     if g.ndim == 0:
@@ -126,7 +138,7 @@ class _MassEstimator(BlockBase):
     """Shared parameter handling: estimates, bounds, gain, projection, sigma-modification."""
 
     def _init_estimator(self, model: Robot, gamma: Any, m_min: Any, m_max: Any, sigma: float,
-                        adapt_payload: bool, name: str) -> None:
+                        adapt_payload: bool, name: str, allow_zero_gamma: bool = False) -> None:
         if not isinstance(model, Robot):
             raise ValueError(f"{name}: model must be a plant.Robot, got {type(model).__name__}")
         n = model.dof
@@ -156,7 +168,7 @@ class _MassEstimator(BlockBase):
         sigma = float(sigma)
         if not (math.isfinite(sigma) and sigma >= 0.0):
             raise ValueError(f"{name}: sigma must be finite and >= 0, got {sigma}")
-        self._gdiag, self._gmat = _gamma(gamma, r, name)
+        self._gdiag, self._gmat = _gamma(gamma, r, name, allow_zero_gamma)
         self.model = model
         self.dof, self._r, self._c = n, r, c
         self._theta0 = theta0
@@ -262,7 +274,17 @@ class AdaptiveCTC(_MassEstimator):
     and M_hat >= min_i(m_hat_i / m_i) M(q) > 0 with M(q) the model's own mass matrix.
 
     Gamma: a scalar (thesis: `THESIS_GAMMA` = 500, Gamma = 500 I), a diagonal vector
-    or an SPD matrix; recommended `AdaptiveCTC.gamma_scaled(model.masses, gamma=5)`.
+    or an SPD matrix. Above `sampled_gain_limit` the sampled (Euler) update is unstable.
+
+    `adaptation="composite"` (the recommended default of the study, docs/references.md
+    §3; Slotine & Li 1989): after the gradient step above (skipped with gamma = 0, the
+    recommended setting), one recursive least-squares step on the prediction error of the
+    torque just applied, eps = tau - W(q, qd, qdd) m_hat - known(qd, qdd), weighted by
+    R = diag(1 / torque_scale^2) (default: the model's torque limits):
+        K = P W_r^T (I + W_r P W_r^T)^-1,  m_hat += K R^1/2 eps,  P -= K W_r P,
+    then P *= 1 + lambda dt, lambda = forgetting (1 - tr P / tr P0) >= 0 (bounded-gain
+    forgetting), P0 = diag((ls_prior m_0)^2), and the projection. The data set P, so the
+    rate does not depend on the model's own masses or on the excitation's scale.
 
     `native=True` (default) runs each step as one compiled call
     (controllers/cpp/adaptive_native.cpp, the same law on the same core); `native=False`
@@ -274,11 +296,19 @@ class AdaptiveCTC(_MassEstimator):
 
     def __init__(self, model: Robot, kp: Any, kv: Any, gamma: Any, m_min: Any, m_max: Any,
                  sigma: float = 0.0, adapt_payload: bool = False, *, Q: Any = None,
+                 adaptation: str = "gradient", forgetting: float = COMPOSITE_FORGETTING,
+                 ls_prior: float = COMPOSITE_PRIOR, torque_scale: Any = None,
                  sample_time: float = 1e-3, native: bool = True, name: str = "actc") -> None:
         n = model.dof if isinstance(model, Robot) else None
         self.kp, self.kv = pd_gains(kp, kv, n, name)
-        self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
+        if adaptation not in ADAPTATIONS:
+            raise ValueError(f"{name}: adaptation = {adaptation!r}; allowed: "
+                             f"{', '.join(ADAPTATIONS)}")
+        composite = adaptation == "composite"
+        self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name,
+                             allow_zero_gamma=composite)
         _check_sample_time(sample_time, name)
+        self.adaptation = adaptation
         self.P = lyapunov_P(self.kp, self.kv, Q)
         self._P21 = np.ascontiguousarray(self.P[n:, :n])
         self._P22 = np.ascontiguousarray(self.P[n:, n:])
@@ -305,14 +335,83 @@ class AdaptiveCTC(_MassEstimator):
         self._y = np.empty(n)
         self._g = np.empty(self._r)
         self._prepare_gains()
+        self._tracking = not (self._gdiag is not None and not np.any(self._gdiag))
+        if composite:
+            self._init_least_squares(model, forgetting, ls_prior, torque_scale, name)
         if native and _adaptive_native is not None:
             # The same law compiled (tests/test_controllers_native.py checks they agree).
             gain = self._gdt if self._gdt is not None else self._gmdt
             self._kernel = _adaptive_native.ActcKernel(
                 model.description(), self.kp, self.kv, self._P21, self._P22, gain, self._lo,
                 self._hi, self._sdt, self._theta0, self._r)
+            if composite:
+                self._kernel.configure_ls(self._sqrt_r, np.diag(self._Pls0).copy(),
+                                          self._fdt, self._tracking)
         self.parameters["native"] = self._kernel is not None
         self.reset(0.0)
+
+    def _init_least_squares(self, model: Robot, forgetting: float, ls_prior: float,
+                            torque_scale: Any, name: str) -> None:
+        """The least-squares prediction-error step of the composite law (see the class
+        docstring): torque weights R = diag(1 / tau_ref^2), initial gain
+        P0 = diag((ls_prior m_0)^2), bounded-gain forgetting rate `forgetting` [1/s]."""
+        n, r = self.dof, self._r
+        forgetting, ls_prior = float(forgetting), float(ls_prior)
+        if not (math.isfinite(forgetting) and forgetting >= 0.0):
+            raise ValueError(f"{name}: forgetting must be finite and >= 0 [1/s], got "
+                             f"{forgetting}")
+        if not (math.isfinite(ls_prior) and ls_prior > 0.0):
+            raise ValueError(f"{name}: ls_prior must be finite and > 0, got {ls_prior}")
+        if torque_scale is None:
+            lim = model.joint_limits.torque
+            torque_scale = lim if np.all(np.isfinite(lim)) else np.ones(n)
+        ref = as_vector(torque_scale, n, f"{name}: torque_scale")
+        if np.any(ref <= 0.0):
+            raise ValueError(f"{name}: torque_scale must be > 0, got {ref.tolist()}")
+        self._sqrt_r = 1.0 / ref
+        self._Pls0 = np.diag((ls_prior * self._theta0[:r]) ** 2)
+        self._Pls = self._Pls0.copy()
+        self._trace_max = float(np.trace(self._Pls0))
+        self._fdt = forgetting * self.sample_time
+        self._eps = np.empty(n)
+        self.parameters.update({"adaptation": "composite", "forgetting": forgetting,
+                                "ls_prior": ls_prior, "torque_scale": ref.copy()})
+
+    def _least_squares_step(self, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """One recursive least-squares step on the torque prediction error of this
+        instant (Slotine & Li 1989, bounded-gain forgetting), then the projection."""
+        eps = self._eps
+        np.dot(self._W, self._theta, out=eps)            # predicted: W(q, qd, qdd) theta
+        if self._known:
+            self._known_terms(eps, qd, qdd)              # + armature qdd + friction(qd)
+        np.subtract(self._tau, eps, out=eps)             # applied - predicted
+        eps *= self._sqrt_r
+        Wr = self._sqrt_r[:, None] * self._W[:, : self._r]
+        PWt = self._Pls @ Wr.T
+        S = Wr @ PWt
+        S[np.diag_indices_from(S)] += 1.0
+        K = scipy.linalg.solve(S, PWt.T, assume_a="pos").T
+        th = self._th_r
+        th += K @ eps
+        self._Pls -= K @ PWt.T
+        self._Pls = 0.5 * (self._Pls + self._Pls.T)
+        lam = self._fdt * (1.0 - np.trace(self._Pls) / self._trace_max)
+        if lam > 0.0:
+            self._Pls *= 1.0 + lam
+        np.maximum(th, self._lo, out=th)
+        np.minimum(th, self._hi, out=th)
+
+    @property
+    def gain(self) -> np.ndarray | None:
+        """The least-squares gain P of the composite law (None for the gradient law)."""
+        if self.adaptation != "composite":
+            return None
+        return self._kernel.gain() if self._kernel is not None else self._Pls.copy()
+
+    def reset(self, t0: float) -> None:
+        super().reset(t0)
+        if getattr(self, "adaptation", "gradient") == "composite":
+            self._Pls = self._Pls0.copy()
 
     gamma_thesis = THESIS_GAMMA
 
@@ -354,6 +453,8 @@ class AdaptiveCTC(_MassEstimator):
             except (KeyError, AttributeError, TypeError, ValueError) as exc:
                 self._fail(inputs, exc)
             return
+        if self.adaptation == "composite" and t != self._t_cache:
+            self.outputs(t, inputs)  # the prediction error needs this instant's torque
         try:
             q, qd, qdd = inputs["q"], inputs["qd"], inputs["qdd"]
             if t != self._t_cache:
@@ -367,14 +468,19 @@ class AdaptiveCTC(_MassEstimator):
             elif qdd.shape != self._shape_n:
                 self._fail(inputs)
             self._mreg(q, qd, qdd, self._W)              # true W at the measured qdd
-            # y = M_hat(q)^-1 B^T P psi, M_hat = sum_i (m_hat_i / m_i) M_i(q) + armature
-            w = self._wcol
-            np.multiply(self._theta, self._inv_m0, out=w)
-            y = self._msolve(q, self._bview, w, self._y)
+            if self._tracking:
+                # y = M_hat(q)^-1 B^T P psi, M_hat = sum_i (m_hat_i / m_i) M_i(q) + armature
+                w = self._wcol
+                np.multiply(self._theta, self._inv_m0, out=w)
+                y = self._msolve(q, self._bview, w, self._y)
+                np.dot(self._WTr, y, out=self._g)        # W^T M_hat^-1 B^T P psi
+            else:
+                self._g.fill(0.0)
         except (KeyError, AttributeError, TypeError, ValueError) as exc:
             self._fail(inputs, exc)
-        np.dot(self._WTr, y, out=self._g)                # W^T M_hat^-1 B^T P psi
         self._step_estimates(self._g)
+        if self.adaptation == "composite":
+            self._least_squares_step(qd, qdd)
 
 
 class SlotineLi(_MassEstimator):
@@ -487,3 +593,217 @@ class SlotineLi(_MassEstimator):
                 self._fail(inputs, exc)
         np.dot(self._WTr, self._v2, out=self._g)         # Y^T s / 2
         self._step_estimates(self._g)
+
+
+def sampled_update_radius(model: Robot, kp: Any, kv: Any, gamma: Any, q: Any, qd: Any,
+                          qdd: Any, sample_time: float = 1e-3) -> float:
+    """Spectral radius of the sampled ACTC loop (gradient law, eq. 5.19) frozen at one
+    state (q, qd, qdd) of the trajectory: > 1 means the Euler update at this gain is
+    unstable there (docs/references.md §3, "stability of the sampled update").
+
+    The tracking error obeys eq. 5.5, e'' = -K_p e - K_v e' + G m~ with
+    G = M_hat(q)^-1 W(q, qd, qdd) and m~ = m - m_hat; the torque is held over a sample,
+    so e, e' advance as a double integrator driven by the held e''; the estimates take
+    one Euler step of eq. 5.19, m~+ = m~ - dt Gamma G^T B^T P psi. With x = [e; e'; m~]
+    that is x+ = Phi x, and Phi's spectral radius decides the frozen loop's stability."""
+    kp_v, kv_v = pd_gains(kp, kv, model.dof, "sampled_update_radius")
+    n, dt = model.dof, float(sample_time)
+    _check_sample_time(dt, "sampled_update_radius")
+    W = model.mass_regressor(q, qd, qdd)
+    r = W.shape[1]
+    gd, gm = _gamma(gamma, r, "sampled_update_radius")
+    Gam = np.diag(gd) if gd is not None else gm
+    G = np.linalg.solve(model.mass_matrix(q), W)
+    P = lyapunov_P(kp_v, kv_v)
+    BtP = P[n:, :]                                    # B^T P, (n, 2n)
+    # e'' held over the sample: [-K_p, -K_v, G] x
+    acc = np.hstack([-np.diag(kp_v), -np.diag(kv_v), G])
+    Phi = np.eye(2 * n + r)
+    Phi[:n, :] += 0.5 * dt * dt * acc
+    Phi[:n, n:2 * n] += dt * np.eye(n)
+    Phi[n:2 * n, :] += dt * acc
+    Phi[2 * n:, :2 * n] -= dt * Gam @ G.T @ BtP
+    return float(np.max(np.abs(np.linalg.eigvals(Phi))))
+
+
+def sampled_gain_limit(model: Robot, kp: Any, kv: Any, gamma_shape: Any, states: Any,
+                       sample_time: float = 1e-3, *, quantile: float = 0.5) -> float:
+    """The largest multiplier c for which Gamma = c gamma_shape keeps the frozen sampled
+    loop (`sampled_update_radius`) stable, taken as the `quantile` over the states
+    (q, qd, qdd) of a trajectory: the loop is time-varying, and it diverges once the gain
+    is unstable over a good part of the path, not at its single worst instant (the median
+    predicts the measured boundary; docs/references.md §3)."""
+    limits = []
+    for q, qd, qdd in states:
+        def unstable(c: float, q=q, qd=qd, qdd=qdd) -> bool:
+            shape = np.asarray(gamma_shape, dtype=float)
+            return sampled_update_radius(model, kp, kv, c * shape, q, qd, qdd,
+                                         sample_time) > 1.0 + 1e-9
+        lo, hi = 1e-6, 1.0
+        while not unstable(hi):
+            lo, hi = hi, hi * 4.0
+            if hi > 1e12:
+                break
+        for _ in range(40):
+            mid = math.sqrt(lo * hi)
+            if unstable(mid):
+                hi = mid
+            else:
+                lo = mid
+            if hi / lo < 1.001:
+                break
+        limits.append(lo)
+    if not limits:
+        raise ValueError("sampled_gain_limit: no states given")
+    return float(np.quantile(limits, quantile))
+
+
+def pseudo_inertia(pi: Any) -> np.ndarray:
+    """The 4x4 pseudo-inertia J = [[Sigma, h], [h^T, m]] of a body's inertial parameters
+    pi = [m, h = m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] (inertia about the body origin),
+    Sigma = 1/2 tr(I) 1 - I. J > 0 is exactly physical consistency: m > 0, inertia about
+    the CoM positive definite with the triangle inequality (Wensing, Kim & Slotine,
+    IEEE RA-L 3(1):60-67, 2018)."""
+    p = np.asarray(pi, dtype=float)
+    ixx, ixy, ixz, iyy, iyz, izz = p[4:10]
+    inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    J = np.empty((4, 4))
+    J[:3, :3] = 0.5 * np.trace(inertia) * np.eye(3) - inertia
+    J[:3, 3] = J[3, :3] = p[1:4]
+    J[3, 3] = p[0]
+    return J
+
+
+def _from_pseudo_inertia(J: np.ndarray, out: np.ndarray) -> None:
+    sigma = J[:3, :3]
+    inertia = np.trace(sigma) * np.eye(3) - sigma
+    out[0] = J[3, 3]
+    out[1:4] = J[:3, 3]
+    out[4:10] = inertia[(0, 0, 0, 1, 1, 2), (0, 1, 2, 1, 2, 2)]
+
+
+class PayloadAdaptiveCTC(BlockBase):
+    """Adaptive CTC that estimates an unknown flange payload on line: its ten inertial
+    parameters pi_p = [m, m c, I_O] (mass, first moment and inertia about the last body's
+    origin, last-body axes), the link parameters being the model's.
+
+    tau = ID_model(q, qd, u) + Y_n(q, qd, u) pi_p_hat, u = qdd_d + K_v e' + K_p e, with
+    Y_n the last link's ten columns of the standard regressor (Atkeson, An & Hollerbach
+    1986; docs/references.md §2): a payload rigidly on the flange adds its parameters to
+    the last link's. Update: weighted least squares with forgetting (as the composite law
+    of `AdaptiveCTC`, here in information form) on the payload torque
+    tau - ID_model(q, qd, qdd) = Y_n(q, qd, qdd) pi_p, then the projection onto physically
+    consistent parameters: the pseudo-inertia's eigenvalues clipped to >= `min_eigenvalue`
+    (Wensing, Kim & Slotine 2018), so every estimate has m > 0 and a positive-definite
+    inertia obeying the triangle inequality.
+    numpy only (one regressor and one inverse dynamics call per evaluation).
+    """
+
+    def __init__(self, model: Robot, kp: Any, kv: Any, *, forgetting: float = 0.1,
+                 ls_prior: float = 1000.0, torque_scale: Any = None,
+                 min_eigenvalue: float = 1e-6, sample_time: float = 1e-3,
+                 name: str = "actc") -> None:
+        if not isinstance(model, Robot):
+            raise ValueError(f"{name}: model must be a plant.Robot, got {type(model).__name__}")
+        n = model.dof
+        self.kp, self.kv = pd_gains(kp, kv, n, name)
+        _check_sample_time(sample_time, name)
+        if model.payload.mass > 0.0:
+            raise ValueError(f"{name}: the model must not have a payload (it is estimated)")
+        ins, outs = tracking_inputs(n) + (Port("qdd", n, (), "rad/s^2",
+                                               "measured accelerations (read by update only)"),), (
+            Port("tau", n, ("q_d", "qd_d", "qdd_d", "q", "qd"), "N m", "joint torques"),
+            Port("pi_hat", 10, (), "kg, kg m, kg m^2",
+                 "payload estimate [m, m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] about the last "
+                 "body's origin, its axes"),
+        )
+        self.model, self.dof = model, n
+        self._init_block(name, ins, outs, sample_time, {
+            "kp": self.kp.copy(), "kv": self.kv.copy(), "model": model.name,
+            "forgetting": float(forgetting), "ls_prior": float(ls_prior)})
+        if torque_scale is None:
+            lim = model.joint_limits.torque
+            torque_scale = lim if np.all(np.isfinite(lim)) else np.ones(n)
+        self._sqrt_r = 1.0 / as_vector(torque_scale, n, f"{name}: torque_scale")
+        if not (math.isfinite(float(forgetting)) and forgetting >= 0.0 and ls_prior > 0.0):
+            raise ValueError(f"{name}: need forgetting >= 0 and ls_prior > 0")
+        self._info0 = np.eye(10) / float(ls_prior) ** 2  # prior information P0^-1
+        self._fdt = float(forgetting) * sample_time
+        self._eig_min = float(min_eigenvalue)
+        self._cols = slice(10 * (n - 1), 10 * n)
+        self._Y = np.empty((n, 10 * n))
+        self._tau, self._pi = self._out["tau"], self._out["pi_hat"]
+        self._u = np.empty(n)
+        self._t_cache = math.nan
+        self.consistent_steps = 0  # steps whose estimate was checked consistent (J > 0)
+        self.reset(0.0)
+
+    def reset(self, t0: float) -> None:
+        self._theta = np.zeros(10)
+        self._theta[0] = self._eig_min  # start at "no payload", just inside J > 0
+        self._project()
+        self._info = self._info0.copy()
+        self._rhs = np.zeros(10)
+        self._t_cache = math.nan
+        self.consistent_steps = 0
+
+    @property
+    def estimates(self) -> np.ndarray:
+        return self._theta.copy()
+
+    def payload(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """(mass, CoM in flange axes, inertia about the CoM in flange axes) of the estimate
+        (the inverse of Robot.with_payload's placement)."""
+        m = float(self._theta[0])
+        R_tip, p_tip = self.model.tip_frame
+        c_body = self._theta[1:4] / m
+        J = pseudo_inertia(self._theta)
+        sigma_c = J[:3, :3] - m * np.outer(c_body, c_body)
+        inertia_c = np.trace(sigma_c) * np.eye(3) - sigma_c
+        return m, R_tip.T @ (c_body - p_tip), R_tip.T @ inertia_c @ R_tip
+
+    def _project(self) -> None:
+        w, V = np.linalg.eigh(pseudo_inertia(self._theta))
+        if w[0] < self._eig_min:
+            J = (V * np.maximum(w, self._eig_min)) @ V.T
+            _from_pseudo_inertia(0.5 * (J + J.T), self._theta)
+
+    def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        try:
+            self._check_shapes(inputs)
+            q, qd = inputs["q"], inputs["qd"]
+            u = self._u
+            np.subtract(inputs["q_d"], q, out=u)
+            u *= self.kp
+            u += self.kv * (inputs["qd_d"] - qd) + inputs["qdd_d"]
+            self.model.inverse_dynamics(q, qd, u, None, self._tau)
+            self.model.regressor(q, qd, u, self._Y)
+            self._tau += self._Y[:, self._cols] @ self._theta
+        except (KeyError, AttributeError, TypeError, ValueError) as exc:
+            self._fail(inputs, exc)
+        self._pi[:] = self._theta
+        self._t_cache = t
+        return self._out
+
+    def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        if t != self._t_cache:
+            self.outputs(t, inputs)
+        try:
+            q, qd, qdd = inputs["q"], inputs["qd"], inputs["qdd"]
+            eps = self._tau - self.model.inverse_dynamics(q, qd, qdd)
+            self.model.regressor(q, qd, qdd, self._Y)
+        except (KeyError, AttributeError, TypeError, ValueError) as exc:
+            self._fail(inputs, exc)
+        # information form (numerically robust with 10 parameters and 6 equations a
+        # sample): Lambda = Lambda_0 + sum W_r^T W_r, b = Lambda_0 theta_0 + sum W_r^T y_r,
+        # the sums forgotten at rate `forgetting` (toward the prior, so Lambda >= Lambda_0)
+        Wr = self._sqrt_r[:, None] * self._Y[:, self._cols]
+        keep = 1.0 - self._fdt
+        self._info *= keep
+        self._info += (1.0 - keep) * self._info0 + Wr.T @ Wr
+        self._rhs *= keep
+        self._rhs += Wr.T @ (self._sqrt_r * eps)
+        self._theta[:] = np.linalg.solve(self._info, self._rhs)
+        self._project()
+        if np.linalg.eigvalsh(pseudo_inertia(self._theta))[0] > 0.0:
+            self.consistent_steps += 1

@@ -43,7 +43,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
     "": {
         "name": ("", "str", None),
         "description": ("", "str", None),
-        "study": ("custom", "str", ("joint", "operational", "custom")),
+        "study": ("custom", "str", ("joint", "operational", "payload", "custom")),
     },
     "robot": {
         "model": ("irb6620", "str", ("irb6620", "urdf")),
@@ -54,6 +54,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "fmu": ("default", "str", None),
         "payload_mass": (0.0, "float", None),
         "payload_com": ([0.0, 0.0, 0.0], "vec", None),
+        "payload_inertia": (None, "vec", None),
         "viscous": (0.0, "vec", None),
         "coulomb": (0.0, "vec", None),
         "h_internal": (0.0, "float", None),
@@ -89,8 +90,13 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "m_min_factor": (0.1, "float", None),
         "m_max_factor": (10.0, "float", None),
         "sigma": (0.0, "float", None),
+        "adaptation": ("gradient", "str", ("gradient", "composite")),
+        "estimate": ("masses", "str", ("masses", "payload")),
+        "forgetting": (0.1, "float", None),
+        "ls_prior": (1000.0, "float", None),
         "lambda": (10.0, "vec", None),
         "kd": (None, "vec", None),
+        "kd_inertia": (20.0, "float", None),
     },
     "limits": {
         "torque": (True, "any", None),
@@ -193,8 +199,13 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     for key in ("kp", "kv", "lambda"):
         if np.any(np.asarray(c[key]) <= 0):
             raise ScenarioError(f"{where}: [controller].{key} must be > 0, got {c[key]}")
-    if c["gamma"] <= 0:
-        raise ScenarioError(f"{where}: [controller].gamma must be > 0, got {c['gamma']}")
+    if c["gamma"] < 0 or (c["gamma"] == 0 and c["adaptation"] != "composite"):
+        raise ScenarioError(f"{where}: [controller].gamma must be > 0 (or 0 with adaptation = "
+                            f"'composite': no gradient term), got {c['gamma']}")
+    for key in ("forgetting", "ls_prior", "kd_inertia"):
+        if c[key] < 0 or (key != "forgetting" and c[key] == 0):
+            raise ScenarioError(f"{where}: [controller].{key} must be "
+                                f"{'>= 0' if key == 'forgetting' else '> 0'}, got {c[key]}")
     if not 0 < c["m_min_factor"] < c["m_max_factor"]:
         raise ScenarioError(
             f"{where}: need 0 < [controller].m_min_factor < m_max_factor, got "
@@ -327,7 +338,11 @@ def plant_robot(sc: Scenario, robot: Robot) -> Robot:
     where = _where(sc.path)
     plant = robot.scaled(p["mass_factor"]) if p["mass_factor"] != 1.0 else robot
     if p["payload_mass"] > 0:
-        plant = plant.with_payload(p["payload_mass"], p["payload_com"])
+        inertia = None
+        if p["payload_inertia"] is not None:  # principal moments about the CoM, flange axes
+            inertia = np.diag(_per_joint(p["payload_inertia"], 3, "[plant].payload_inertia",
+                                         where))
+        plant = plant.with_payload(p["payload_mass"], p["payload_com"], inertia)
     visc = _per_joint(p["viscous"], robot.dof, "[plant].viscous", where)
     coul = _per_joint(p["coulomb"], robot.dof, "[plant].coulomb", where)
     if np.any(visc) or np.any(coul):
@@ -431,6 +446,7 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("limit.tau", "plant.tau")
     tau_sink = "limit.tau_in" if limit is not None else "plant.tau"
     kind = c["type"]
+    gain_margin = None
     if kind == "ctc":
         outer = ctl.PDOuterLoop(kp, kv, name="outer")
         inner = ctl.InverseDynamicsInnerLoop(model, name="inner")
@@ -441,14 +457,32 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("plant.qd", "outer.qd", "inner.qd")
         d.connect("outer.u", "inner.u")
         d.connect("inner.tau", tau_sink)
+    elif kind == "actc" and c["estimate"] == "payload":
+        # the model has no payload; its ten parameters are estimated (docs/references.md §3)
+        actc = ctl.PayloadAdaptiveCTC(model, kp, kv, forgetting=c["forgetting"],
+                                      ls_prior=c["ls_prior"], name="actc")
+        d.add(actc)
+        for s in ("q_d", "qd_d", "qdd_d"):
+            d.connect(f"traj.{s}", f"actc.{s}")
+        d.connect("plant.q", "actc.q")
+        d.connect("plant.qd", "actc.qd")
+        d.connect("plant.qdd", "actc.qdd")
+        d.connect("actc.tau", tau_sink)
     elif kind == "actc":
         m_nom = model.masses
         # The controller knows only its own model: gains and bounds scale with its masses.
         gamma = (ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
                  if c["gamma_mode"] == "scaled" else c["gamma"])
-        actc = ctl.AdaptiveCTC(model, kp, kv, gamma, m_min=c["m_min_factor"] * m_nom,
-                               m_max=c["m_max_factor"] * m_nom, sigma=c["sigma"], name="actc")
+        if c["adaptation"] == "composite" and c["gamma"] == 0:
+            gamma = 0.0
+        bounds = (c["m_min_factor"] * m_nom, c["m_max_factor"] * m_nom)
+        actc = ctl.AdaptiveCTC(model, kp, kv, gamma, m_min=bounds[0], m_max=bounds[1],
+                               sigma=c["sigma"], adaptation=c["adaptation"],
+                               forgetting=c["forgetting"], ls_prior=c["ls_prior"],
+                               name="actc")
         d.add(actc)
+        if not (c["adaptation"] == "composite" and c["gamma"] == 0):
+            gain_margin = _gain_guard(sc, plant, kp, kv, gamma, traj, where)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"actc.{s}")
         d.connect("plant.q", "actc.q")
@@ -458,11 +492,15 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     elif kind == "slotine":
         m_nom = model.masses
         lam = _per_joint(c["lambda"], n, "[controller].lambda", where)
-        kd = _per_joint(c["kd"] if c["kd"] is not None else kv, n, "[controller].kd", where)
+        # K_D scaled by the model's inertia (K_D,i = kd_inertia M_hat_ii(q0)): a plain
+        # K_D = K_v = 20 is negligible on joints with M_ii of 300-470 kg m^2 (issue 12).
+        kd = (_per_joint(c["kd"], n, "[controller].kd", where) if c["kd"] is not None
+              else c["kd_inertia"] * np.diag(model.mass_matrix(q0)))
         gamma = (ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
                  if c["gamma_mode"] == "scaled" else c["gamma"])
-        sl = ctl.SlotineLi(model, lam, kd, gamma, m_min=c["m_min_factor"] * m_nom,
-                           m_max=c["m_max_factor"] * m_nom, name="slotine")
+        bounds = (c["m_min_factor"] * m_nom, c["m_max_factor"] * m_nom)
+        sl = ctl.SlotineLi(model, lam, kd, gamma, m_min=bounds[0], m_max=bounds[1],
+                           sigma=c["sigma"], name="slotine")
         d.add(sl)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"slotine.{s}")
@@ -478,10 +516,14 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("plant.qd", "pd.qd")
         d.connect("pd.tau", tau_sink)
     # Logged besides the connected signals: saturation flags and mass estimates.
+    if kind in ("ctc", "pd") or (kind == "actc" and c["estimate"] == "payload"):
+        bounds = None
     log = [f"{b}.{p}" for b, p in (("limit", "saturated"), ("actc", "m_hat"),
-                                    ("slotine", "m_hat")) if b in d.blocks]
+                                    ("actc", "pi_hat"), ("slotine", "m_hat"))
+           if b in d.blocks and p in {q.name for q in d.blocks[b].output_ports}]
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
-               "fmu": str(fmu_path), "q0": q0, "log": log,
+               "fmu": str(fmu_path), "q0": q0, "log": log, "estimate_bounds": bounds,
+               "gain_margin": gain_margin,
                "torque_limits": None if limit is None else limit.limits.copy()}
     return d, context
 
@@ -497,6 +539,31 @@ def _urdf_fmu(robot: Robot) -> Path:
     folder = tempfile.mkdtemp(prefix="soacosim_urdf_fmu_")
     atexit.register(shutil.rmtree, folder, True)
     return fmu_pkg.build(robot, Path(folder) / f"{robot.name}.fmu")
+
+
+GUARD_SAMPLES = 41
+
+
+def _gain_guard(sc: Scenario, plant: Robot, kp: np.ndarray, kv: np.ndarray, gamma: Any,
+                traj: Any, where: str) -> float:
+    """The stability guard of the sampled ACTC update (docs/references.md §3): the factor
+    by which the gradient gain could grow before the sampled loop, frozen along the
+    desired trajectory at the estimates' converged point (the plant's masses), turns
+    unstable (`controllers.sampled_gain_limit`). Below 1 the gain is above the bound:
+    warn, and the run will most likely be flagged diverged."""
+    import warnings
+
+    import controllers as ctl
+
+    times = np.linspace(0.0, sc["master"]["duration"], GUARD_SAMPLES)
+    states = zip(*traj.sample(times), strict=True)
+    margin = ctl.sampled_gain_limit(plant, kp, kv, gamma, states, sc["master"]["step"])
+    if margin < 1.0:
+        warnings.warn(f"{where}: [controller].gamma is {1.0 / margin:.2g}x above the stable "
+                      f"gain of the sampled adaptive update at [master].step = "
+                      f"{sc['master']['step']} s (docs/references.md §3); expect the "
+                      f"estimates to diverge", stacklevel=3)
+    return margin
 
 
 def fmu_parameters(robot: Robot) -> dict[str, Any]:
