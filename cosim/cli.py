@@ -18,7 +18,15 @@ Shipped scenarios are found by name (see `soacosim run --list`)."""
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .master import SimulationError
+    from .master import SimulationError, SimulationInterrupted
+    from .outputs import (
+        OutputError,
+        OutputRefused,
+        interrupt_exit_code,
+        read_manifest,
+        sigterm_raises,
+    )
+    from .result import parse_formats
     from .runner import run_scenario
     from .scenario import load, shipped
 
@@ -29,17 +37,40 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.scenario or not args.out:
         print("soacosim run: SCENARIO and --out DIR are required (or --list)", file=sys.stderr)
         return 2
+    formats = None
+    if args.format is not None:
+        try:
+            formats = parse_formats(args.format, "--format")
+        except ValueError as exc:
+            print(f"soacosim run: {exc}", file=sys.stderr)
+            return 2
     sc = load(args.scenario)
-    _output_dir(args.out)
     try:
-        _, rec = run_scenario(sc, args.out, plot=args.plot,
-                              progress=False if args.quiet else None)
+        with sigterm_raises():
+            _, rec = run_scenario(sc, args.out, overwrite=args.overwrite, plot=args.plot,
+                                  progress=False if args.quiet else None, formats=formats)
     except SimulationError as exc:
-        print(f"soacosim run: {exc}\npartial log written to {args.out}", file=sys.stderr)
+        print(f"soacosim run: {exc}; partial log in {args.out}/ (manifest: failed)",
+              file=sys.stderr)
         return 1
+    except SimulationInterrupted as exc:
+        print(f"soacosim run: {exc}; partial log in {args.out}/ (manifest: interrupted)",
+              file=sys.stderr)
+        return interrupt_exit_code(exc)
+    except KeyboardInterrupt as exc:  # before or after the simulation
+        man = read_manifest(args.out)
+        where = f"; {args.out}/ marked interrupted" if man and man.get("status") == \
+            "interrupted" else ""
+        print(f"soacosim run: interrupted{where}", file=sys.stderr)
+        return interrupt_exit_code(exc)
+    except OutputError as exc:
+        # Refused before the run (bad --out, no room): 2; writing the run failed: 1.
+        text = exc.strerror or str(exc)
+        print(f"soacosim run: {text}", file=sys.stderr)
+        return 2 if isinstance(exc, OutputRefused) else 1
     print(json.dumps({k: v for k, v in rec.items() if k != "final_masses"}, indent=1))
-    print(f"results in {args.out}/ (result.csv, result.mat, metadata.json, summary.json"
-          + (", figures" if args.plot else "") + ")")
+    files = sorted(p.name for p in Path(args.out).iterdir())
+    print(f"results in {args.out}/ ({', '.join(files)})")
     return 0
 
 
@@ -99,10 +130,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("run", help="run one scenario",
-                       description="Run one scenario (a TOML file or a shipped name) and write "
-                                   "result.csv, result.mat, metadata.json and summary.json.")
+                       description="Run one scenario (a TOML file or a shipped name) into a "
+                                   "new folder: result.parquet (or the --format files), "
+                                   "metadata.json, summary.json, manifest.json. Ctrl-C or "
+                                   "SIGTERM keep the partial log (exit 130 / 143).")
     p.add_argument("scenario", nargs="?", help="scenario file or shipped scenario name")
-    p.add_argument("--out", help="output directory")
+    p.add_argument("--out", help="output directory (must not exist or be empty)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out folder whole")
+    p.add_argument("--format", metavar="LIST",
+                   help="result files, comma-separated: parquet, csv, mat "
+                        "[the scenario's [master] formats: parquet]")
     p.add_argument("--plot", action="store_true", help="also write the run's figures (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")

@@ -15,14 +15,18 @@ the loop copies nothing but the log row (docs/references.md §7; no per-step all
 from __future__ import annotations
 
 import math
+import numbers
+import signal
 import sys
+import threading
 import time as _time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from .diagram import Call, Diagram
+from .outputs import OutputError
 from .result import Result
 
 
@@ -36,6 +40,76 @@ class SimulationError(RuntimeError):
 
     def __reduce__(self) -> tuple[Any, ...]:  # picklable: thesis workers send it back
         return (SimulationError, (str(self), self.result))
+
+
+class SimulationInterrupted(KeyboardInterrupt):
+    """The run was stopped by SIGINT (Ctrl-C) or SIGTERM at a step boundary. `result` holds
+    the log up to the last completed instant; `signum` is the signal. A KeyboardInterrupt,
+    so code that does not know it stops as it would on Ctrl-C."""
+
+    def __init__(self, message: str, result: Result, signum: int = signal.SIGINT) -> None:
+        super().__init__(message)
+        self.result = result
+        self.signum = int(signum)
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "interrupted"
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (SimulationInterrupted, (str(self), self.result, self.signum))
+
+
+class LogSink(Protocol):
+    """Where the master streams its log, `chunk_rows` samples at a time (cosim.result
+    .ParquetLog): `open` gets the flat column names ("time" first), `write` a chunk of
+    times (n,) and rows (n, columns), `close` returns the whole log as a Result, `abort`
+    drops it after a write error."""
+
+    chunk_rows: int
+
+    def open(self, columns: list[str]) -> None: ...
+
+    def write(self, times: np.ndarray, rows: np.ndarray) -> None: ...
+
+    def close(self) -> Result: ...
+
+    def abort(self) -> None: ...
+
+
+def _real(name: str, value: Any) -> float:
+    """A finite real number, or a TypeError/ValueError naming the argument."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number (seconds), got {value!r} "
+                        f"({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM during a run: the first sets `signum` and the loop stops at the next
+    step boundary; a second one interrupts at once (KeyboardInterrupt). Handlers are only
+    installed in the main thread, and the previous ones are restored afterwards."""
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self.previous: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self.signum:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self) -> _StopFlag:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
 
 
 class _Progress:
@@ -64,12 +138,21 @@ class Master:
 
     def __init__(self, diagram: Diagram, step: float, *, log_every: int = 1,
                  log: str | Sequence[str] = "all", progress: bool | None = None) -> None:
-        if not np.isfinite(step) or step <= 0.0:
-            raise ValueError(f"step must be > 0, got {step}")
-        if int(log_every) < 1:
-            raise ValueError(f"log_every must be a positive integer, got {log_every}")
+        if not isinstance(diagram, Diagram):
+            raise TypeError(f"Master: diagram must be a cosim.Diagram, got "
+                            f"{type(diagram).__name__}")
+        step = _real("Master: step", step)
+        if step <= 0.0:
+            raise ValueError(f"Master: step must be > 0 s, got {step}")
+        if isinstance(log_every, bool) or not isinstance(log_every, numbers.Integral):
+            raise TypeError(f"Master: log_every must be an integer >= 1, got {log_every!r} "
+                            f"({type(log_every).__name__})")
+        if log_every < 1:
+            raise ValueError(f"Master: log_every must be an integer >= 1, got {log_every}")
+        if progress is not None and not isinstance(progress, bool):
+            raise TypeError(f"Master: progress must be True, False or None, got {progress!r}")
         self.diagram = diagram
-        self.step = float(step)
+        self.step = step
         self.log_every = int(log_every)
         self.progress = progress
         if not diagram.blocks:
@@ -120,10 +203,43 @@ class Master:
                     f"base step {self.step} s"
                 )
             self.period[name] = r
+        # The log: every logged output port, in schedule order.
+        self.log_ports = [(c.block, p) for c in self.schedule for p in c.ports
+                          if (c.block, p) in self.logged]
+        self.widths = {(b, p.name): p.width for b, blk in diagram.blocks.items()
+                       for p in blk.output_ports}
+        self.offsets: dict[tuple[str, str], tuple[int, int]] = {}
+        total = 0
+        for key in self.log_ports:
+            self.offsets[key] = (total, total + self.widths[key])
+            total += self.widths[key]
+        self.log_width = total
+
+    def log_columns(self) -> list[str]:
+        """Flat names of the logged columns, "time" first (`block.port[i]`, 1-based)."""
+        return ["time"] + [f"{b}.{p}[{i + 1}]" for b, p in self.log_ports
+                           for i in range(self.widths[(b, p)])]
+
+    def log_rows(self, t_end: float, t0: float = 0.0) -> int:
+        """Samples a complete run from t0 to t_end logs."""
+        return int(round((t_end - t0) / self.step)) // self.log_every + 1
 
     def run(self, t_end: float, t0: float = 0.0,
-            on_step: Callable[[int, float], None] | None = None) -> Result:
-        """Simulate from t0 to t_end; returns the logged Result."""
+            on_step: Callable[[int, float], None] | None = None, *,
+            log_to: LogSink | None = None) -> Result:
+        """Simulate from t0 to t_end; returns the logged Result. With `log_to`, the log is
+        streamed to that sink in chunks (memory bounded by one chunk) and the Result is the
+        sink's. SIGINT/SIGTERM stop the run at a step boundary: SimulationInterrupted with
+        the partial log."""
+        t_end = _real("run: t_end", t_end)
+        t0 = _real("run: t0", t0)
+        if on_step is not None and not callable(on_step):
+            raise TypeError(f"run: on_step must be callable or None, got {on_step!r}")
+        with _StopFlag() as stop:
+            return self._run(t_end, t0, on_step, log_to, stop)
+
+    def _run(self, t_end: float, t0: float, on_step: Callable[[int, float], None] | None,
+             sink: LogSink | None, stop: _StopFlag) -> Result:
         H = self.step
         n_steps = int(round((t_end - t0) / H))
         if n_steps < 1:
@@ -151,18 +267,23 @@ class Master:
         consumers: dict[tuple[str, str], list[tuple[str, str]]] = {}
         for (db, dp), (sb, sp) in self.drivers.items():
             consumers.setdefault((sb, sp), []).append((db, dp))
-        # The log: every output port of every block, in schedule order.
-        log_ports = [(c.block, p) for c in self.schedule for p in c.ports
-                     if (c.block, p) in self.logged]
-        widths = {(b, p.name): p.width for b, blk in blocks.items() for p in blk.output_ports}
-        offsets, total = {}, 0
-        for key in log_ports:
-            offsets[key] = (total, total + widths[key])
-            total += widths[key]
+        log_ports, widths, offsets = self.log_ports, self.widths, self.offsets
+        total = self.log_width
         n_log = n_steps // self.log_every + 1
-        # One spare row: a failure between two logged samples keeps its instant.
-        log = np.full((n_log + 1, total), np.nan)
-        times = t0 + H * self.log_every * np.arange(n_log + 1)
+        # The log buffer: the whole log in memory, or one chunk that is handed to the sink
+        # whenever it fills (one allocation per run, none per step). One spare row: a
+        # failure between two logged samples keeps its instant.
+        rows = n_log + 1 if sink is None else max(1, min(int(sink.chunk_rows), n_log)) + 1
+        log = np.full((rows, total), np.nan)
+        dt_log = H * self.log_every
+        index = np.arange(rows, dtype=float)
+        times = t0 + dt_log * index
+        flush = None
+        if sink is not None:
+            sink.open(self.log_columns())
+            flush = _Flush(sink, log, times, index, t0, dt_log)
+        # The sample count at which the buffer is handed on (never, without a sink).
+        full = rows - 1 if sink is not None else rows + 1
         scratch = np.empty(total)
         out_refs: dict[tuple[str, str], np.ndarray] = {}
         calls = []
@@ -191,8 +312,12 @@ class Master:
         isfinite = math.isfinite
         concatenate, dot = np.concatenate, np.dot
         k, t = 0, t0
+        interrupted = False
         try:
             for k in range(n_steps + 1):
+                if stop.signum:
+                    interrupted = True
+                    break
                 t = t0 + k * H
                 if k >= bind_until:
                     for fn, ins in evals:
@@ -228,6 +353,9 @@ class Master:
                 if logged:
                     n_logged += 1
                     logged_k = k
+                    if n_logged == full:
+                        flush(n_logged)  # type: ignore[misc]
+                        n_logged = 0
                 if on_step is not None:
                     on_step(k, t)
                 if bar is not None:
@@ -237,6 +365,13 @@ class Master:
                 for update, ins, r in updates:
                     if r == 1 or k % r == 0:
                         update(t, ins)
+        except OutputError:  # the log cannot be written: that is the error, not the run
+            if sink is not None:
+                sink.abort()
+            raise
+        except KeyboardInterrupt:  # a second Ctrl-C, or one outside the main thread
+            stop.signum = stop.signum or signal.SIGINT
+            interrupted = True
         except Exception as exc:  # keep the partial log and say where it stopped
             msg = str(exc) if isinstance(exc, _NonFinite) else (
                 f"run stopped at t = {t:.6g} s (step {k}): {type(exc).__name__}: {exc}")
@@ -249,12 +384,33 @@ class Master:
                 n_logged += 1
                 if not np.isfinite(scratch.sum()):
                     msg = f"{self._name_bad(scratch, log_ports, offsets, t)}; {msg}"
-            result = self._result(times[:n_logged], log[:n_logged], log_ports, offsets)
+            result = self._finish(times, log, n_logged, flush, sink)
             result.error = msg
             if bar is not None:
                 sys.stderr.write("\n")
             raise SimulationError(msg, result) from (None if isinstance(exc, _NonFinite) else exc)
-        return self._result(times[:n_logged], log[:n_logged], log_ports, offsets)
+        result = self._finish(times, log, n_logged, flush, sink)
+        if interrupted:
+            name = signal.Signals(stop.signum).name
+            done = result.time[-1] if result.time.size else t0
+            msg = f"interrupted by {name} at t = {done:.6g} s (step {k} of {n_steps})"
+            result.error = msg
+            if bar is not None:
+                sys.stderr.write("\n")
+            raise SimulationInterrupted(msg, result, stop.signum)
+        return result
+
+    def _finish(self, times: np.ndarray, log: np.ndarray, n: int, flush: _Flush | None,
+                sink: LogSink | None) -> Result:
+        """The log as a Result: the buffer itself, or the sink's after the last chunk."""
+        if sink is None or flush is None:
+            return self._result(times[:n], log[:n], self.log_ports, self.offsets)
+        try:
+            flush(n)
+            return sink.close()
+        except BaseException:
+            sink.abort()
+            raise
 
     @staticmethod
     def _bind(name: str, ports: tuple[str, ...], outs: Any,
@@ -298,6 +454,23 @@ class Master:
         signals = {f"{b}.{p}": log[:, offsets[(b, p)][0]:offsets[(b, p)][1]]
                    for b, p in log_ports}
         return Result(times, signals)
+
+
+class _Flush:
+    """Hands the filled part of the log buffer to the sink, with the times of those rows
+    (t0 + dt * index, the same values as an in-memory log), and moves the index on."""
+
+    def __init__(self, sink: LogSink, log: np.ndarray, times: np.ndarray, index: np.ndarray,
+                 t0: float, dt: float) -> None:
+        self.sink, self.log, self.times, self.index = sink, log, times, index
+        self.t0, self.dt = t0, dt
+
+    def __call__(self, n: int) -> None:
+        if n:
+            self.sink.write(self.times[:n], self.log[:n])
+        self.index += n
+        np.multiply(self.index, self.dt, out=self.times)
+        self.times += self.t0
 
 
 def _merge_adjacent(arrays: list[np.ndarray]) -> list[np.ndarray]:

@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -36,7 +37,11 @@ class OutputError(OSError):
     """An output could not be written; the message names the file and the reason."""
 
 
-class OutputExistsError(OutputError):
+class OutputRefused(OutputError):
+    """An output folder refused before any work: it cannot be written, or has no room."""
+
+
+class OutputExistsError(OutputRefused):
     """The target folder exists and is not empty, and neither overwrite nor resume was
     asked for."""
 
@@ -50,29 +55,56 @@ def _os_error(path: Path, exc: OSError) -> OutputError:
     return OutputError(exc.errno, f"cannot write {path}: {reason}")
 
 
+class AtomicFile:
+    """A file written under a temporary name beside `path` and renamed to `path` by
+    `commit()`; `discard()` removes it. For files written over a long time (a streamed
+    log): an OSError from `commit` is an OutputError naming `path`, and leaves no file."""
+
+    def __init__(self, path: str | Path, mode: str = "wb") -> None:
+        self.path = Path(path)
+        self.tmp = _tmp_name(self.path)
+        try:
+            self.fh: IO[Any] = open(self.tmp, mode)  # noqa: SIM115 - closed by commit/discard
+        except OSError as exc:
+            raise _os_error(self.path, exc) from exc
+
+    def commit(self) -> Path:
+        try:
+            if not self.fh.closed:
+                self.fh.flush()
+                os.fsync(self.fh.fileno())
+                self.fh.close()
+            os.replace(self.tmp, self.path)
+        except OSError as exc:
+            self.discard()
+            raise _os_error(self.path, exc) from exc
+        return self.path
+
+    def discard(self) -> None:
+        with contextlib.suppress(OSError):
+            self.fh.close()
+        self.tmp.unlink(missing_ok=True)
+
+    def error(self, exc: OSError) -> OutputError:
+        """`exc` (raised while writing) as an OutputError naming the file."""
+        return exc if isinstance(exc, OutputError) else _os_error(self.path, exc)
+
+
 @contextlib.contextmanager
 def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
     """Open a temporary file beside `path`; rename it to `path` when the block ends without
     an exception. On any error the temporary file is removed (no truncated file is left)
     and an OSError becomes an OutputError naming `path`."""
-    path = Path(path)
-    tmp = _tmp_name(path)
+    af = AtomicFile(path, mode)
     try:
-        fh = open(tmp, mode)  # noqa: SIM115 - closed below, before the rename
+        yield af.fh
     except OSError as exc:
-        raise _os_error(path, exc) from exc
-    try:
-        with fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise _os_error(path, exc) from exc
+        af.discard()
+        raise af.error(exc) from exc
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        af.discard()
         raise
+    af.commit()
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
@@ -187,6 +219,56 @@ def verify(folder: str | Path) -> bool:
     return True
 
 
+def check_free_space(folder: str | Path, need: int, what: str) -> None:
+    """Refuse early (OutputError) when the file system of `folder` has less than `need`
+    bytes free; `what` says what needs them (shown in the message)."""
+    probe = Path(folder)
+    while not probe.exists():
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if free < need:
+        raise OutputRefused(f"--out {folder}: {what} needs up to {need / 1e6:.1f} MB, only "
+                          f"{free / 1e6:.1f} MB free on {probe}")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C's KeyboardInterrupt so that the same clean-up runs."""
+
+    signum = signal.SIGTERM
+
+
+def interrupt_signal(exc: BaseException) -> int:
+    """The signal number behind an interrupt (SIGINT unless the exception says otherwise)."""
+    return int(getattr(exc, "signum", signal.SIGINT))
+
+
+def interrupt_exit_code(exc: BaseException) -> int:
+    """The shell's exit code for a command stopped by a signal: 128 + its number
+    (130 for SIGINT, 143 for SIGTERM)."""
+    return 128 + interrupt_signal(exc)
+
+
+@contextlib.contextmanager
+def sigterm_raises() -> Iterator[None]:
+    """While the block runs, SIGTERM raises `Terminated` (a KeyboardInterrupt) instead of
+    killing the process, so output folders are finished and marked `interrupted`.
+    Outside the main thread (no signal handlers there) the block runs unchanged."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def raise_terminated(signum: int, frame: Any) -> None:
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def is_empty_dir(path: Path) -> bool:
     return path.is_dir() and not any(path.iterdir())
 
@@ -198,7 +280,7 @@ def check_target(target: str | Path, mode: str = "new") -> Path:
         raise ValueError(f"output mode {mode!r}; allowed: {', '.join(MODES)}")
     target = Path(target)
     if target.exists() and not target.is_dir():
-        raise OutputError(f"--out {target}: exists and is not a directory")
+        raise OutputRefused(f"--out {target}: exists and is not a directory")
     if mode == "new" and target.exists() and not is_empty_dir(target):
         raise OutputExistsError(
             f"--out {target}: exists and is not empty; pass --overwrite to replace it "
@@ -208,7 +290,7 @@ def check_target(target: str | Path, mode: str = "new") -> Path:
     while not probe_dir.exists():
         probe_dir = probe_dir.parent
     if not os.access(probe_dir, os.W_OK | os.X_OK):
-        raise OutputError(f"--out {target}: {probe_dir} is not writable")
+        raise OutputRefused(f"--out {target}: {probe_dir} is not writable")
     return target
 
 
@@ -238,13 +320,15 @@ class RunFolder:
     def __enter__(self) -> RunFolder:
         if self.tmp.exists():
             shutil.rmtree(self.tmp)
-        self.target.parent.mkdir(parents=True, exist_ok=True)
         try:
+            self.target.parent.mkdir(parents=True, exist_ok=True)
             self.tmp.mkdir()
+            write_manifest(self.tmp, status="running", started=self.started,
+                           command=self.command)
         except OSError as exc:
-            raise _os_error(self.tmp, exc) from exc
-        write_manifest(self.tmp, status="running", started=self.started,
-                       command=self.command)
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise OutputRefused(f"--out {self.target}: cannot write there: "
+                                f"{exc.strerror or exc}") from exc
         return self
 
     def finish(self, status: str, **extra: Any) -> dict[str, Any]:

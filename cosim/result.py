@@ -1,4 +1,7 @@
-"""Simulation results: time + named signals, saved as CSV, .mat and metadata.json."""
+"""Simulation results: time + named signals, saved as Parquet (the default: compressed,
+columnar, streamed to disk in row groups while the run goes), CSV and .mat, with
+metadata.json. Every file is written under a temporary name and renamed when complete
+(cosim/outputs.py); `Result.load(dir)` reads any of them back bit for bit."""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ import platform
 import re
 import subprocess
 import sys
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -14,14 +18,168 @@ from typing import Any
 
 import numpy as np
 
+from .outputs import AtomicFile, atomic_file, atomic_write_text
+
+RESULT_FORMATS = ("parquet", "csv", "mat")
+DEFAULT_FORMATS = ("parquet",)
+# Samples per Parquet row group, and per chunk the master hands over: 16384 rows of 60
+# float64 columns are 8 MB, the only log memory a streamed run holds.
+CHUNK_ROWS = 16384
+# Upper bounds of the bytes one logged value takes on disk, for the free-space check:
+# Parquet and .mat store float64 (compressed, never larger than raw plus headers), CSV
+# writes up to 24 characters and a separator ("%.17g").
+BYTES_PER_VALUE = {"parquet": 8.2, "mat": 8.2, "csv": 25.0}
+
+
+def parse_formats(value: str | Iterable[str], what: str = "--format") -> tuple[str, ...]:
+    """'parquet,csv' or ["parquet", "csv"] -> ("parquet", "csv"); a ValueError names
+    `what` and the allowed values."""
+    items = value.split(",") if isinstance(value, str) else value
+    if not isinstance(items, Iterable):
+        raise ValueError(f"{what} must be a list of formats ({', '.join(RESULT_FORMATS)}), "
+                         f"got {value!r}")
+    out: list[str] = []
+    for item in items:
+        name = item.strip().lower() if isinstance(item, str) else item
+        if name not in RESULT_FORMATS:
+            raise ValueError(f"{what}: unknown result format {item!r}; allowed: "
+                             f"{', '.join(RESULT_FORMATS)}")
+        if name not in out:
+            out.append(name)
+    if not out:
+        raise ValueError(f"{what}: no result format given; allowed: {', '.join(RESULT_FORMATS)}")
+    return tuple(out)
+
+
+def _signal_columns(names: list[str]) -> dict[str, list[str]]:
+    """Flat column names (`block.port[i]`) grouped by signal, in order."""
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        groups.setdefault(name.rsplit("[", 1)[0], []).append(name)
+    return groups
+
+
+class ParquetSignals(Mapping[str, np.ndarray]):
+    """The signals of a Parquet log, read from disk when asked for (one signal at a time,
+    row group by row group): a long run's log never has to fit in memory at once."""
+
+    def __init__(self, path: str | Path, columns: dict[str, list[str]], rows: int) -> None:
+        self.path = Path(path)
+        self.columns = columns
+        self.rows = rows
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        cols = self.columns[key]
+        import pyarrow.parquet as pq
+
+        out = np.empty((self.rows, len(cols)))
+        pf = pq.ParquetFile(self.path)
+        r0 = 0
+        for g in range(pf.num_row_groups):
+            tab = pf.read_row_group(g, columns=cols)
+            r1 = r0 + tab.num_rows
+            for j, c in enumerate(cols):
+                out[r0:r1, j] = tab.column(c).to_numpy()
+            r0 = r1
+        return out
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.columns)
+
+    def __len__(self) -> int:
+        return len(self.columns)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.columns
+
+    def __repr__(self) -> str:
+        return f"ParquetSignals({str(self.path)!r}, {list(self.columns)})"
+
+
+class ParquetLog:
+    """The master's log sink (cosim.master.LogSink): each chunk becomes one row group of
+    `path` (zstd with byte-stream split: float64 kept exactly, about half the raw size),
+    written under a temporary name and renamed by `close`. An OSError while writing is an
+    OutputError naming `path`, and the temporary file is removed."""
+
+    def __init__(self, path: str | Path, chunk_rows: int = CHUNK_ROWS) -> None:
+        self.path = Path(path)
+        self.chunk_rows = int(chunk_rows)
+        self.rows = 0
+        self.names: list[str] = []
+        self._file: AtomicFile | None = None
+        self._writer: Any = None
+        self._schema: Any = None
+
+    def open(self, columns: list[str]) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self.names = list(columns)
+        self._schema = pa.schema([(n, pa.float64()) for n in self.names])
+        self._file = AtomicFile(self.path)
+        try:
+            self._writer = pq.ParquetWriter(
+                self._file.fh, self._schema, compression="zstd", compression_level=3,
+                use_dictionary=False, use_byte_stream_split=True, write_statistics=False)
+        except OSError as exc:
+            self.abort()
+            raise self._file.error(exc) from exc
+
+    def write(self, times: np.ndarray, rows: np.ndarray) -> None:
+        import pyarrow as pa
+
+        assert self._writer is not None and self._file is not None
+        cols = np.ascontiguousarray(rows.T)  # one copy per chunk: a column per array
+        arrays = [pa.array(times)] + [pa.array(c) for c in cols]
+        try:
+            self._writer.write_batch(pa.RecordBatch.from_arrays(arrays, schema=self._schema),
+                                     row_group_size=max(len(times), 1))
+        except OSError as exc:
+            err = self._file.error(exc)
+            self.abort()
+            raise err from exc
+        self.rows += len(times)
+
+    def finish(self) -> Path:
+        """Finish the file and rename it into place."""
+        assert self._writer is not None and self._file is not None
+        try:
+            self._writer.close()
+        except OSError as exc:
+            err = self._file.error(exc)
+            self.abort()
+            raise err from exc
+        self._writer = None
+        self._file.commit()
+        self._file = None
+        return self.path
+
+    def close(self) -> Result:
+        """Finish the file; the log as a Result read from it."""
+        return Result.load_parquet(self.finish())
+
+    def abort(self) -> None:
+        """Drop the file being written (after an error): nothing truncated is left."""
+        if self._writer is not None:
+            try:
+                self._writer.close()
+            except Exception:  # noqa: BLE001 - the file is removed either way
+                pass
+            self._writer = None
+        if self._file is not None:
+            self._file.discard()
+            self._file = None
+
 
 @dataclass
 class Result:
     """`time` (N,) and `signals` {"block.port": (N, width)}; `error` is set when the run
-    stopped early (the log then ends at the failing instant)."""
+    stopped early (the log then ends at the failing instant). `signals` is a dict, or a
+    ParquetSignals that reads each signal from the log file when asked for."""
 
     time: np.ndarray
-    signals: dict[str, np.ndarray]
+    signals: Mapping[str, np.ndarray]
     metadata: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
 
@@ -34,44 +192,158 @@ class Result:
     def __contains__(self, name: str) -> bool:
         return name in self.signals
 
+    def widths(self) -> dict[str, int]:
+        if isinstance(self.signals, ParquetSignals):
+            return {k: len(v) for k, v in self.signals.columns.items()}
+        return {k: int(v.shape[1]) for k, v in self.signals.items()}
+
+    def column_names(self) -> list[str]:
+        """Flat column names: "time", then `block.port[i]` (1-based)."""
+        return ["time"] + [f"{key}[{i + 1}]" for key, w in self.widths().items()
+                           for i in range(w)]
+
     def columns(self) -> tuple[list[str], np.ndarray]:
         """Flat column names (`block.port[i]`, 1-based) and the (N, 1 + total) table."""
-        names = ["time"]
-        cols = [self.time[:, None]]
-        for key, arr in self.signals.items():
-            names += [f"{key}[{i + 1}]" for i in range(arr.shape[1])]
-            cols.append(arr)
-        return names, np.hstack(cols)
+        return self.column_names(), np.hstack(
+            [self.time[:, None], *(self.signals[k] for k in self.signals)])
 
-    def save(self, directory: str | Path, stem: str = "result") -> dict[str, Path]:
-        """Write `stem`.csv, `stem`.mat and metadata.json into `directory`."""
+    def chunks(self, rows: int = CHUNK_ROWS) -> Iterator[np.ndarray]:
+        """The (n, 1 + total) table in pieces of at most `rows` rows; a Parquet-backed
+        result is read row group by row group, never whole."""
+        if isinstance(self.signals, ParquetSignals):
+            import pyarrow.parquet as pq
+
+            pf = pq.ParquetFile(self.signals.path)
+            for batch in pf.iter_batches(batch_size=rows, columns=self.column_names()):
+                yield np.column_stack([c.to_numpy() for c in batch.columns]) if \
+                    batch.num_columns else np.empty((batch.num_rows, 0))
+            return
+        for a in range(0, self.time.size, rows):
+            b = a + rows
+            yield np.hstack([self.time[a:b, None], *(v[a:b] for v in self.signals.values())])
+
+    def decimated(self, max_samples: int) -> Result:
+        """Every k-th sample (and the last), at most about `max_samples` of them: for
+        figures of a long run. The values kept are the logged ones."""
+        n = self.time.size
+        if n <= max_samples:
+            return self
+        step = -(-n // max_samples)
+        idx = np.unique(np.r_[np.arange(0, n, step), n - 1])
+        return Result(self.time[idx], _Decimated(self.signals, idx), dict(self.metadata),
+                      self.error)
+
+    def save(self, directory: str | Path, stem: str = "result",
+             formats: Iterable[str] = RESULT_FORMATS) -> dict[str, Path]:
+        """Write `stem`.parquet, `stem`.csv, `stem`.mat (those of `formats`) and
+        metadata.json into `directory`, each atomically."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
-        names, table = self.columns()
-        csv_path = out / f"{stem}.csv"
-        np.savetxt(csv_path, table, delimiter=",", header=",".join(names), comments="",
-                   fmt="%.17g")
-        mat_path = out / f"{stem}.mat"
-        from scipy.io import savemat
-
-        mat: dict[str, Any] = {"time": self.time}
-        names = []
-        for key, arr in self.signals.items():
-            var = matlab_name(key, set(mat) | {"signal_names", "variable_names"})
-            mat[var] = arr
-            names.append(var)
-        mat["signal_names"] = np.array(list(self.signals), dtype=object)
-        mat["variable_names"] = np.array(names, dtype=object)
-        savemat(mat_path, mat, long_field_names=True, do_compression=True)
+        fmts = parse_formats(list(formats), "formats") if formats else ()
+        files: dict[str, Path] = {}
+        for fmt in fmts:
+            path = out / f"{stem}.{fmt}"
+            files[fmt] = path
+            if isinstance(self.signals, ParquetSignals) and fmt == "parquet" and \
+                    self.signals.path.resolve() == path.resolve():
+                continue  # the streamed log is that file already
+            {"parquet": self._save_parquet, "csv": self._save_csv,
+             "mat": self._save_mat}[fmt](path)
         meta_path = out / "metadata.json"
         meta = dict(self.metadata)
         meta.setdefault("versions", versions())
         meta["error"] = self.error
-        meta["signals"] = {k: int(v.shape[1]) for k, v in self.signals.items()}
+        meta["signals"] = self.widths()
         meta["samples"] = int(self.time.size)
-        meta_path.write_text(json.dumps(_finite_or_null(meta), indent=1, default=_jsonable,
-                                        allow_nan=False))
-        return {"csv": csv_path, "mat": mat_path, "metadata": meta_path}
+        meta["formats"] = list(fmts)
+        atomic_write_text(meta_path, json.dumps(_finite_or_null(meta), indent=1,
+                                                default=_jsonable, allow_nan=False))
+        files["metadata"] = meta_path
+        return files
+
+    def _save_parquet(self, path: Path) -> None:
+        sink = ParquetLog(path)
+        sink.open(self.column_names())
+        try:
+            for chunk in self.chunks():
+                sink.write(chunk[:, 0], chunk[:, 1:])
+        except BaseException:
+            sink.abort()
+            raise
+        sink.finish()
+
+    def _save_csv(self, path: Path) -> None:
+        with atomic_file(path, "w") as fh:
+            fh.write(",".join(self.column_names()) + "\n")
+            for chunk in self.chunks():
+                np.savetxt(fh, chunk, delimiter=",", fmt="%.17g")
+
+    def _save_mat(self, path: Path) -> None:
+        from scipy.io import savemat
+
+        mat: dict[str, Any] = {"time": self.time}
+        names = []
+        for key in self.signals:
+            var = matlab_name(key, set(mat) | {"signal_names", "variable_names"})
+            mat[var] = self.signals[key]
+            names.append(var)
+        mat["signal_names"] = np.array(list(self.signals), dtype=object)
+        mat["variable_names"] = np.array(names, dtype=object)
+        with atomic_file(path, "wb") as fh:
+            savemat(fh, mat, long_field_names=True, do_compression=True)
+
+    @classmethod
+    def load(cls, directory: str | Path, format: str | None = None) -> Result:
+        """A saved result: `format` ("parquet", "csv", "mat"), or the first of those the
+        folder holds; metadata.json (when there) gives `metadata` and `error`."""
+        d = Path(directory)
+        meta_path = d / "metadata.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        if format is None:
+            format = next((f for f in RESULT_FORMATS if (d / f"result.{f}").exists()), None)
+            if format is None:
+                raise FileNotFoundError(f"{d}: no result.parquet, result.csv or result.mat")
+        elif format not in RESULT_FORMATS:
+            raise ValueError(f"format {format!r}; allowed: {', '.join(RESULT_FORMATS)}")
+        path = d / f"result.{format}"
+        if format == "parquet":
+            res = cls.load_parquet(path)
+        elif format == "csv":
+            res = cls.load_csv(path)
+        else:
+            res = cls.load_mat(path, meta.get("signals"))
+        res.metadata = meta
+        res.error = meta.get("error")
+        return res
+
+    @classmethod
+    def load_parquet(cls, path: str | Path) -> Result:
+        """A Parquet log: `time` read now, the signals when asked for."""
+        import pyarrow.parquet as pq
+
+        path = Path(path)
+        pf = pq.ParquetFile(path)
+        names = pf.schema_arrow.names
+        time = pf.read(columns=["time"]).column("time").to_numpy()
+        return cls(np.array(time, dtype=float),
+                   ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
+
+    @classmethod
+    def load_mat(cls, path: str | Path, widths: dict[str, int] | None = None) -> Result:
+        """A .mat written by `save` (`widths` from metadata.json shapes empty logs)."""
+        from scipy.io import loadmat
+
+        mat = loadmat(path)
+        names = [str(np.asarray(x).ravel()[0]) for x in np.asarray(mat["signal_names"]).ravel()]
+        vars_ = [str(np.asarray(x).ravel()[0]) for x in
+                 np.asarray(mat["variable_names"]).ravel()]
+        time = np.asarray(mat["time"], dtype=float).ravel()
+        signals = {}
+        for name, var in zip(names, vars_, strict=True):
+            arr = np.asarray(mat[var], dtype=float)
+            width = (widths or {}).get(name, arr.shape[1] if arr.ndim == 2 else 1)
+            signals[name] = arr.reshape(time.size, width)
+        return cls(time, signals)
 
     @classmethod
     def load_csv(cls, path: str | Path) -> Result:
@@ -79,8 +351,7 @@ class Result:
         path = Path(path)
         with path.open() as fh:
             header = fh.readline().strip().split(",")
-        with path.open() as fh:
-            has_rows = len(fh.readlines()) > 1
+            has_rows = bool(fh.readline())
         # A run that stopped before its first sample has a header only.
         table = (np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2) if has_rows
                  else np.empty((0, len(header))))
@@ -88,7 +359,27 @@ class Result:
         for j, name in enumerate(header[1:], start=1):
             base = name.rsplit("[", 1)[0]
             signals.setdefault(base, []).append(j)
-        return cls(table[:, 0], {k: table[:, v] for k, v in signals.items()})
+        return cls(np.ascontiguousarray(table[:, 0]),
+                   {k: np.ascontiguousarray(table[:, v]) for k, v in signals.items()})
+
+
+class _Decimated(Mapping[str, np.ndarray]):
+    """Signals at the sample indices `idx` of another Result's signals, read when asked."""
+
+    def __init__(self, signals: Mapping[str, np.ndarray], idx: np.ndarray) -> None:
+        self.signals, self.idx = signals, idx
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return np.ascontiguousarray(self.signals[key][self.idx])
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.signals)
+
+    def __len__(self) -> int:
+        return len(self.signals)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.signals
 
 
 def matlab_name(signal: str, taken: set[str] | frozenset[str] = frozenset()) -> str:

@@ -1,53 +1,136 @@
-"""Run one scenario: build its diagram, simulate, save results, compute metrics, plot."""
+"""Run one scenario: build its diagram, simulate, save results, compute metrics, plot.
+
+With an output folder the run owns it (cosim/outputs.py RunFolder): everything is written
+into a fresh temporary folder beside the target, the log streamed to `result.parquet` while
+the run goes (memory bounded by one chunk), and the folder renamed into place whatever the
+outcome, with manifest.json saying `complete`, `failed` or `interrupted`. The fields of
+summary.json are described in docs/results.md.
+"""
 
 from __future__ import annotations
 
+import json
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .master import Master, SimulationError
+from .master import Master, SimulationError, SimulationInterrupted
 from .metrics import metrics
-from .result import Result, versions
+from .outputs import OutputError, RunFolder, atomic_write_text, check_free_space
+from .result import BYTES_PER_VALUE, ParquetLog, Result, parse_formats, versions
 from .scenario import Scenario, build_diagram
 
+# Figures of a long run show every k-th sample, at most this many (metrics use them all).
+FIGURE_SAMPLES = 50_000
 
-def run_scenario(sc: Scenario, out: str | Path | None = None, *, plot: bool = False,
-                 progress: bool | None = None) -> tuple[Result, dict[str, Any]]:
-    """Simulate a scenario. With `out`, write result.csv/.mat, metadata.json, summary.json
-    of this run and (with `plot`) its figures. A failed run still writes its partial log
-    before SimulationError propagates."""
+
+def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool = False,
+                 plot: bool = False, progress: bool | None = None,
+                 formats: str | Iterable[str] | None = None) -> tuple[Result, dict[str, Any]]:
+    """Simulate a scenario. With `out`, write the log (`formats`, default the scenario's
+    `[master] formats`: result.parquet), metadata.json, summary.json and (with `plot`)
+    the figures into the folder `out`, which must not exist or be empty unless
+    `overwrite` (then the old folder is replaced whole, whatever the outcome).
+
+    A failed run keeps its partial log (manifest status `failed`) and raises
+    SimulationError; SIGINT/SIGTERM keep it too (status `interrupted`) and raise
+    SimulationInterrupted. The folder is refused before simulating when it cannot be
+    written or its file system has no room for the log."""
+    fmts = parse_formats(formats) if formats is not None else parse_formats(
+        sc["master"]["formats"], "[master].formats")
+    if out is None:
+        return _run_in_memory(sc, progress)
+    folder = RunFolder(out, overwrite=overwrite)  # refuses a non-empty folder, a file
+    target = folder.target
+    diagram, ctx = build_diagram(sc)
+    ctx["study"] = sc.data["study"]
+    plant = diagram.blocks["plant"]
+    try:
+        m = sc["master"]
+        master = Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
+                        progress=progress)
+        values = master.log_rows(m["duration"]) * len(master.log_columns())
+        spool = 0 if "parquet" in fmts else BYTES_PER_VALUE["parquet"]
+        need = int(values * (spool + sum(BYTES_PER_VALUE[f] for f in fmts))) + 1_000_000
+        check_free_space(target.parent, need,
+                         f"the log ({master.log_rows(m['duration'])} samples x "
+                         f"{len(master.log_columns())} columns as {', '.join(fmts)})")
+        with folder:  # creates the temporary folder: refused here when not writable
+            try:
+                return _run_into(sc, folder, master, ctx, fmts, plot)
+            except OutputError as exc:  # name the file where it will be, not the tmp one
+                raise OutputError(str(exc.strerror or exc).replace(
+                    str(folder.tmp), str(target))) from exc
+    finally:
+        plant.close()
+
+
+def _run_in_memory(sc: Scenario, progress: bool | None) -> tuple[Result, dict[str, Any]]:
     diagram, ctx = build_diagram(sc)
     ctx["study"] = sc.data["study"]
     m = sc["master"]
     t0 = time.perf_counter()
-    master = Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
-                    progress=progress)
-    meta = {"scenario": sc.data, "scenario_file": str(sc.path) if sc.path else None,
-            "diagram": str(diagram), "fmu": ctx["fmu"], "versions": versions()}
+    meta = _metadata(sc, diagram, ctx)
     try:
-        res = master.run(m["duration"])
-    except SimulationError as exc:
-        exc.result.metadata = meta
-        if out is not None:
-            exc.result.save(out)
-        raise
+        master = Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
+                        progress=progress)
+        try:
+            res = master.run(m["duration"])
+        except (SimulationError, SimulationInterrupted) as exc:
+            exc.result.metadata = meta
+            raise
     finally:
         diagram.blocks["plant"].close()
+    meta["wall_time_s"] = time.perf_counter() - t0
+    res.metadata = meta
+    rec = metrics(sc, res, ctx)
+    rec["wall_time_s"] = meta["wall_time_s"]
+    return res, rec
+
+
+def _metadata(sc: Scenario, diagram: Any, ctx: dict[str, Any]) -> dict[str, Any]:
+    return {"scenario": sc.data, "scenario_file": str(sc.path) if sc.path else None,
+            "diagram": str(diagram), "fmu": ctx["fmu"], "versions": versions()}
+
+
+def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, Any],
+              fmts: tuple[str, ...], plot: bool) -> tuple[Result, dict[str, Any]]:
+    tmp = folder.tmp
+    meta = _metadata(sc, master.diagram, ctx)
+    meta["formats"] = list(fmts)
+    t0 = time.perf_counter()
+    stopped: SimulationError | SimulationInterrupted | None = None
+    try:
+        res = master.run(sc["master"]["duration"], log_to=ParquetLog(tmp / "result.parquet"))
+    except (SimulationError, SimulationInterrupted) as exc:
+        stopped, res = exc, exc.result
+    finally:
+        master.diagram.blocks["plant"].close()
     wall = time.perf_counter() - t0
     meta["wall_time_s"] = wall
     res.metadata = meta
-    rec = metrics(sc, res, ctx)
-    rec["wall_time_s"] = wall
-    if out is not None:
-        out = Path(out)
-        res.save(out)
+    if stopped is not None:
+        res.error = str(stopped)
+    # The streamed log is result.parquet; the other formats are written from it.
+    res.save(tmp, formats=fmts)
+    rec: dict[str, Any] = {}
+    if stopped is None:
+        rec = metrics(sc, res, ctx)
+        rec["wall_time_s"] = wall
         if plot:
             from .plots import run_figures
 
-            rec["figures"] = [str(p.relative_to(out)) for p in
-                              run_figures(res, ctx, out, sc.name)]
-        import json
-
-        (out / "summary.json").write_text(json.dumps(rec, indent=1))
-    return res, rec
+            rec["figures"] = [str(p.relative_to(tmp)) for p in
+                              run_figures(res.decimated(FIGURE_SAMPLES), ctx, tmp, sc.name)]
+        atomic_write_text(tmp / "summary.json", json.dumps(rec, indent=1))
+    if "parquet" not in fmts:  # it was the spool of the other formats
+        (tmp / "result.parquet").unlink(missing_ok=True)
+    status = ("complete" if stopped is None else
+              "interrupted" if isinstance(stopped, SimulationInterrupted) else "failed")
+    folder.finish(status, **({} if stopped is None else {"error": str(stopped)}))
+    final = Result.load(folder.target)
+    if stopped is not None:
+        stopped.result = final
+        raise stopped
+    return final, rec

@@ -28,6 +28,7 @@ else:  # pragma: no cover
 from plant import Robot
 
 from .diagram import Diagram
+from .result import parse_formats
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
@@ -94,6 +95,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "step": (1e-3, "float", None),
         "duration": (10.0, "float", None),
         "log_every": (1, "int", None),
+        "formats": (["parquet"], "any", None),  # result files: parquet, csv, mat
     },
 }
 
@@ -163,6 +165,10 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
             raise ScenarioError(f"{where}: [master].{key} must be > 0, got {m[key]}")
     if m["log_every"] < 1:
         raise ScenarioError(f"{where}: [master].log_every must be >= 1, got {m['log_every']}")
+    try:
+        m["formats"] = list(parse_formats(m["formats"], "[master].formats"))
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
     for sec, key in (("plant", "mass_factor"), ("controller", "mass_factor")):
         if data[sec][key] <= 0:
             raise ScenarioError(f"{where}: [{sec}].{key} must be > 0, got {data[sec][key]}")

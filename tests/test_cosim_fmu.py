@@ -4,6 +4,7 @@ hand-written FMU2Slave loop."""
 from __future__ import annotations
 
 import ctypes
+import json
 
 import numpy as np
 import pytest
@@ -235,8 +236,9 @@ def test_scenario_run_writes_results(tmp_path):
 
     sc = load("joint_actc_x1.5").with_changes(master={"duration": 0.5})
     res, rec = run_scenario(sc, tmp_path, plot=False, progress=False)
-    for f in ("result.csv", "result.mat", "metadata.json", "summary.json"):
+    for f in ("result.parquet", "metadata.json", "summary.json", "manifest.json"):
         assert (tmp_path / f).stat().st_size > 0
+    assert json.loads((tmp_path / "manifest.json").read_text())["status"] == "complete"
     assert rec["controller"] == "actc" and rec["mass_factor"] == 1.5
     err = res["traj.q_d"] - res["plant.q"]
     assert rec["rms_error_rad"] == pytest.approx(float(np.sqrt(np.mean(err**2))))

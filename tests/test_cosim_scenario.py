@@ -103,7 +103,7 @@ def test_run_study_writes_summary_and_report(tmp_path):
     assert rec["final_mass_error"] == pytest.approx(0.5)
     report = (tmp_path / "report.md").read_text()
     assert "| joint | x1.5 | ctc |" in report and "summary.png" in report
-    for f in ("summary.png", "joint_ctc_x1.5/tracking.png", "joint_ctc_x1.5/result.mat"):
+    for f in ("summary.png", "joint_ctc_x1.5/tracking.png", "joint_ctc_x1.5/result.parquet"):
         assert (tmp_path / f).stat().st_size > 0
 
 
