@@ -3,8 +3,8 @@
 from .block import Block, Port
 from .blocks import Constant, UnitDelay
 from .diagram import Diagram, DiagramError
-from .master import Master, SimulationError, simulate
+from .master import Master, SimulationError, SimulationInterrupted, simulate
 from .result import Result
 
 __all__ = ["Block", "Constant", "Diagram", "DiagramError", "Master", "Port", "Result",
-           "SimulationError", "UnitDelay", "simulate"]
+           "SimulationError", "SimulationInterrupted", "UnitDelay", "simulate"]

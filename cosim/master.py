@@ -235,7 +235,9 @@ class Master:
         t0 = _real("run: t0", t0)
         if on_step is not None and not callable(on_step):
             raise TypeError(f"run: on_step must be callable or None, got {on_step!r}")
-        with _StopFlag() as stop:
+        # A diverging run overflows before it turns non-finite: the finiteness check
+        # names the signal, so numpy's overflow warnings would only repeat it.
+        with _StopFlag() as stop, np.errstate(over="ignore"):
             return self._run(t_end, t0, on_step, log_to, stop)
 
     def _run(self, t_end: float, t0: float, on_step: Callable[[int, float], None] | None,

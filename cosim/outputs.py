@@ -19,6 +19,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import sys
@@ -51,8 +52,12 @@ def _tmp_name(path: Path) -> Path:
 
 
 def _os_error(path: Path, exc: OSError) -> OutputError:
-    reason = exc.strerror or str(exc)
-    return OutputError(exc.errno, f"cannot write {path}: {reason}")
+    code = exc.errno
+    if code is None:  # pyarrow's OSError carries the errno in its text only
+        found = re.search(r"\[errno (\d+)\]", str(exc))
+        code = int(found.group(1)) if found else None
+    reason = os.strerror(code) if code else (exc.strerror or str(exc))
+    return OutputError(code, f"cannot write {path}: {reason}")
 
 
 class AtomicFile:
@@ -74,6 +79,12 @@ class AtomicFile:
                 self.fh.flush()
                 os.fsync(self.fh.fileno())
                 self.fh.close()
+            else:  # written through another handle (a native writer): sync it too
+                fd = os.open(self.tmp, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
             os.replace(self.tmp, self.path)
         except OSError as exc:
             self.discard()

@@ -98,7 +98,8 @@ class ParquetSignals(Mapping[str, np.ndarray]):
 
 class ParquetLog:
     """The master's log sink (cosim.master.LogSink): each chunk becomes one row group of
-    `path` (zstd with byte-stream split: float64 kept exactly, about half the raw size),
+    `path` (zstd level 1 after a byte-stream split: float64 kept exactly in about half the
+    raw size; a higher level saves under 1 % and costs twice the time),
     written under a temporary name and renamed by `close`. An OSError while writing is an
     OutputError naming `path`, and the temporary file is removed."""
 
@@ -118,9 +119,10 @@ class ParquetLog:
         self.names = list(columns)
         self._schema = pa.schema([(n, pa.float64()) for n in self.names])
         self._file = AtomicFile(self.path)
+        self._file.fh.close()  # pyarrow writes the temporary file natively (no GIL)
         try:
             self._writer = pq.ParquetWriter(
-                self._file.fh, self._schema, compression="zstd", compression_level=3,
+                str(self._file.tmp), self._schema, compression="zstd", compression_level=1,
                 use_dictionary=False, use_byte_stream_split=True, write_statistics=False)
         except OSError as exc:
             self.abort()
