@@ -139,8 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing --out folder whole")
     p.add_argument("--format", metavar="LIST",
-                   help="result files, comma-separated: parquet, csv, mat "
-                        "[the scenario's [master] formats: parquet]")
+                   help="result files, comma-separated: parquet, csv, mat (result.parquet, "
+                        "the streamed log, is always written) [the scenario's [master] "
+                        "formats: parquet]")
     p.add_argument("--plot", action="store_true", help="also write the run's figures (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")

@@ -76,7 +76,7 @@ class ParquetSignals(Mapping[str, np.ndarray]):
         pf = pq.ParquetFile(self.path)
         r0 = 0
         for g in range(pf.num_row_groups):
-            tab = pf.read_row_group(g, columns=cols)
+            tab = pf.read_row_group(g, columns=cols, use_threads=False)
             r1 = r0 + tab.num_rows
             for j, c in enumerate(cols):
                 out[r0:r1, j] = tab.column(c).to_numpy()
@@ -215,10 +215,17 @@ class Result:
         if isinstance(self.signals, ParquetSignals):
             import pyarrow.parquet as pq
 
+            # One row group at a time (the streamed log's chunks): bounded memory.
             pf = pq.ParquetFile(self.signals.path)
-            for batch in pf.iter_batches(batch_size=rows, columns=self.column_names()):
-                yield np.column_stack([c.to_numpy() for c in batch.columns]) if \
-                    batch.num_columns else np.empty((batch.num_rows, 0))
+            names = self.column_names()
+            for g in range(pf.num_row_groups):
+                tab = pf.read_row_group(g, columns=names, use_threads=False)
+                block = np.empty((tab.num_rows, len(names)))
+                for j, name in enumerate(names):
+                    block[:, j] = tab.column(name).to_numpy()
+                del tab
+                for a in range(0, block.shape[0], rows):
+                    yield block[a:a + rows]
             return
         for a in range(0, self.time.size, rows):
             b = a + rows

@@ -28,17 +28,21 @@ FIGURE_SAMPLES = 50_000
 def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool = False,
                  plot: bool = False, progress: bool | None = None,
                  formats: str | Iterable[str] | None = None) -> tuple[Result, dict[str, Any]]:
-    """Simulate a scenario. With `out`, write the log (`formats`, default the scenario's
-    `[master] formats`: result.parquet), metadata.json, summary.json and (with `plot`)
-    the figures into the folder `out`, which must not exist or be empty unless
-    `overwrite` (then the old folder is replaced whole, whatever the outcome).
+    """Simulate a scenario. With `out`, write the log (result.parquet, plus result.csv /
+    result.mat when `formats` or the scenario's `[master] formats` name them),
+    metadata.json, summary.json and (with `plot`) the figures into the folder `out`,
+    which must not exist or be empty unless `overwrite` (then the old folder is replaced
+    whole, whatever the outcome).
 
     A failed run keeps its partial log (manifest status `failed`) and raises
     SimulationError; SIGINT/SIGTERM keep it too (status `interrupted`) and raise
     SimulationInterrupted. The folder is refused before simulating when it cannot be
     written or its file system has no room for the log."""
-    fmts = parse_formats(formats) if formats is not None else parse_formats(
+    asked = parse_formats(formats) if formats is not None else parse_formats(
         sc["master"]["formats"], "[master].formats")
+    # result.parquet is the streamed log itself, always kept: CSV and .mat are exports of
+    # it, and the returned Result reads its signals from it when asked for.
+    fmts = ("parquet", *(f for f in asked if f != "parquet"))
     if out is None:
         return _run_in_memory(sc, progress)
     folder = RunFolder(out, overwrite=overwrite)  # refuses a non-empty folder, a file
@@ -51,8 +55,7 @@ def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool
         master = Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
                         progress=progress)
         values = master.log_rows(m["duration"]) * len(master.log_columns())
-        spool = 0 if "parquet" in fmts else BYTES_PER_VALUE["parquet"]
-        need = int(values * (spool + sum(BYTES_PER_VALUE[f] for f in fmts))) + 1_000_000
+        need = int(values * sum(BYTES_PER_VALUE[f] for f in fmts)) + 1_000_000
         check_free_space(target.parent, need,
                          f"the log ({master.log_rows(m['duration'])} samples x "
                          f"{len(master.log_columns())} columns as {', '.join(fmts)})")
@@ -124,8 +127,6 @@ def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, An
             rec["figures"] = [str(p.relative_to(tmp)) for p in
                               run_figures(res.decimated(FIGURE_SAMPLES), ctx, tmp, sc.name)]
         atomic_write_text(tmp / "summary.json", json.dumps(rec, indent=1))
-    if "parquet" not in fmts:  # it was the spool of the other formats
-        (tmp / "result.parquet").unlink(missing_ok=True)
     status = ("complete" if stopped is None else
               "interrupted" if isinstance(stopped, SimulationInterrupted) else "failed")
     folder.finish(status, **({} if stopped is None else {"error": str(stopped)}))

@@ -78,7 +78,8 @@ def test_reused_folder_refused_overwrite_replaces_whole_failed_run_never_mixes(t
                  "--format", "csv"]) == 0
     man = listed_files_are_the_files(out)
     assert sorted(f["path"] for f in man["files"]) == ["metadata.json", "result.csv",
-                                                        "summary.json"]
+                                                        "result.parquet", "summary.json"]
+    same_bits(Result.load(out, "csv")["plant.q"], Result.load(out, "parquet")["plant.q"])
     # A failing run over a good one: its partial log, marked failed, and nothing old.
     bad = tmp_path / "bad.toml"
     bad.write_text(UNSTABLE)
