@@ -1,6 +1,7 @@
 """Benchmark: log size on disk and peak memory of one long run, per result format.
 
-    python bench/logsize.py [--seconds 600] [--scenario joint_ctc_x1] [--hour] [--out FILE]
+    python bench/logsize.py [--seconds 600] [--scenario joint_ctc_x1] [--hour]
+                            [--cases parquet,csv,mat,in-memory] [--out FILE]
 
 Each case runs in a fresh process (its peak RSS from os.wait4): the default format
 (result.parquet streamed in row groups), the CSV and .mat options, and as the peer the
@@ -68,27 +69,34 @@ def main(argv: list[str] | None = None) -> int:
                     help="shipped scenario [joint_ctc_x1: 55 logged columns]")
     ap.add_argument("--hour", action="store_true",
                     help="also an hour of simulated time in the default format")
+    ap.add_argument("--cases", default=",".join(m for m, _ in CASES),
+                    help="cases to run, comma-separated [all: parquet,csv,mat,in-memory]")
     ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "logsize.json"),
                     help="JSON output [bench/results/logsize.json]")
     args = ap.parse_args(argv)
     if not args.seconds > 0:
         ap.error(f"--seconds must be > 0, got {args.seconds}")
+    chosen = [c.strip() for c in args.cases.split(",")]
+    unknown = sorted(set(chosen) - {m for m, _ in CASES})
+    if unknown or "parquet" not in chosen:
+        ap.error(f"--cases: {', '.join(unknown) or 'parquet (the default) is required'}; "
+                 f"allowed: {', '.join(m for m, _ in CASES)}")
     rows: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for mode, label in CASES:
+        for mode, label in (c for c in CASES if c[0] in chosen):
             rows[mode] = measure(args.scenario, args.seconds, mode, Path(tmp)) | {
                 "label": label, "simulated_s": args.seconds}
             (Path(tmp) / mode).rename(Path(tmp) / f"done-{mode}")  # free the name
         if args.hour:
             rows["hour"] = measure(args.scenario, 3600.0, "parquet", Path(tmp)) | {
                 "label": "default, an hour of simulated time", "simulated_s": 3600.0}
-    peer = rows["in-memory"]
     at_600 = abs(args.seconds - 600.0) < 1e-9
-    res = {"scenario": args.scenario, "step_s": 1e-3, "cases": rows,
-           "ratio_parquet_over_peer": {
-               "disk": rows["parquet"]["disk_mb"] / peer["disk_mb"],
-               "peak_rss": rows["parquet"]["peak_rss_mb"] / peer["peak_rss_mb"]},
-           "targets": {}}
+    res: dict = {"scenario": args.scenario, "step_s": 1e-3, "cases": rows, "targets": {}}
+    peer = rows.get("in-memory")
+    if peer is not None:
+        res["ratio_parquet_over_peer"] = {
+            "disk": rows["parquet"]["disk_mb"] / peer["disk_mb"],
+            "peak_rss": rows["parquet"]["peak_rss_mb"] / peer["peak_rss_mb"]}
     if at_600:
         res["targets"]["600s_disk<=150MB"] = rows["parquet"]["disk_mb"] <= 150.0
         res["targets"]["600s_rss<=300MB"] = rows["parquet"]["peak_rss_mb"] <= 300.0
@@ -100,8 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows.values():
         print(f"{r['label']:40s} {r['simulated_s']:13.0f} {r['disk_mb']:10.1f} "
               f"{r['peak_rss_mb']:14.0f} {r['wall_s']:9.1f}")
-    ratio = res["ratio_parquet_over_peer"]
-    print(f"default / peer: disk {ratio['disk']:.3f}, peak RSS {ratio['peak_rss']:.2f}")
+    if peer is not None:
+        ratio = res["ratio_parquet_over_peer"]
+        print(f"default / peer: disk {ratio['disk']:.3f}, peak RSS {ratio['peak_rss']:.2f}")
     if at_600:
         print("targets at 600 s: disk <= 150 MB, peak RSS <= 300 MB"
               + ("; an hour: peak RSS <= 1000 MB" if "hour" in rows else ""))
