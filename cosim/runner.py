@@ -17,7 +17,13 @@ from typing import Any
 
 from .master import Master, SimulationError, SimulationInterrupted
 from .metrics import metrics
-from .outputs import OutputError, RunFolder, atomic_write_text, check_free_space
+from .outputs import (
+    OutputError,
+    OutputExistsError,
+    RunFolder,
+    atomic_write_text,
+    check_free_space,
+)
 from .result import BYTES_PER_VALUE, ParquetLog, Result, parse_formats, versions
 from .scenario import Scenario, build_diagram
 
@@ -45,7 +51,11 @@ def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool
     fmts = ("parquet", *(f for f in asked if f != "parquet"))
     if out is None:
         return _run_in_memory(sc, progress)
-    folder = RunFolder(out, overwrite=overwrite)  # refuses a non-empty folder, a file
+    try:
+        folder = RunFolder(out, overwrite=overwrite)  # refuses a non-empty folder, a file
+    except OutputExistsError:
+        raise OutputExistsError(f"--out {out}: exists and is not empty; pass --overwrite to "
+                                f"replace it whole") from None
     target = folder.target
     diagram, ctx = build_diagram(sc)
     ctx["study"] = sc.data["study"]

@@ -349,3 +349,12 @@ def test_run_arguments_are_checked(args, kwargs, exc, message):
         Master("diagram", 0.1)
     assert Master(Diagram().add(Zero()), np.float64(0.1), log_every=np.int64(2)).run(
         np.float32(1.0)).time.size == 6
+
+
+def test_interrupt_pickles_with_its_partial_log_and_signal():
+    import pickle
+
+    part = Result(np.arange(3.0), {"a.y": np.ones((3, 1))})
+    back = pickle.loads(pickle.dumps(SimulationInterrupted("stopped", part, signal.SIGTERM)))
+    assert str(back) == "stopped" and back.signum == signal.SIGTERM
+    assert isinstance(back, KeyboardInterrupt) and back.result.signals["a.y"].shape == (3, 1)
