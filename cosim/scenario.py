@@ -85,7 +85,8 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "m_max_factor": (10.0, "float", None),
         "sigma": (0.0, "float", None),
         "lambda": (10.0, "vec", None),
-        "kd": (None, "vec", None),
+        "kd": (20.0, "vec", None),
+        "sample_time": (None, "float", None),
     },
     "limits": {
         "torque": (True, "any", None),
@@ -98,12 +99,66 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
 }
 
 
+# Which fields each choice of a section uses: section -> (the field that chooses, {choice:
+# the other fields of the section it reads}). A field given explicitly in a scenario that the
+# chosen row does not list is an error naming the field and the choice; defaults do not count.
+# Every field of such a section appears in at least one row (tests/test_cosim_scenario.py
+# checks it), so a new field needs its entries here.
+USED_BY: dict[str, tuple[str, dict[str, frozenset[str]]]] = {
+    "robot": ("model", {
+        "irb6620": frozenset(),
+        "urdf": frozenset({"urdf"}),
+    }),
+    "trajectory": ("type", {
+        "sines": frozenset({"preset", "amplitude", "frequency_hz", "phase", "offset"}),
+        "ellipse": frozenset({"preset", "centre", "semi_axes", "normal", "period"}),
+        "quintic": frozenset({"times", "waypoints"}),
+    }),
+    "controller": ("type", {
+        "ctc": frozenset({"mass_factor", "kp", "kv"}),
+        "pd": frozenset({"mass_factor", "kp", "kv"}),
+        "actc": frozenset({"mass_factor", "kp", "kv", "gamma", "gamma_mode", "m_min_factor",
+                           "m_max_factor", "sigma", "sample_time"}),
+        "slotine": frozenset({"mass_factor", "lambda", "kd", "gamma", "gamma_mode",
+                              "m_min_factor", "m_max_factor", "sigma", "sample_time"}),
+    }),
+}
+
+# Fields read only when another field has a certain value: (section, field) -> (the test on
+# the checked data, what makes the field unused).
+USED_IF: dict[tuple[str, str], tuple[Any, str]] = {
+    ("plant", "payload_com"): (lambda d: d["plant"]["payload_mass"] > 0,
+                               "[plant].payload_mass is 0 (no payload)"),
+}
+
+
+def _check_used(data: dict[str, Any], given: dict[str, Any], where: str) -> None:
+    """Refuse an explicitly given field that the chosen controller, trajectory or robot (or
+    the value of another field) leaves unused."""
+    for sec, (selector, rows) in USED_BY.items():
+        choice = data[sec][selector]
+        uses = rows[choice]
+        for key in given.get(sec, {}):
+            if key != selector and key not in uses:
+                part = {"controller": "controller type", "trajectory": "trajectory type",
+                        "robot": "robot model"}[sec]
+                raise ScenarioError(
+                    f"{where}: [{sec}].{key} is not used by {part} {choice!r} "
+                    f"([{sec}].{selector}); remove it. {part.capitalize()} {choice!r} uses: "
+                    f"{', '.join(sorted(uses)) or 'no other field'}")
+    for (sec, key), (test, reason) in USED_IF.items():
+        if key in given.get(sec, {}) and not test(data):
+            raise ScenarioError(f"{where}: [{sec}].{key} is not used: {reason}; remove it")
+
+
 @dataclass
 class Scenario:
-    """A checked scenario: `data[section][field]` with every default filled in."""
+    """A checked scenario: `data[section][field]` with every default filled in; `given`
+    holds only the fields the file (or caller) set explicitly."""
 
     data: dict[str, Any]
     path: Path | None = None
+    given: dict[str, Any] | None = None
 
     @property
     def name(self) -> str:
@@ -113,8 +168,10 @@ class Scenario:
         return self.data[section]
 
     def with_changes(self, **sections: dict[str, Any]) -> Scenario:
-        """A copy with some fields replaced, e.g. with_changes(controller={"type": "actc"})."""
-        raw = copy.deepcopy(self.data)
+        """A copy with some fields replaced, e.g. with_changes(controller={"type": "actc"}).
+        A field set to None is removed (back to its default), e.g. when the new controller
+        type does not use it: with_changes(controller={"type": "ctc", "gamma": None})."""
+        raw = copy.deepcopy(self.given if self.given is not None else self.data)
         for sec, fields in sections.items():
             if sec in ("name", "description", "study"):
                 raw[sec] = fields
@@ -122,7 +179,12 @@ class Scenario:
                 raise ScenarioError(f"with_changes: [{sec}] takes a dict of fields, got "
                                     f"{fields!r}")
             else:
-                raw.setdefault(sec, {}).update(fields)
+                target = raw.setdefault(sec, {})
+                for key, value in fields.items():
+                    if value is None:
+                        target.pop(key, None)
+                    else:
+                        target[key] = value
         return check(raw, self.path)
 
 
@@ -185,7 +247,7 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         raise ScenarioError(f"{where}: [trajectory].semi_axes must be two lengths > 0, got "
                             f"{tr['semi_axes']}")
     c = data["controller"]
-    for key in ("kp", "kv", "lambda"):
+    for key in ("kp", "kv", "lambda", "kd"):
         if np.any(np.asarray(c[key]) <= 0):
             raise ScenarioError(f"{where}: [controller].{key} must be > 0, got {c[key]}")
     if c["gamma"] <= 0:
@@ -210,7 +272,28 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
                             f"positions, got {start!r}")
     if isinstance(start, list):
         data["plant"]["start"] = _value(start, (None, "list", None), "[plant].start", where)
-    return Scenario(data, path)
+    _check_steps(data, where)
+    _check_used(data, raw, where)
+    return Scenario(data, path, copy.deepcopy(raw))
+
+
+def _whole_multiple(value: float, step: float) -> bool:
+    ratio = value / step
+    return round(ratio) >= 1 and abs(round(ratio) * step - value) <= 1e-9 * value
+
+
+def _check_steps(data: dict[str, Any], where: str) -> None:
+    """The master runs a whole number of base steps, and a block's sample time is a whole
+    number of them; the adaptive blocks default to the master step."""
+    m = data["master"]
+    if not _whole_multiple(m["duration"], m["step"]):
+        raise ScenarioError(f"{where}: [master].duration = {m['duration']} s is not a whole "
+                            f"number of [master].step = {m['step']} s")
+    ts = data["controller"]["sample_time"]
+    if ts is not None and (ts <= 0 or not _whole_multiple(ts, m["step"])):
+        raise ScenarioError(f"{where}: [controller].sample_time = {ts} s must be a whole "
+                            f"multiple (>= 1) of [master].step = {m['step']} s; leave it "
+                            "out to update at every master step")
 
 
 def _value(value: Any, spec: tuple[Any, str, tuple[Any, ...] | None], field: str,
@@ -413,6 +496,9 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.connect("limit.tau", "plant.tau")
     tau_sink = "limit.tau_in" if limit is not None else "plant.tau"
     kind = c["type"]
+    # The adaptive laws' Euler update runs at [controller].sample_time, by default at every
+    # master step (check() made it a whole multiple of the step).
+    sample_time = c["sample_time"] if c["sample_time"] is not None else sc["master"]["step"]
     if kind == "ctc":
         outer = ctl.PDOuterLoop(kp, kv, name="outer")
         inner = ctl.InverseDynamicsInnerLoop(model, name="inner")
@@ -429,7 +515,8 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         gamma = (ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
                  if c["gamma_mode"] == "scaled" else c["gamma"])
         actc = ctl.AdaptiveCTC(model, kp, kv, gamma, m_min=c["m_min_factor"] * m_nom,
-                               m_max=c["m_max_factor"] * m_nom, sigma=c["sigma"], name="actc")
+                               m_max=c["m_max_factor"] * m_nom, sigma=c["sigma"],
+                               sample_time=sample_time, name="actc")
         d.add(actc)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"actc.{s}")
@@ -440,11 +527,12 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     elif kind == "slotine":
         m_nom = model.masses
         lam = _per_joint(c["lambda"], n, "[controller].lambda", where)
-        kd = _per_joint(c["kd"] if c["kd"] is not None else kv, n, "[controller].kd", where)
+        kd = _per_joint(c["kd"], n, "[controller].kd", where)
         gamma = (ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
                  if c["gamma_mode"] == "scaled" else c["gamma"])
         sl = ctl.SlotineLi(model, lam, kd, gamma, m_min=c["m_min_factor"] * m_nom,
-                           m_max=c["m_max_factor"] * m_nom, name="slotine")
+                           m_max=c["m_max_factor"] * m_nom, sigma=c["sigma"],
+                           sample_time=sample_time, name="slotine")
         d.add(sl)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"slotine.{s}")
