@@ -91,7 +91,9 @@ def _cmd_diagram(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from .argtypes import Parser
+
+    parser = Parser(
         prog="soacosim",
         description="Co-simulation of serial robots: an SOA plant FMU with computed-torque "
                     "and adaptive controllers (thesis: Yildiz 2014, chapter 6).",
@@ -134,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     if register_fmu is not None:
         register_fmu(sub)
     try:
-        from .analysis import register as register_analysis
+        from .analysis.cli import register as register_analysis
     except ImportError:  # pragma: no cover
         register_analysis = None
     if register_analysis is not None:

@@ -274,7 +274,20 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         data["plant"]["start"] = _value(start, (None, "list", None), "[plant].start", where)
     _check_steps(data, where)
     _check_used(data, raw, where)
+    if data["plant"]["fmu"] != "default":
+        from fmu.cli import readable_fmu
+
+        try:
+            readable_fmu(_relative_to(path, data["plant"]["fmu"]), "[plant].fmu =")
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
     return Scenario(data, path, copy.deepcopy(raw))
+
+
+def _relative_to(scenario: Path | None, name: str) -> Path:
+    """A file named in a scenario: relative paths are relative to the scenario's folder."""
+    p = Path(name)
+    return scenario.parent / p if scenario is not None and not p.is_absolute() else p
 
 
 def _whole_multiple(value: float, step: float) -> bool:
@@ -352,10 +365,14 @@ def load(path: str | Path) -> Scenario:
     if not p.exists():
         shipped = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
         raise ScenarioError(f"no scenario file {path} (shipped scenarios: {shipped})")
+    if not p.is_file():
+        raise ScenarioError(f"scenario {path}: is a directory, not a TOML file")
     if tomllib is None:  # pragma: no cover
         raise ScenarioError("reading TOML on Python 3.10 needs the 'tomli' package")
     try:
         raw = tomllib.loads(p.read_text())
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{_where(p)}: not a text (TOML) file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{_where(p)}: not valid TOML: {exc}") from None
     return check(raw, p)

@@ -12,17 +12,59 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import zipfile
 from pathlib import Path
+from typing import NoReturn
 
 ROBOTS = ("irb6620",)
 
 
+class _Parser(argparse.ArgumentParser):
+    """One-line errors (`python -m fmu`; under `soacosim` the parser is cosim's own)."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
 def _floats(text: str) -> list[float]:
     try:
-        return [float(v) for v in text.replace(",", " ").split()]
+        values = [float(v) for v in text.replace(",", " ").split()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if not values or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"must be finite numbers, got {text!r}")
+    return values
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def readable_fmu(path: str | Path, what: str = "FMU") -> Path:
+    """`path` as a Path if it is an FMU archive with a modelDescription.xml; otherwise
+    ValueError naming `what` (a flag or field) and the file."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"{what} {p}: no such file")
+    if p.is_dir():
+        raise ValueError(f"{what} {p}: is a directory, not an .fmu file")
+    try:
+        with zipfile.ZipFile(p) as z:
+            if "modelDescription.xml" not in z.namelist():
+                raise ValueError(f"{what} {p}: not an FMU (the archive has no "
+                                 "modelDescription.xml)")
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ValueError(f"{what} {p}: not an FMU (not a zip archive: {exc})") from None
+    return p
 
 
 def cmd_build(args: argparse.Namespace) -> int:
@@ -30,9 +72,11 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     from . import build
 
+    if args.out.is_dir():
+        raise ValueError(f"--out {args.out}: is a directory; give the .fmu file to write")
     robot = Robot.from_urdf(args.urdf) if args.urdf else Robot.irb6620()
     if args.q0 is not None and len(args.q0) != robot.dof:
-        raise SystemExit(f"--q0 needs {robot.dof} values, got {len(args.q0)}")
+        raise ValueError(f"--q0 needs {robot.dof} values (one per joint), got {len(args.q0)}")
     path = build(robot, args.out, q0=args.q0, h_internal=args.h_internal)
     print(f"wrote {path} ({robot.name}, {robot.dof} joints)")
     return 0
@@ -41,7 +85,11 @@ def cmd_build(args: argparse.Namespace) -> int:
 def cmd_info(args: argparse.Namespace) -> int:
     from fmpy import read_model_description
 
-    md = read_model_description(str(args.file))
+    path = readable_fmu(args.file)
+    try:
+        md = read_model_description(str(path))
+    except Exception as exc:   # noqa: BLE001 - fmpy raises bare Exception on a bad XML
+        raise ValueError(f"{path}: not a valid FMU model description: {exc}") from None
     print(f"{md.modelName}  (FMI {md.fmiVersion}, GUID {md.guid})")
     kinds = [k for k, v in (("co-simulation", md.coSimulation),
                             ("model exchange", md.modelExchange)) if v is not None]
@@ -64,7 +112,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
-    problems = validate_fmu(str(args.file))
+    if args.step > args.stop_time:
+        raise ValueError(f"--step {args.step} must not exceed --stop-time {args.stop_time}")
+    problems = validate_fmu(str(readable_fmu(args.file)))
     for p in problems:
         print(f"problem: {p}")
     if problems:
@@ -93,7 +143,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     src.add_argument("--urdf", type=Path, help="a serial-chain URDF file")
     b.add_argument("--out", type=Path, required=True, help="the .fmu to write")
     b.add_argument("--q0", type=_floats, help="start value of q0, e.g. '0,0.5,0,0,0,0'")
-    b.add_argument("--h-internal", type=float, help="start value of h_internal [s]")
+    b.add_argument("--h-internal", type=_positive, help="start value of h_internal [s]")
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="print the variables (causality, unit, description)")
@@ -104,15 +154,19 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
     v = sub.add_parser("validate", help="fmpy.validate_fmu plus a short CS and ME run")
     v.add_argument("file", type=Path)
-    v.add_argument("--stop-time", type=float, default=0.1)
-    v.add_argument("--step", type=float, default=1e-3, help="communication step [s]")
+    v.add_argument("--stop-time", type=_positive, default=0.1, help="end of the runs [s]")
+    v.add_argument("--step", type=_positive, default=1e-3, help="communication step [s]")
     v.set_defaults(func=cmd_validate)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m")
+    parser = _Parser(prog="python -m")
     sub = parser.add_subparsers(dest="command", required=True)
     register(sub)
     args = parser.parse_args(["fmu", *(sys.argv[1:] if argv is None else argv)])
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except (ValueError, OSError) as exc:
+        print(f"python -m fmu: error: {exc}", file=sys.stderr)
+        return 2

@@ -27,64 +27,42 @@ Modules: `linearize` (operating points, plant), `mimo` (the CTC law linearised, 
    mismatched) model; its eigenvalues.
 4. `step_prediction`: a small reference step run through a fixed-step sampled loop over the
    FMU (or the core) beside the exact linear prediction of the sampled loop.
-5. `register(subparsers)`: the `soacosim analyze` command.
+5. `register(subparsers)` (module `cli`): the `soacosim analyze` command.
 """
 
 from __future__ import annotations
 
-from .linearize import (  # noqa: F401
-    _MARGIN_CHECK,
-    NOMINAL_POSE_6,
-    OperatingPoint,
-    _FmuME,
-    _gain,
-    _plant_ss,
-    _vector,
-    default_pose,
-    linearize_core,
-    linearize_fmu,
-    operating_point,
-    state_names,
-)
-from .loop import (  # noqa: F401
-    JointLoop,
-    _freq_response,
-    _is_stable,
-    _loop_matrices,
-    _refine,
-    alpha_locus,
-    joint_loop,
-)
-from .mimo import (  # noqa: F401
-    LawLinearization,
-    MimoLoop,
-    _affine_zoh,
-    ctc_law,
-    gravity_jacobian,
-    linearize_law,
-    mimo_closed_loop,
-    sampled_mimo_eigenvalues,
-)
-from .prediction import (  # noqa: F401
-    CtcRun,
-    StepComparison,
-    _CorePlant,
-    _FmuPlant,
-    holding_reference,
-    simulate_ctc,
-    simulate_ctc_master,
-    step_prediction,
-)
-from .report import (  # noqa: F401
-    DEFAULTS,
-    _cli_vector,
-    _json_num,
-    _read_scenario,
-    analyze,
-    default_fmu_path,
-    format_table,
-    main,
-    register,
-    run_cli,
-    write_figures,
-)
+import importlib
+from typing import Any
+
+# name -> submodule. The names load on first use (PEP 562), so `soacosim` and
+# `from cosim.analysis.cli import register` do not import python-control and scipy.
+_EXPORTS = {
+    "linearize": ("_MARGIN_CHECK", "NOMINAL_POSE_6", "OperatingPoint", "_FmuME", "_gain",
+                  "_plant_ss", "_vector", "default_pose", "linearize_core", "linearize_fmu",
+                  "operating_point", "state_names"),
+    "loop": ("JointLoop", "_freq_response", "_is_stable", "_loop_matrices", "_refine",
+             "alpha_locus", "joint_loop"),
+    "mimo": ("LawLinearization", "MimoLoop", "_affine_zoh", "ctc_law", "gravity_jacobian",
+             "linearize_law", "mimo_closed_loop", "sampled_mimo_eigenvalues"),
+    "prediction": ("CtcRun", "StepComparison", "_CorePlant", "_FmuPlant", "holding_reference",
+                   "simulate_ctc", "simulate_ctc_master", "step_prediction"),
+    "report": ("DEFAULTS", "_json_num", "_read_scenario", "analyze", "default_fmu_path",
+               "format_table", "write_figures"),
+    "cli": ("_cli_vector", "main", "register", "run_cli"),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+__all__ = sorted(name for name in _WHERE if not name.startswith("_"))
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

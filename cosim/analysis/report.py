@@ -5,10 +5,8 @@ Part of cosim.analysis (see its package docstring).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -247,7 +245,8 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
     written.append(_save(fig, out, "bode.png"))
 
     fig, ax = plt.subplots(figsize=(8, 5))
-    t = np.arange(0, 1.0, ts)
+    # 1 s, and at least 20 samples: a slow sample time (an unstable loop) still plots
+    t = ts * np.arange(max(int(round(1.0 / ts)), 20))
     for kpj, kvj in distinct:
         for a in sorted({0.5, 1.0, 1.5, alpha}):
             jl = joint_loop(kpj, kvj, alpha=a, ts=ts, delay=delay)
@@ -330,106 +329,6 @@ def _read_scenario(path: str | Path) -> dict[str, Any]:
     return got
 
 
-def _cli_vector(text: str) -> list[float]:
-    try:
-        return [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"not a comma-separated list of numbers: {text!r}") from None
-
-
-def register(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the `analyze` command to a `soacosim` argparse subparsers object."""
-    p = subparsers.add_parser(
-        "analyze",
-        help="linear analysis of the computed-torque loop (margins, alpha_max, poles)",
-        description=(
-            "Linearise the computed-torque loop of the IRB 6620 (or of a scenario's "
-            "controller settings): per-joint poles, damping, natural frequency, gain and "
-            "phase margins, bandwidth and alpha_max (the largest tolerable mass "
-            "over-estimate of the controller's model) for the sampled loop; the MIMO "
-            "closed loop's eigenvalues from the plant FMU's linearisation; a small step run "
-            "beside its linear prediction. Writes DIR/analysis.json and PNG figures "
-            "(root_locus, bode, step, prediction) and prints a table. Command-line values "
-            "override the scenario's."),
-    )
-    p.add_argument("scenario", nargs="?", default=None,
-                   help="scenario TOML file or shipped scenario name; read: [controller] "
-                        "kp, kv, mass_factor, type; [plant] mass_factor (alpha = controller "
-                        "/ plant mass factor), fmu; [robot] model, urdf; [master] step (the "
-                        "sample time). Default: none (IRB 6620, kp=100, kv=20, Ts=1 ms, "
-                        "delay 1, alpha=1)")
-    p.add_argument("--kp", type=_cli_vector, default=None,
-                   help="proportional gain K_p [1/s^2], one value or one per joint, "
-                        "comma-separated (default 100)")
-    p.add_argument("--kv", type=_cli_vector, default=None,
-                   help="derivative gain K_v [1/s], one value or one per joint (default 20)")
-    p.add_argument("--ts", type=float, default=None,
-                   help="controller sample time [s], zero-order hold (default 0.001)")
-    p.add_argument("--delay", type=int, default=None,
-                   help="computational delay in samples, z^-delay (default 1)")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="the controller model's mass factor: every mass and inertia times "
-                        "alpha (default 1, the exact model)")
-    p.add_argument("--q", type=_cli_vector, default=None,
-                   help="operating point joint positions [rad], comma-separated "
-                        "(default: a generic pose, at rest, holding gravity)")
-    p.add_argument("--step", type=float, default=None,
-                   help="reference step on every joint for the prediction run [rad] "
-                        "(default 0.01; 0 skips the run)")
-    p.add_argument("--duration", type=float, default=None,
-                   help="length of the prediction run [s] (default 1.5)")
-    p.add_argument("--fmu", default=None,
-                   help="plant FMU (default: fmu.default_fmu(); the core if it is unavailable)")
-    p.add_argument("--core", action="store_true",
-                   help="use the core's dynamics instead of the FMU (no FMU needed)")
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="output directory for analysis.json and the figures")
-    p.set_defaults(func=run_cli)
-    return p
-
-
-def run_cli(args: argparse.Namespace) -> int:
-    """The `analyze` handler: returns the exit status (1 if the loop is flagged unstable)."""
-    settings: dict[str, Any] = dict(DEFAULTS)
-    robot = Robot.irb6620()
-    notes = []
-    if args.scenario is not None:
-        got = _read_scenario(args.scenario)
-        robot = got.pop("robot", robot)
-        kind = got.pop("controller_type", "ctc")
-        if kind == "actc":
-            notes.append("adaptive CTC: analysed as CTC with the initial (frozen) estimates")
-        elif kind != "ctc":
-            notes.append(f"controller type '{kind}' is not computed torque: this is the CTC "
-                         "loop with the scenario's gains")
-        settings.update(got)
-    for key in ("kp", "kv", "ts", "delay", "alpha", "step", "duration"):
-        value = getattr(args, key)
-        if value is not None:
-            settings[key] = value
-    for key in ("kp", "kv"):
-        v = settings[key]
-        settings[key] = v[0] if isinstance(v, list) and len(v) == 1 else v
-    if args.core:
-        fmu_path = None
-    elif args.fmu is not None or settings.get("fmu") is not None:
-        fmu_path = Path(args.fmu if args.fmu is not None else settings["fmu"])
-        if not fmu_path.is_file():
-            raise ValueError(f"plant FMU not found: {fmu_path}")
-    elif "fmu" in settings:
-        fmu_path = None                 # a URDF robot without its own FMU
-    else:
-        fmu_path = default_fmu_path()
-    res = analyze(robot, kp=settings["kp"], kv=settings["kv"], ts=float(settings["ts"]),
-                  delay=int(settings["delay"]), alpha=float(settings["alpha"]), q=args.q,
-                  fmu_path=fmu_path, step=float(settings["step"]),
-                  duration=float(settings["duration"]), out_dir=args.out, notes=notes)
-    print(format_table(res))
-    unstable = any("UNSTABLE" in f for f in res["flags"])
-    return 1 if unstable else 0
-
-
 def format_table(res: dict[str, Any]) -> str:
     s = res["settings"]
     lines = [f"{res['robot']}: Ts={s['ts']} s, delay={s['delay']}, alpha={s['alpha']}, "
@@ -460,18 +359,5 @@ def format_table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry point (`python -m cosim.analysis analyze ...`) until cli.py wires it."""
-    parser = argparse.ArgumentParser(prog="soacosim")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args))
-    except ValueError as exc:
-        print(f"soacosim analyze: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+# the command line lives in cli.py (it imports no control-systems code until it runs)
+from .cli import _cli_vector, main, register, run_cli  # noqa: E402,F401

@@ -1,0 +1,89 @@
+"""Command-line argument types and the parser of every `soacosim` command.
+
+A bad value is refused while parsing, before any work, with one line on stderr that names
+the flag and the allowed values, and exit code 2 (argparse's own usage block is not
+printed: `--help` shows it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import NoReturn
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with a one-line error: `prog: error: message (see prog --help)`."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    value = _number(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0."""
+    value = _number(text)
+    if value < 0.0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _integer(text: str, low: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= {low}, got "
+                                         f"{text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= {low}, got {text!r}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    return _integer(text, 0)
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, 1)
+
+
+def numbers(text: str) -> list[float]:
+    """Finite numbers separated by commas (or spaces)."""
+    parts = [p for p in text.replace(",", " ").split() if p]
+    if not parts:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of numbers: {text!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"must be finite numbers, got {text!r}")
+    return values
+
+
+def positive_numbers(text: str) -> list[float]:
+    """Finite numbers > 0 separated by commas."""
+    values = numbers(text)
+    if any(v <= 0.0 for v in values):
+        raise argparse.ArgumentTypeError(f"must be numbers > 0, got {text!r}")
+    return values

@@ -1,0 +1,187 @@
+"""Every subcommand driven with bad arguments, each in its own `soacosim` process: exit code
+2, exactly one line on stderr that names the bad value, no traceback, no output folder
+created (issue 9, item 8).
+
+To cover a new option, add a row to BAD: (id, the arguments, a text the error line must
+contain). Placeholders in braces are files made by the `files` fixture below.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+import fmu
+
+SOACOSIM = str(Path(sys.executable).with_name("soacosim"))
+
+# (id, arguments, text the one stderr line must contain)
+BAD: list[tuple[str, str, str]] = [
+    # run
+    ("run-no-args", "run", "--out"),
+    ("run-missing-file", "run {missing_toml} --out {out}", "missing.toml"),
+    ("run-directory-as-scenario", "run {dir} --out {out}", "dir"),
+    ("run-truncated-toml", "run {truncated_toml} --out {out}", "truncated.toml"),
+    ("run-ignored-field", "run {ignored_toml} --out {out}", "[controller].gamma"),
+    ("run-out-is-a-file", "run joint_ctc_x1 --out {file}", "--out"),
+    ("run-garbage-fmu-scenario", "run {garbage_fmu_toml} --out {out}", "garbage.fmu"),
+    # thesis
+    ("thesis-no-out", "thesis", "--out"),
+    ("thesis-jobs-zero", "thesis --out {out} --jobs 0", "--jobs"),
+    ("thesis-jobs-negative", "thesis --out {out} --jobs -2", "--jobs"),
+    ("thesis-jobs-text", "thesis --out {out} --jobs two", "--jobs"),
+    ("thesis-out-is-a-file", "thesis --out {file}", "--out"),
+    # diagram
+    ("diagram-no-args", "diagram", "scenario"),
+    ("diagram-missing-file", "diagram {missing_toml}", "missing.toml"),
+    ("diagram-directory", "diagram {dir}", "dir"),
+    ("diagram-truncated-toml", "diagram {truncated_toml}", "truncated.toml"),
+    ("diagram-ignored-field", "diagram {ignored_toml}", "[controller].gamma"),
+    ("diagram-garbage-fmu", "diagram {garbage_fmu_toml}", "garbage.fmu"),
+    ("diagram-unknown-flag", "diagram joint_ctc_x1 --dott", "--dott"),
+    # fmu build
+    ("fmu-no-subcommand", "fmu", "fmu"),
+    ("fmu-build-no-out", "fmu build", "--out"),
+    ("fmu-build-missing-urdf", "fmu build --urdf {missing_urdf} --out {out_fmu}", "missing.urdf"),
+    ("fmu-build-directory-urdf", "fmu build --urdf {dir} --out {out_fmu}", "dir"),
+    ("fmu-build-garbage-urdf", "fmu build --urdf {garbage_urdf} --out {out_fmu}",
+     "garbage.urdf"),
+    ("fmu-build-q0-text", "fmu build --out {out_fmu} --q0 a,b", "--q0"),
+    ("fmu-build-q0-count", "fmu build --out {out_fmu} --q0 0,1", "--q0"),
+    ("fmu-build-q0-nan", "fmu build --out {out_fmu} --q0 0,0,nan,0,0,0", "--q0"),
+    ("fmu-build-h-negative", "fmu build --out {out_fmu} --h-internal -1", "--h-internal"),
+    ("fmu-build-h-zero", "fmu build --out {out_fmu} --h-internal 0", "--h-internal"),
+    ("fmu-build-h-nan", "fmu build --out {out_fmu} --h-internal nan", "--h-internal"),
+    ("fmu-build-h-inf", "fmu build --out {out_fmu} --h-internal inf", "--h-internal"),
+    ("fmu-build-out-is-a-directory", "fmu build --out {dir}", "--out"),
+    ("fmu-build-robot-unknown", "fmu build --robot kuka --out {out_fmu}", "--robot"),
+    # fmu info
+    ("fmu-info-garbage", "fmu info {garbage_fmu}", "garbage.fmu"),
+    ("fmu-info-missing", "fmu info {missing_fmu}", "missing.fmu"),
+    ("fmu-info-directory", "fmu info {dir}", "dir"),
+    ("fmu-info-empty-file", "fmu info {empty_fmu}", "empty.fmu"),
+    ("fmu-info-zip-without-description", "fmu info {nomd_fmu}", "nomd.fmu"),
+    ("fmu-info-bad-causality", "fmu info {fmu} --causality both", "--causality"),
+    # fmu validate
+    ("fmu-validate-garbage", "fmu validate {garbage_fmu}", "garbage.fmu"),
+    ("fmu-validate-missing", "fmu validate {missing_fmu}", "missing.fmu"),
+    ("fmu-validate-step-negative", "fmu validate {fmu} --step -1", "--step"),
+    ("fmu-validate-step-zero", "fmu validate {fmu} --step 0", "--step"),
+    ("fmu-validate-step-nan", "fmu validate {fmu} --step nan", "--step"),
+    ("fmu-validate-step-text", "fmu validate {fmu} --step fast", "--step"),
+    ("fmu-validate-stop-inf", "fmu validate {fmu} --stop-time inf", "--stop-time"),
+    ("fmu-validate-stop-negative", "fmu validate {fmu} --stop-time -0.1", "--stop-time"),
+    ("fmu-validate-step-above-stop", "fmu validate {fmu} --step 1 --stop-time 0.1", "--step"),
+    # analyze
+    ("analyze-no-out", "analyze", "--out"),
+    ("analyze-ts-zero", "analyze --ts 0 --out {out}", "--ts"),
+    ("analyze-ts-negative", "analyze --ts -0.001 --out {out}", "--ts"),
+    ("analyze-ts-nan", "analyze --ts nan --out {out}", "--ts"),
+    ("analyze-ts-inf", "analyze --ts inf --out {out}", "--ts"),
+    ("analyze-kp-text", "analyze --kp big --out {out}", "--kp"),
+    ("analyze-kp-nan", "analyze --kp nan --out {out}", "--kp"),
+    ("analyze-kp-count", "analyze --kp 1,2 --out {out}", "--kp"),
+    ("analyze-delay-negative", "analyze --delay -1 --out {out}", "--delay"),
+    ("analyze-delay-text", "analyze --delay 1.5 --out {out}", "--delay"),
+    ("analyze-alpha-zero", "analyze --alpha 0 --out {out}", "--alpha"),
+    ("analyze-alpha-inf", "analyze --alpha inf --out {out}", "--alpha"),
+    ("analyze-q-count", "analyze --q 0,1 --out {out}", "--q"),
+    ("analyze-q-nan", "analyze --q 0,nan,0,0,0,0 --out {out}", "--q"),
+    ("analyze-q-outside-range", "analyze --q 0,9,0,0,0,0 --out {out}", "--q"),
+    ("analyze-step-negative", "analyze --step -0.01 --out {out}", "--step"),
+    ("analyze-step-nan", "analyze --step nan --out {out}", "--step"),
+    ("analyze-duration-zero", "analyze --duration 0 --out {out}", "--duration"),
+    ("analyze-duration-nan", "analyze --duration nan --out {out}", "--duration"),
+    ("analyze-duration-below-ts", "analyze --duration 0.0005 --out {out}", "--duration"),
+    ("analyze-fmu-garbage", "analyze --fmu {garbage_fmu} --out {out}", "garbage.fmu"),
+    ("analyze-fmu-missing", "analyze --fmu {missing_fmu} --out {out}", "missing.fmu"),
+    ("analyze-fmu-directory", "analyze --fmu {dir} --out {out}", "dir"),
+    ("analyze-missing-scenario", "analyze {missing_toml} --out {out}", "missing.toml"),
+    ("analyze-truncated-toml", "analyze {truncated_toml} --out {out}", "truncated.toml"),
+    ("analyze-out-is-a-file", "analyze --out {file}", "--out"),
+    # top level
+    ("unknown-command", "simulate", "simulate"),
+]
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict[str, str]:
+    d = tmp_path_factory.mktemp("hostile")
+    (d / "dir").mkdir()
+    (d / "file").write_text("not a folder\n")
+    (d / "garbage.fmu").write_bytes(b"this is not a zip file\n")
+    (d / "empty.fmu").write_bytes(b"")
+    with zipfile.ZipFile(d / "nomd.fmu", "w") as z:
+        z.writestr("resources/readme.txt", "no modelDescription.xml here")
+    (d / "garbage.urdf").write_text("<robot name='x'><link name='a'>")
+    (d / "truncated.toml").write_text('[controller]\ntype = "ct')
+    (d / "ignored.toml").write_text('[controller]\ntype = "ctc"\ngamma = 5.0\n')
+    (d / "garbage_fmu.toml").write_text('[plant]\nfmu = "garbage.fmu"\n'
+                                        '[master]\nduration = 0.01\n')
+    return {
+        "dir": str(d / "dir"), "file": str(d / "file"), "missing": str(d / "missing"),
+        "missing_toml": str(d / "missing.toml"), "missing_urdf": str(d / "missing.urdf"),
+        "missing_fmu": str(d / "missing.fmu"), "garbage_fmu": str(d / "garbage.fmu"),
+        "empty_fmu": str(d / "empty.fmu"), "nomd_fmu": str(d / "nomd.fmu"),
+        "garbage_urdf": str(d / "garbage.urdf"), "truncated_toml": str(d / "truncated.toml"),
+        "ignored_toml": str(d / "ignored.toml"),
+        "garbage_fmu_toml": str(d / "garbage_fmu.toml"), "fmu": str(fmu.default_fmu()),
+        "root": str(d),
+    }
+
+
+def _run(case: tuple[str, str, str], files: dict[str, str]) -> dict:
+    ident, args, _ = case
+    out = Path(files["root"]) / "out" / ident
+    values = {**files, "out": str(out), "out_fmu": str(out) + ".fmu"}
+    argv = [a.format(**values) for a in args.split()]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run([SOACOSIM, *argv], capture_output=True, text=True, timeout=300,
+                          cwd=files["root"], env=env)
+    return {"rc": proc.returncode, "stdout": proc.stdout, "stderr": proc.stderr,
+            "created": [str(p) for p in (out, Path(str(out) + ".fmu")) if p.exists()],
+            "argv": argv}
+
+
+@pytest.fixture(scope="module")
+def outcomes(files) -> dict[str, dict]:
+    # The processes are independent: run a few at a time to keep the wall time down.
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        results = pool.map(lambda c: _run(c, files), BAD)
+        return {case[0]: r for case, r in zip(BAD, results, strict=True)}
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c[0] for c in BAD])
+def test_bad_argument_is_one_line_rc_2_no_traceback(case, outcomes):
+    ident, _, names = case
+    r = outcomes[ident]
+    report = json.dumps(r, indent=1)
+    assert "Traceback" not in r["stderr"] + r["stdout"], report
+    assert r["rc"] == 2, report
+    lines = r["stderr"].strip().splitlines()
+    assert len(lines) == 1, report
+    assert names in lines[0], report
+    assert not r["created"], report
+
+
+def test_degenerate_analysis_says_unstable(tmp_path):
+    """--ts 1 is legal but the sampled loop is unstable: the result says so, no crash."""
+    out = tmp_path / "slow"
+    proc = subprocess.run([SOACOSIM, "analyze", "--ts", "1", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                          env={**os.environ, "MPLBACKEND": "Agg"})
+    assert "Traceback" not in proc.stderr, proc.stderr
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "UNSTABLE" in proc.stdout
+    res = json.loads((out / "analysis.json").read_text())
+    assert res["mimo"]["sampled_stable"] is False
+    assert all(not j["sampled"]["stable"] for j in res["joints"])
+    assert res["step"] is None
+    assert any("UNSTABLE" in f for f in res["flags"])
