@@ -1,7 +1,8 @@
 """Per-step cost of the controller blocks on the IRB 6620, and the share spent in the
 SOA core's own calls (the same calls timed alone, in the same run).
 
-    python bench/controllers.py [--reps N] [--json bench/results/controllers.json]
+    python bench/controllers.py [--reps 20000] [--repeats 5]
+                                [--json bench/results/controllers.json]
 
 Target (issue 4): ACTC <= 20 us per step including the regressor, Python glue under half.
 """
@@ -15,6 +16,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import _unshadow  # noqa: F401 - first: only the installed packages are measured
 import numpy as np
 
 from controllers import (
@@ -42,9 +44,12 @@ def per_call_us(fn: Callable[[], object], reps: int, repeats: int = 5) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--reps", type=int, default=20000)
+    ap.add_argument("--reps", type=int, default=20000, help="calls per timing loop [20000]")
+    ap.add_argument("--repeats", type=int, default=5, help="timing loops, the best is kept [5]")
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "controllers.json"))
     args = ap.parse_args()
+    if args.reps < 1 or args.repeats < 1:
+        ap.error("--reps and --repeats must be >= 1")
     reps = args.reps
 
     robot = Robot.irb6620()
@@ -129,8 +134,8 @@ def main() -> None:
         ("JointSines outputs", lambda: traj.outputs(1.234, {}), None, "-", {}),
         ("EllipseTrajectory outputs", lambda: ellipse.outputs(1.234, {}), None, "-", {}),
     ):
-        total = per_call_us(step, reps)
-        core_us = per_call_us(core, reps) if core is not None else 0.0
+        total = per_call_us(step, reps, args.repeats)
+        core_us = per_call_us(core, reps, args.repeats) if core is not None else 0.0
         nat_us = native_sum(parts) if parts else 0.0
         rows.append({
             "block": label,

@@ -1,7 +1,8 @@
 """Benchmark: the CTC closed loop on the IRB 6620 through the master, against the bare
 fmpy FMU2Slave loop on the same FMU with constant inputs, in the same run.
 
-    python bench/cosim.py [--seconds 10] [--repeats 5] [--thesis] [--out FILE]
+    python bench/cosim.py [--seconds 10] [--repeats 5] [--thesis [--thesis-cases A,B]]
+                          [--out FILE]
 
 Prints a table and writes JSON. Targets (issue 5): full loop <= 3x the bare loop, and
 >= 50x faster than real time; with --thesis, the whole study with --jobs 2 in <= 30 s
@@ -19,6 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import _unshadow  # noqa: F401 - first: bench/cosim.py must not stand in for the cosim package
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
@@ -74,18 +76,18 @@ def full_loop(seconds: float) -> tuple[float, float]:
     return t2 - t1, t1 - t0
 
 
-def thesis_timing() -> dict[str, float]:
+def thesis_timing(cases: list[str] | None = None) -> dict[str, float]:
     from cosim.study import run_study
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         r = run_study(Path(tmp) / "noplots", jobs=2, plot=False, recommended=False,
-                      echo=lambda *_: None)
+                      cases=cases, echo=lambda *_: None)
         out["thesis_simulations_s"] = time.perf_counter() - t0
         out["thesis_sim_inner_s"] = r["simulation_wall_time_s"]
         t0 = time.perf_counter()
-        run_study(Path(tmp) / "plots", jobs=2, plot=True, recommended=False,
+        run_study(Path(tmp) / "plots", jobs=2, plot=True, recommended=False, cases=cases,
                   echo=lambda *_: None)
         out["thesis_with_figures_s"] = time.perf_counter() - t0
     return out
@@ -97,9 +99,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated time per run [10]")
     ap.add_argument("--repeats", type=int, default=5, help="repeats; medians are quoted [5]")
     ap.add_argument("--thesis", action="store_true", help="also time the whole thesis study")
+    ap.add_argument("--thesis-cases", default=None, metavar="A,B",
+                    help="time only these thesis cases (comma-separated scenario names) "
+                         "instead of all 14; the targets then do not apply")
     ap.add_argument("--out", default=str(Path(__file__).with_name("results") / "cosim.json"),
                     help="JSON output [bench/results/cosim.json]")
     args = ap.parse_args(argv)
+    if not args.seconds > 0 or args.repeats < 1:
+        ap.error("--seconds and --repeats must be > 0")
+    cases = args.thesis_cases.split(",") if args.thesis_cases else None
+    if cases:
+        from cosim.thesis import THESIS_CASES
+
+        unknown = [c for c in cases if c not in THESIS_CASES]
+        if unknown:
+            ap.error(f"--thesis-cases: not thesis cases: {', '.join(unknown)}; "
+                     f"allowed: {', '.join(THESIS_CASES)}")
     path = fmu_pkg.default_fmu()
     bare, full, setup = [], [], []
     for _ in range(args.repeats):  # interleaved, so both see the same machine load
@@ -125,13 +140,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ratio full / bare = {mf / mb:.2f} (target <= 3), real-time factor "
           f"{args.seconds / mf:.0f}x (target >= 50x); setup {res['diagram_setup_s']:.2f} s")
     if args.thesis:
-        th = thesis_timing()
+        th = thesis_timing(cases)
         res.update(th)
-        res["targets"]["thesis_simulations<=30s"] = th["thesis_simulations_s"] <= 30.0
-        res["targets"]["thesis_with_figures<=60s"] = th["thesis_with_figures_s"] <= 60.0
-        print(f"thesis study, 14 runs, --jobs 2: simulations {th['thesis_simulations_s']:.1f} s "
-              f"(target <= 30), with figures and report {th['thesis_with_figures_s']:.1f} s "
-              f"(target <= 60)")
+        res["thesis_cases"] = cases or "all 14"
+        if cases is None:
+            res["targets"]["thesis_simulations<=30s"] = th["thesis_simulations_s"] <= 30.0
+            res["targets"]["thesis_with_figures<=60s"] = th["thesis_with_figures_s"] <= 60.0
+        runs = f"{len(cases)} of the 14 runs" if cases else "14 runs"
+        targets = ("(targets: all 14 runs only)", "") if cases else ("(target <= 30)",
+                                                                      "(target <= 60)")
+        print(f"thesis study, {runs}, --jobs 2: simulations {th['thesis_simulations_s']:.1f} s "
+              f"{targets[0]}, with figures and report {th['thesis_with_figures_s']:.1f} s "
+              f"{targets[1]}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=1))
     print(f"wrote {args.out}")

@@ -1,6 +1,6 @@
 """Per-call time of the SOA core against Pinocchio, from Python, on the same models.
 
-    python bench/dynamics.py [--out bench/results/dynamics.json] [--repeat 7]
+    python bench/dynamics.py [--out bench/results/dynamics.json] [--repeat 7] [--sizes 6 12 24 48]
 
 For n = 6 (the IRB 6620) and random chains of 12, 24 and 48 joints, each model is
 written with Robot.to_urdf and loaded into Pinocchio with pin.buildModelFromUrdf, so
@@ -29,6 +29,7 @@ import timeit
 from pathlib import Path
 from typing import Any
 
+import _unshadow  # noqa: F401 - first: only the installed packages are measured
 import numpy as np
 
 from plant import Robot
@@ -197,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                                      epilog=__doc__.split("\n\n", 2)[2])
     parser.add_argument("--out", type=Path, default=Path("bench/results/dynamics.json"),
                         help="JSON output file (default: %(default)s)")
-    parser.add_argument("--repeat", type=int, default=7,
+    parser.add_argument("--repeat", "--repeats", type=int, default=7,
                         help="timing repeats per measurement, the median is kept (default 7)")
     parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES),
                         help="chain sizes; 6 is the IRB 6620 (default: 6 12 24 48)")

@@ -1,6 +1,7 @@
 """Cost of one communication step of the IRB 6620 FMU (1 ms, default RK4 h_internal).
 
-    python bench/fmu.py [--steps 20000] [--json bench/results/fmu.json]
+    python bench/fmu.py [--steps 20000] [--repeat 3] [--drift-seconds 10]
+                        [--json bench/results/fmu.json]
 
 Rows (mean over --steps steps, best of --repeat runs):
 - native doStep: a C++ importer (tests/data/fmu_driver.cpp, compiled here with g++,
@@ -24,13 +25,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import _unshadow  # noqa: F401 - first: bench/fmu.py must not stand in for the fmu package
 from fmpy import extract, read_model_description
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+import fmu
+from fmu.runner import Session
 
-import fmu  # noqa: E402
-from fmu.runner import Session  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 H = 1e-3
 
@@ -98,10 +99,15 @@ def python_loops(steps: int) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=20000)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=20000, help="steps per timing loop [20000]")
+    ap.add_argument("--repeat", "--repeats", type=int, default=3,
+                    help="repeats, the best is kept [3]")
+    ap.add_argument("--drift-seconds", type=float, default=10.0,
+                    help="length of the free swing of the energy-drift rows [10]")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "fmu.json")
     args = ap.parse_args(argv)
+    if args.steps < 1 or args.repeat < 1 or not args.drift_seconds > 0:
+        ap.error("--steps, --repeat and --drift-seconds must be > 0")
 
     tmp = Path(tempfile.mkdtemp(prefix="soafmu_bench_"))
     try:
@@ -113,13 +119,14 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    sys.path.insert(0, str(ROOT / "tests"))
+    sys.path.append(str(ROOT / "tests"))   # last: nothing there shadows a package
     from test_fmu_sim import energy_drift  # the test's measurement, reused
 
-    drift = {"1e-3": energy_drift(1e-3), "1e-4": energy_drift(1e-4)}
+    drift = {h: energy_drift(float(h), seconds=args.drift_seconds) for h in ("1e-3", "1e-4")}
     result = {
         "fmu": "IRB6620 (fmu.default_fmu()), RK4, h_internal = 1e-3 s, communication step 1 ms",
         "steps": args.steps,
+        "drift_seconds": args.drift_seconds,
         "native_doStep_us": step_us,
         "native_set_step_get_us": io_us,
         **best,
@@ -139,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, us in rows:
         print(f"  {name:<50s} {us:8.2f} us")
     print("  targets: native doStep <= 10 us, fmpy overhead <= 4 us")
-    print(f"  energy drift, 10 s free swing: h=1e-3 {drift['1e-3']:.2e}, "
+    print(f"  energy drift, {args.drift_seconds:g} s free swing: h=1e-3 {drift['1e-3']:.2e}, "
           f"h=1e-4 {drift['1e-4']:.2e} (relative to the peak kinetic energy)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
