@@ -1,0 +1,155 @@
+"""Every command that README.md, fmu/README.md and docs/*.md show works as written from the
+root of a fresh clone (issue 9, item 10).
+
+The test copies the repository's files (tracked and untracked, not ignored: what a clone
+plus the change under test holds) to a temporary folder and runs each command there with
+bash, on the installed package, checking its exit status. A command is a line of a shell
+code block, or an inline code span with arguments, that starts with one of COMMAND_WORDS.
+
+A command that is too long for the suite, or names a placeholder (DIR, FILE), has its
+short variants in SHORT; a command this test cannot run has its reason in NOT_RUN. Any other
+command runs exactly as written, so a new command in the docs that does not work fails
+here until it works or gets a row.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+COMMAND_WORDS = ("soacosim", "python", "python3", "pip", "pytest")
+# `soacosim run`, `python`: the name of a program or subcommand in prose, not a command
+MIN_WORDS = {"soacosim": 3, "python": 2, "python3": 2, "pip": 2, "pytest": 2}
+
+# command as the docs show it -> the short variants run instead
+SHORT: dict[str, list[str]] = {
+    "python bench/dynamics.py": ["python bench/dynamics.py --repeat 1 --sizes 6"],
+    "python bench/fmu.py": ["python bench/fmu.py --steps 200 --repeat 1 --drift-seconds 0.1"],
+    "python bench/controllers.py": ["python bench/controllers.py --reps 100 --repeats 1"],
+    "python bench/cosim.py --thesis": [
+        "python bench/cosim.py --thesis --seconds 0.2 --repeats 1 --thesis-cases joint_ctc_x1"],
+    "soacosim analyze --out DIR": ["soacosim analyze --out results/analysis-dir --step 0"],
+    "soacosim run FILE": [
+        "printf '[master]\\nduration = 0.05\\n' > short.toml && soacosim run short.toml "
+        "--out results/file"],
+    "soacosim run SCENARIO --out DIR": [
+        "printf '[controller]\\ntype = \"actc\"\\n[master]\\nduration = 0.05\\n' > s.toml "
+        "&& soacosim run s.toml --out results/scenario-dir --plot"],
+    # brackets mark the optional flag: both forms
+    "soacosim fmu info IRB6620.fmu [--causality parameter]": [
+        "soacosim fmu info IRB6620.fmu", "soacosim fmu info IRB6620.fmu --causality parameter"],
+    # arm.urdf stands for the user's URDF: write one first (-I: the clone's root, where
+    # the source folders lack the compiled extension, is not put on sys.path)
+    "soacosim fmu build --urdf arm.urdf --out arm.fmu": [
+        "python -I -c \"from plant import Robot; Robot.irb6620().to_urdf('arm.urdf')\" && "
+        "soacosim fmu build --urdf arm.urdf --out arm.fmu"],
+}
+
+# command as the docs show it -> why this test does not run it
+NOT_RUN: dict[str, str] = {
+    "python3 -m venv .venv && . .venv/bin/activate && pip install . && soacosim thesis --out "
+    "results/thesis --jobs 2": ".ci/run runs this Quick-start block (ci:main) in a fresh venv",
+    "python3 -m venv .venv && . .venv/bin/activate && pip install \".[test]\" && pytest -q":
+        ".ci/run runs this Quick-start block (ci:test) in a fresh venv",
+    "soacosim thesis --out DIR --jobs 2": "the ci:main command with DIR = results/thesis, run "
+                                          "by .ci/run",
+    "soacosim thesis --out DIR": "the ci:main command with DIR = results/thesis, run by .ci/run",
+    "python -m pytest": "the README names it as the way not to run the tests",
+    "pytest tests/test_fmu_sim.py": "part of this test suite",
+}
+
+
+def doc_files(root: Path) -> list[Path]:
+    return [root / "README.md", root / "fmu" / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
+def commands(text: str) -> list[str]:
+    """The commands of one Markdown text, in order: shell-block lines (a trailing comment
+    dropped) and inline code spans that start with a command word and have arguments."""
+    out: list[str] = []
+    in_block, lang = False, ""
+    for line in text.splitlines():
+        fence = re.match(r"^\s*```\s*(\w*)", line)
+        if fence:
+            in_block, lang = not in_block, fence.group(1)
+            continue
+        if in_block:
+            words = line.split()
+            if lang in ("", "sh", "bash", "shell", "console") and words and \
+                    words[0] in COMMAND_WORDS:
+                out.append(re.sub(r"\s+#.*$", "", line.strip()))
+            continue
+        for span in re.findall(r"`([^`\n]+)`", line):
+            words = span.split()
+            if words and words[0] in COMMAND_WORDS and len(words) >= MIN_WORDS[words[0]]:
+                out.append(span.strip())
+    return out
+
+
+def all_commands(root: Path) -> list[str]:
+    seen: dict[str, None] = {}
+    for doc in doc_files(root):
+        for cmd in commands(doc.read_text()):
+            seen.setdefault(cmd, None)
+    return list(seen)
+
+
+def fresh_copy(dest: Path) -> Path:
+    """The repository's files (as a clone of this change holds them) under dest."""
+    listing = subprocess.run(["git", "ls-files", "-z", "-co", "--exclude-standard"],
+                             cwd=ROOT, capture_output=True, check=True).stdout
+    for name in listing.decode().split("\0"):
+        src = ROOT / name
+        if name and src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+    return dest
+
+
+def test_extraction_finds_blocks_spans_and_skips_prose():
+    text = ("Run `soacosim run --list` or `soacosim thesis`; `python`.\n"
+            "```sh\nsoacosim diagram x   # wiring\n# a comment\n```\n"
+            "```python\npython = 1\n```\n```\npip install .\n```\n")
+    assert commands(text) == ["soacosim run --list", "soacosim diagram x", "pip install ."]
+
+
+def test_tables_name_only_commands_the_docs_show():
+    shown = set(all_commands(ROOT))
+    stale = (set(SHORT) | set(NOT_RUN)) - shown
+    assert not stale, f"rows for commands no document shows any more: {sorted(stale)}"
+    assert not set(SHORT) & set(NOT_RUN)
+
+
+def test_every_documented_command_works_from_a_fresh_clone(tmp_path):
+    repo = fresh_copy(tmp_path / "clone")
+    env = {**os.environ, "MPLBACKEND": "Agg",
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    env.pop("PYTHONPATH", None)
+    failures = []
+    for cmd in all_commands(repo):
+        if cmd in NOT_RUN:
+            continue
+        for variant in SHORT.get(cmd, [cmd]):
+            proc = subprocess.run(["bash", "-c", variant], cwd=repo, env=env,
+                                  capture_output=True, text=True, timeout=300)
+            if proc.returncode != 0:
+                tail = (proc.stdout + proc.stderr).strip().splitlines()[-5:]
+                failures.append(f"{variant!r} (documented as {cmd!r}): exit status "
+                                f"{proc.returncode}\n    " + "\n    ".join(tail))
+    assert not failures, "\n".join(failures)
+
+
+@pytest.mark.parametrize("doc", ["README.md", "fmu/README.md", "docs/results.md"])
+def test_files_the_docs_link_exist(doc):
+    text = (ROOT / doc).read_text()
+    for target in re.findall(r"\]\(([^)#\s]+)\)", text):
+        if "://" in target:
+            continue
+        assert ((ROOT / doc).parent / target).exists(), f"{doc} links to missing {target}"
