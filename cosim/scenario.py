@@ -171,7 +171,7 @@ class Scenario:
         """A copy with some fields replaced, e.g. with_changes(controller={"type": "actc"}).
         A field set to None is removed (back to its default), e.g. when the new controller
         type does not use it: with_changes(controller={"type": "ctc", "gamma": None})."""
-        raw = copy.deepcopy(self.given if self.given is not None else self.data)
+        raw = copy.deepcopy(self.given if self.given is not None else _explicit(self.data))
         for sec, fields in sections.items():
             if sec in ("name", "description", "study"):
                 raw[sec] = fields
@@ -186,6 +186,15 @@ class Scenario:
                     else:
                         target[key] = value
         return check(raw, self.path)
+
+
+def _explicit(data: dict[str, Any]) -> dict[str, Any]:
+    """The fields of checked data that differ from their defaults (for a Scenario made
+    without its `given` fields)."""
+    out: dict[str, Any] = {k: data[k] for k in SCHEMA[""] if data[k] != SCHEMA[""][k][0]}
+    for sec in (s for s in SCHEMA if s):
+        out[sec] = {k: v for k, v in data[sec].items() if v != SCHEMA[sec][k][0]}
+    return out
 
 
 def _where(path: Path | None) -> str:

@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from cosim.master import Master
-from cosim.scenario import SCHEMA, USED_BY, ScenarioError, build_diagram, check, load, shipped
+from cosim.scenario import (
+    SCHEMA,
+    USED_BY,
+    Scenario,
+    ScenarioError,
+    build_diagram,
+    check,
+    load,
+    shipped,
+)
 
 
 @pytest.mark.parametrize(
@@ -83,6 +92,9 @@ def test_defaults_do_not_count_and_shipped_files_load():
     ctc = actc.with_changes(controller={"type": "ctc", "gamma": None, "gamma_mode": None,
                                         "m_min_factor": None, "m_max_factor": None})
     assert ctc["controller"]["type"] == "ctc" and ctc["controller"]["gamma"] == 500.0
+    # a Scenario made from checked data alone: only non-default fields count as given
+    bare = Scenario(actc.data)
+    assert bare.with_changes(master={"duration": 1.0})["controller"]["gamma"] == 500.0
 
 
 def test_slotine_reads_kd_not_kv():
