@@ -1,4 +1,4 @@
-"""The `soacosim` command line: run, thesis, diagram, fmu, analyze."""
+"""The `soacosim` command line: run, thesis, sweep, diagram, fmu, analyze."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pathlib import Path
 EPILOG = """examples:
   soacosim thesis --out results/thesis --jobs 2     # the chapter-6 study, 14 runs + report
   soacosim run joint_actc_x1.5 --out results/one --plot
+  soacosim sweep robustness_mass --out results/robustness   # Monte Carlo on Dask
   soacosim diagram joint_ctc_x1 --dot > ctc.dot
   soacosim fmu build --robot irb6620 --out IRB6620.fmu
   soacosim analyze --kp 100 --kv 20 --ts 0.001 --delay 1 --out results/analysis
@@ -44,20 +45,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_thesis(args: argparse.Namespace) -> int:
-    from .master import SimulationError
-    from .study import run_study
+    from .study import StudyInterrupted, run_study
 
     if args.jobs < 1:
         print(f"soacosim thesis: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
         return 2
-    _output_dir(args.out)
     t0 = time.perf_counter()
     try:
         out = run_study(args.out, jobs=args.jobs, plot=not args.no_plots,
-                        recommended=not args.thesis_only)
-    except SimulationError as exc:
-        print(f"soacosim thesis: a run failed: {exc}", file=sys.stderr)
-        return 1
+                        recommended=not args.thesis_only, overwrite=args.overwrite,
+                        resume=args.resume, dashboard_address=args.dashboard_address,
+                        duration=args.duration)
+    except StudyInterrupted as stop:
+        o = stop.outcome
+        done = len(o["records"]) + len(o["recommended"])
+        print(f"\nsoacosim thesis: {stop}; {done} runs complete, "
+              f"{len(o['not_complete'])} not ({', '.join(o['not_complete'])}); "
+              f"summary.json, report.md and manifest.json in {args.out}/; continue with "
+              f"--resume", file=sys.stderr)
+        return stop.exit_code
     print(f"\n{'scenario':28s} {'RMS error [rad]':>16s} {'max error [rad]':>16s} "
           f"{'tip RMS [m]':>12s} {'saturation':>10s}")
     for r in out["records"] + out["recommended"]:
@@ -68,8 +74,12 @@ def _cmd_thesis(args: argparse.Namespace) -> int:
     for name, ok in out["checks"].items():
         print(f"{'PASS' if ok else 'FAIL'}  {name}")
     print(f"\nsimulations {out['simulation_wall_time_s']:.1f} s, total "
-          f"{time.perf_counter() - t0:.1f} s; summary.json, summary.png and report.md in "
-          f"{args.out}/")
+          f"{time.perf_counter() - t0:.1f} s; computed {len(out['computed'])}, reused "
+          f"{len(out['reused'])}; summary.json, summary.png and report.md in {args.out}/")
+    if out["failed"]:
+        for name, msg in out["failed"].items():
+            print(f"soacosim thesis: run {name} failed: {msg}", file=sys.stderr)
+        return 1
     return 0 if all(out["checks"].values()) else 1
 
 
@@ -88,6 +98,53 @@ def _cmd_diagram(args: argparse.Namespace) -> int:
     print(d.to_dot() if args.dot else d)
     d.blocks["plant"].close()
     return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .study import StudyInterrupted
+    from .sweep import load_sweep, resolve, run_sweep, shipped_sweeps
+
+    if args.list:
+        for p in shipped_sweeps():
+            print(p.stem)
+        return 0
+    if not args.file or not args.out:
+        print("soacosim sweep: FILE and --out DIR are required (or --list)", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"soacosim sweep: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
+    sw = load_sweep(resolve(args.file))
+    try:
+        out = run_sweep(sw, args.out, workers=args.workers, scheduler=args.scheduler,
+                        overwrite=args.overwrite, resume=args.resume, keep_logs=args.keep_logs,
+                        plot=not args.no_plots, progress=not args.quiet,
+                        dashboard_address=args.dashboard_address)
+    except StudyInterrupted as stop:
+        o = stop.outcome
+        c = o["counts"]
+        print(f"\nsoacosim sweep: {stop}; {c['complete']} runs complete, {c['failed']} "
+              f"failed, {c['interrupted']} not computed; results.parquet, report.md and "
+              f"manifest.json in {args.out}/; continue with --resume", file=sys.stderr)
+        return stop.exit_code
+    c = out["counts"]
+    print(f"{out['runs']} runs: {c['complete']} complete, {c['failed']} failed; computed "
+          f"{out['computed']}, reused {out['reused']}; {out['wall_time_s']:.1f} s")
+    print(f"results in {args.out}/ (results.parquet, report.md"
+          + (", " + ", ".join(out["figures"]) if out["figures"] else "") + ")")
+    return 0
+
+
+def _add_study_output_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--overwrite", action="store_true",
+                   help="replace a non-empty output folder whole")
+    g.add_argument("--resume", action="store_true",
+                   help="continue a study in --out: compute only the runs that are not "
+                        "complete (verified by their manifests) or whose scenario changed")
+    p.add_argument("--dashboard-address", default=":8787", metavar="ADDR",
+                   help="the local cluster's Dask dashboard (default :8787; ':0' any free "
+                        "port)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,7 +175,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--thesis-only", action="store_true",
                    help="only the 14 thesis cases, without the recommended-gain runs")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="simulated time of every run (default: the scenarios' 20 s; "
+                        "shorter for a quick check, the report's checks may then fail)")
+    _add_study_output_flags(p)
     p.set_defaults(func=_cmd_thesis)
+
+    p = sub.add_parser("sweep", help="a sweep or Monte Carlo study on Dask",
+                       description="Run every combination of a sweep file (TOML: a base "
+                                   "scenario, [set], [grid], [random]; docs/sweeps.md) on "
+                                   "Dask and write results.parquet (one row per run), "
+                                   "figures and report.md.")
+    p.add_argument("file", nargs="?", help="sweep file or shipped sweep name")
+    p.add_argument("--out", help="output directory")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="run on an existing Dask cluster, e.g. tcp://host:8786 (default: "
+                        "$DASK_SCHEDULER_ADDRESS, else a local cluster)")
+    p.add_argument("--keep-logs", action="store_true",
+                   help="also keep each run's result folder in runs/<name>/")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list the shipped sweeps")
+    _add_study_output_flags(p)
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("diagram", help="print a scenario's block diagram",
                        description="Print the diagram of a scenario (blocks, ports, "

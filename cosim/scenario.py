@@ -51,6 +51,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
     },
     "plant": {
         "mass_factor": (1.0, "float", None),
+        "link_mass_factor": (1.0, "vec", None),
         "fmu": ("default", "str", None),
         "payload_mass": (0.0, "float", None),
         "payload_com": ([0.0, 0.0, 0.0], "vec", None),
@@ -171,6 +172,9 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         if p[key] < 0:
             raise ScenarioError(f"{where}: [plant].{key} must be >= 0 (0 = none / the FMU's "
                                 f"default), got {p[key]}")
+    if np.any(np.asarray(p["link_mass_factor"]) <= 0):
+        raise ScenarioError(f"{where}: [plant].link_mass_factor must be > 0, got "
+                            f"{p['link_mass_factor']}")
     for key in ("viscous", "coulomb"):
         if np.any(np.asarray(p[key]) < 0):
             raise ScenarioError(f"{where}: [plant].{key} must be >= 0, got {p[key]}")
@@ -308,6 +312,9 @@ def plant_robot(sc: Scenario, robot: Robot) -> Robot:
     p = sc["plant"]
     where = _where(sc.path)
     plant = robot.scaled(p["mass_factor"]) if p["mass_factor"] != 1.0 else robot
+    link_factor = _per_joint(p["link_mass_factor"], robot.dof, "[plant].link_mass_factor", where)
+    if np.any(link_factor != 1.0):  # per-link mass errors (each inertia scales with its mass)
+        plant = plant.with_masses(plant.masses * link_factor)
     if p["payload_mass"] > 0:
         plant = plant.with_payload(p["payload_mass"], p["payload_com"])
     visc = _per_joint(p["viscous"], robot.dof, "[plant].viscous", where)

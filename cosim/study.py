@@ -1,67 +1,539 @@
-"""Running a study: many scenario runs into one output folder, in parallel, with one
-summary, figure and report (the thesis study is one, cosim/thesis.py)."""
+"""Running many scenarios: the execution engine of studies and sweeps (Dask), and the thesis
+study on it (cases, checks and report text in cosim/thesis.py; sweeps in cosim/sweep.py).
+
+Every multi-run command runs its runs as Dask tasks: on a `LocalCluster` of worker
+processes (one thread each) by default, or on an existing cluster by scheduler address.
+The engine gives them the same guarantees (issue "Nothing lost, nothing silent", item 2):
+- a worker process that dies is reported by name and its run retried once (the local
+  scheduler's `allowed-failures` = 1); the other workers' runs continue;
+- SIGINT and SIGTERM stop the study cleanly: the caller writes what finished and marks the
+  rest, and `StudyInterrupted` carries the exit code 130 / 143;
+- each run is named by a content hash of its scenario, so `--resume` reuses exactly the runs
+  whose scenario did not change and whose outputs verify against their manifest.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import logging
 import os
+import queue
+import shutil
+import signal
+import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .outputs import (
+    OutputError,
+    atomic_write_json,
+    atomic_write_text,
+    check_target,
+    now,
+    read_manifest,
+    verify,
+    write_manifest,
+)
 from .scenario import SCENARIO_DIR, load
 from .thesis import RECOMMENDED_CASES, THESIS_CASES, _report, acceptance
 
+# ------------------------------------------------------------------ content hashes
 
-def _one(args: tuple[str, str, bool]) -> dict[str, Any]:
-    name, out, plot = args
+
+def content_hash(obj: Any) -> str:
+    """SHA-256 of a JSON-able object in canonical form (sorted keys, exact float repr)."""
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def scenario_hash(data: dict[str, Any]) -> str:
+    """The content hash of a checked scenario: every field that changes the simulation
+    (its name and description do not)."""
+    return content_hash({k: v for k, v in data.items() if k not in ("name", "description")})
+
+
+# ------------------------------------------------------------------ the engine
+
+
+class StudyInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped a study; what finished was written first. `exit_code` is
+    128 + the signal number (130 for SIGINT, 143 for SIGTERM)."""
+
+    def __init__(self, signum: int, outcome: Any = None) -> None:
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum = signum
+        self.exit_code = 128 + signum
+        self.outcome = outcome
+
+
+class _Stop(BaseException):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@dataclass
+class Task:
+    """One run for the engine: `fn(*args)` on a worker; `name` is what the user sees."""
+
+    name: str
+    key: str
+    fn: Callable[..., dict[str, Any]]
+    args: tuple[Any, ...]
+
+
+@dataclass
+class Execution:
+    """What the engine did: results by task name (None: lost to the infrastructure, see
+    `errors`), the signal that stopped it (None if it ran to the end), worker deaths."""
+
+    results: dict[str, dict[str, Any]] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+    signum: int | None = None
+    deaths: list[str] = field(default_factory=list)
+    dashboard: str | None = None
+    workers: int = 0
+    wall_time_s: float = 0.0
+
+
+@contextlib.contextmanager
+def _signals_raise() -> Iterator[None]:
+    """SIGINT and SIGTERM raise _Stop in the main thread while the block runs; the first one
+    also makes later ones ignored, so the clean-up that follows is not interrupted."""
+
+    def handler(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise _Stop(signum)
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in old:
+        signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def _quiet_distributed(level: int = logging.CRITICAL) -> Iterator[None]:
+    """Dask logs every worker restart and every cancelled task at WARNING; the engine
+    reports those itself, in one line each."""
+    names = ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.worker",
+             "distributed.core", "distributed.client", "distributed.comm",
+             "distributed.deploy.spec", "tornado", "asyncio", "bokeh")
+    saved = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(level)
+    try:
+        yield
+    finally:
+        for n, lv in saved.items():
+            logging.getLogger(n).setLevel(lv)
+
+
+def default_workers() -> int:
+    """One worker per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def scheduler_address(scheduler: str | None) -> str | None:
+    """`--scheduler` or, when not given, DASK_SCHEDULER_ADDRESS; None: a local cluster."""
+    addr = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    if addr is not None and "://" not in addr and ":" not in addr:
+        raise ValueError(f"--scheduler {addr!r}: expected an address like tcp://host:8786")
+    return addr
+
+
+def _worker_env() -> dict[str, str]:
+    # One BLAS/OpenMP thread per worker process: the workers are the parallelism.
+    return {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+            "MPLBACKEND": "Agg"}
+
+
+def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | None = None,
+            dashboard_address: str = ":8787", echo: Callable[[str], Any] = print,
+            progress: bool = False, label: str = "runs",
+            on_result: Callable[[Task, dict[str, Any] | None, str | None], Any] | None = None,
+            ) -> Execution:
+    """Run `tasks` on Dask and call `on_result(task, result, error)` in this thread as each
+    ends (error: the infrastructure lost it, e.g. its worker died twice). SIGINT/SIGTERM
+    stop it: running tasks are cancelled and `Execution.signum` says which signal."""
+    import dask
+    import distributed
+
+    ex = Execution()
+    t0 = time.perf_counter()
+    if not tasks:
+        return ex
+    address = scheduler_address(scheduler)
+    n = workers if workers is not None else default_workers()
+    if n < 1:
+        raise ValueError(f"--workers must be >= 1, got {n}")
+    deaths: queue.Queue[dict[str, Any]] = queue.Queue()
+    by_key = {t.key: t for t in tasks}
+    known: dict[str, tuple[str, int | None]] = {}  # worker address -> (name, pid)
+    cluster = client = None
+    bar = None
+    futures: list[Any] = []
+    with _signals_raise(), _quiet_distributed():
+        try:
+            if address is None:
+                with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                                      "distributed.worker.daemon": False}):
+                    cluster = distributed.LocalCluster(
+                        n_workers=n, threads_per_worker=1, processes=True,
+                        dashboard_address=dashboard_address, silence_logs=logging.CRITICAL,
+                        env=_worker_env())
+                client = distributed.Client(cluster)
+            else:
+                try:
+                    client = distributed.Client(address, timeout="20s")
+                except OSError as exc:
+                    raise OutputError(f"--scheduler {address}: cannot connect: {exc}") from None
+            ex.dashboard = client.dashboard_link if _has_dashboard(client) else None
+            info = client.scheduler_info()
+            for addr, w in info.get("workers", {}).items():
+                known[addr] = (str(w.get("name", addr)), w.get("pid"))
+            ex.workers = len(known)
+            where = "local cluster" if address is None else f"scheduler {address}"
+            echo(f"{len(tasks)} {label} on a {where} with {ex.workers} worker(s)"
+                 + (f"; dashboard {ex.dashboard}" if ex.dashboard else ""))
+
+            def on_event(event: Any) -> None:
+                msg = event[1] if isinstance(event, tuple) else event
+                if (isinstance(msg, dict) and msg.get("action") == "remove-worker"
+                        and not msg.get("expected")):
+                    deaths.put(msg)
+
+            client.subscribe_topic("all", on_event)
+            futures = [client.submit(t.fn, *t.args, key=t.key, pure=False) for t in tasks]
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=len(tasks), unit="run", file=sys.stderr, dynamic_ncols=True,
+                           desc=label)
+            n_failed = 0
+            ac = distributed.as_completed(futures)
+            remaining = len(futures)
+            while remaining:
+                batch = ac.next_batch(block=False) if ac.has_ready() else []
+                _report_deaths(deaths, known, by_key, ex, echo, bar)
+                if not batch:
+                    time.sleep(0.05)
+                    continue
+                for fut in batch:
+                    remaining -= 1
+                    task = by_key[fut.key]
+                    res: dict[str, Any] | None = None
+                    err: str | None = None
+                    try:
+                        res = fut.result()
+                    except Exception as exc:  # the infrastructure lost the run
+                        err = _lost_message(exc)
+                    fut.release()
+                    if res is not None:
+                        ex.results[task.name] = res
+                        w = res.get("worker")
+                        if w:
+                            known.setdefault(w, (str(res.get("worker_name", w)),
+                                                 res.get("worker_pid")))
+                        if res.get("status") != "complete":
+                            n_failed += 1
+                    else:
+                        ex.errors[task.name] = err or "lost"
+                        n_failed += 1
+                    if on_result is not None:
+                        on_result(task, res, err)
+                    if bar is not None:
+                        bar.set_postfix_str(f"failed {n_failed}", refresh=False)
+                        bar.update(1)
+            _report_deaths(deaths, known, by_key, ex, echo, bar)
+        except _Stop as stop:
+            ex.signum = stop.signum
+        finally:
+            if bar is not None:
+                bar.close()
+            if client is not None:
+                with contextlib.suppress(Exception):
+                    client.unsubscribe_topic("all")
+                if ex.signum is not None and address is not None:
+                    with contextlib.suppress(Exception):
+                        client.cancel([f for f in futures if not f.done()], force=True)
+                with contextlib.suppress(Exception):
+                    client.close(timeout=10)
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close(timeout=10)
+    ex.wall_time_s = time.perf_counter() - t0
+    return ex
+
+
+def _has_dashboard(client: Any) -> bool:
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        return False
+    return bool(client.scheduler_info().get("services", {}).get("dashboard"))
+
+
+def _lost_message(exc: BaseException) -> str:
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return ("lost: its worker process died twice while running it (Dask KilledWorker; "
+                "retried once)")
+    return f"lost: {name}: {exc}"
+
+
+def _report_deaths(deaths: queue.Queue[dict[str, Any]], known: dict[str, tuple[str, Any]],
+                   by_key: dict[str, Task], ex: Execution, echo: Callable[[str], Any],
+                   bar: Any) -> None:
+    while True:
+        try:
+            msg = deaths.get_nowait()
+        except queue.Empty:
+            return
+        addr = str(msg.get("worker", "?"))
+        name, pid = known.get(addr, (addr, None))
+        runs = sorted(by_key[k].name for k in msg.get("processing-tasks", ()) if k in by_key)
+        who = f"worker {name} ({addr}" + (f", pid {pid}" if pid else "") + ")"
+        line = (f"{who} died" + (f" while running {', '.join(runs)}; Dask retries "
+                                 f"{'it' if len(runs) == 1 else 'them'} on another worker"
+                                 if runs else ""))
+        ex.deaths.append(line)
+        if bar is not None:
+            bar.write(line, file=sys.stderr)
+        else:
+            echo(line)
+
+
+def worker_identity() -> dict[str, Any]:
+    """Which Dask worker runs the calling task (address, name, pid); empty outside Dask."""
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+    except (ImportError, ValueError):
+        return {}
+    return {"worker": str(w.address), "worker_name": str(w.name), "worker_pid": os.getpid()}
+
+
+# ------------------------------------------------------------------ output folders
+
+
+def prepare_target(out: Path, *, overwrite: bool, resume: bool) -> dict[str, Any] | None:
+    """Make `out` ready for a study: refuse a non-empty folder unless overwrite (the old one
+    is removed whole) or resume (its manifest is returned). Checked before any work."""
+    if overwrite and resume:
+        raise ValueError("--overwrite and --resume exclude each other")
+    mode = "overwrite" if overwrite else "resume" if resume else "new"
+    check_target(out, mode)
+    old = None
+    if out.exists() and any(out.iterdir()):
+        if overwrite:
+            aside = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, aside)
+            shutil.rmtree(aside, ignore_errors=True)
+        else:  # resume
+            old = read_manifest(out)
+            if old is None or "runs" not in old:
+                raise OutputError(f"--out {out}: --resume needs a study folder with "
+                                  f"manifest.json; this one has none (use --overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+    return old
+
+
+def remove_stale_temporaries(out: Path) -> None:
+    """Temporary run folders left by workers that were stopped or killed mid-run."""
+    for p in out.glob(".*.tmp-*"):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+
+
+# ------------------------------------------------------------------ the thesis study
+
+
+def _run_into(sc: Any, target: Path, plot: bool) -> dict[str, Any]:
+    """One scenario into its own run folder (owned and atomic, cosim/outputs.py)."""
+    import inspect
+
+    from .outputs import RunFolder
     from .runner import run_scenario
 
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    sc = load(SCENARIO_DIR / f"{name}.toml")
-    _, rec = run_scenario(sc, Path(out) / name, plot=plot, progress=False)
+    if "overwrite" in inspect.signature(run_scenario).parameters:
+        _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False)
+        return rec
+    with RunFolder(target, overwrite=True) as rf:
+        _, rec = run_scenario(sc, rf.tmp, plot=plot, progress=False)
+        rf.finish("complete")
     return rec
+
+
+def study_scenario(name: str, duration: float | None = None) -> Any:
+    """A shipped scenario of the study, with its duration replaced when one is given."""
+    sc = load(SCENARIO_DIR / f"{name}.toml")
+    if duration is not None:
+        sc = sc.with_changes(master={"duration": duration})
+    return sc
+
+
+def study_task(name: str, out: str, plot: bool, duration: float | None = None
+               ) -> dict[str, Any]:
+    """One run of a study, on a worker: a result dict with `status` and the run's record."""
+    from .master import SimulationError
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    t0 = time.perf_counter()
+    ident = worker_identity()
+    try:
+        sc = study_scenario(name, duration)
+        rec = _run_into(sc, Path(out) / name, plot)
+    except SimulationError as exc:
+        return {"status": "failed", "error": str(exc), **ident,
+                "wall_time_s": time.perf_counter() - t0}
+    except Exception as exc:
+        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", **ident,
+                "wall_time_s": time.perf_counter() - t0}
+    return {"status": "complete", "record": rec, **ident}
+
+
+def _study_entry_hash(name: str, plot: bool, duration: float | None) -> str:
+    sc = study_scenario(name, duration)
+    return content_hash({"scenario": scenario_hash(sc.data), "plot": plot})
+
+
+def _reusable(out: Path, name: str, h: str, old: dict[str, Any] | None
+              ) -> dict[str, Any] | None:
+    """The record of a finished run that --resume can keep: listed complete with the same
+    hash in the study manifest, and its folder verifies against its own manifest."""
+    if old is None:
+        return None
+    entry = next((r for r in old.get("runs", []) if r.get("name") == name), None)
+    if not entry or entry.get("status") != "complete" or entry.get("hash") != h:
+        return None
+    folder = out / name
+    if not verify(folder):
+        return None
+    try:
+        return json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
               recommended: bool = True, cases: list[str] | None = None,
-              echo: Any = print) -> dict[str, Any]:
-    """Run the study into `out`; writes summary.json, summary.png and report.md."""
+              echo: Any = print, overwrite: bool = False, resume: bool = False,
+              scheduler: str | None = None, dashboard_address: str = ":8787",
+              progress: bool = False, duration: float | None = None) -> dict[str, Any]:
+    """Run the study into `out`; writes summary.json, summary.png, report.md, manifest.json
+    and one folder per run. A non-empty `out` is refused unless `overwrite` (replaced whole)
+    or `resume` (only runs that are not complete, or whose scenario changed, are computed).
+    `duration` replaces every scenario's simulated time (quick checks).
+    SIGINT/SIGTERM: what finished is written and listed, then StudyInterrupted is raised."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    if duration is not None and not duration > 0:
+        raise ValueError(f"--duration must be > 0 seconds, got {duration}")
     if cases is not None and not cases:
         raise ValueError("run_study: cases is empty (None runs the thesis cases)")
     names = list(cases or THESIS_CASES)
     extra = [] if (cases or not recommended) else list(RECOMMENDED_CASES)
+    all_names = names + extra
+    # Loading every scenario first: a bad case name fails before any work.
+    hashes = {n: _study_entry_hash(n, plot, duration) for n in all_names}
+    old = prepare_target(out, overwrite=overwrite, resume=resume)
+    started = now()
     t0 = time.perf_counter()
-    todo = [(n, str(out), plot) for n in names + extra]
-    records: list[dict[str, Any]] = []
-    if jobs <= 1:
-        for i, a in enumerate(todo):
-            records.append(_one(a))
-            echo(f"[{i + 1}/{len(todo)}] {a[0]}: rms error "
-                 f"{records[-1]['rms_error_rad']:.3e} rad")
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for i, rec in enumerate(pool.map(_one, todo)):
-                records.append(rec)
-                echo(f"[{i + 1}/{len(todo)}] {rec['scenario']}: rms error "
-                     f"{rec['rms_error_rad']:.3e} rad ({rec['wall_time_s']:.1f} s)")
+    status: dict[str, str] = {n: "interrupted" for n in all_names}
+    records: dict[str, dict[str, Any]] = {}
+    errors: dict[str, str] = {}
+    reused = []
+    for n in all_names:
+        rec = _reusable(out, n, hashes[n], old)
+        if rec is not None:
+            records[n] = rec
+            status[n] = "complete"
+            reused.append(n)
+    if reused:
+        echo(f"resume: {len(reused)} of {len(all_names)} runs complete and verified, "
+             f"{len(all_names) - len(reused)} to compute")
+
+    def runs_list() -> list[dict[str, Any]]:
+        return [{"name": n, "status": status[n], "hash": hashes[n],
+                 **({"error": errors[n]} if n in errors else {})} for n in all_names]
+
+    def checkpoint() -> None:
+        write_manifest(out, status="running", started=started, runs=runs_list())
+
+    checkpoint()
+    todo = [n for n in all_names if n not in records]
+    done_count = [len(reused)]
+
+    def on_result(task: Task, res: dict[str, Any] | None, err: str | None) -> None:
+        done_count[0] += 1
+        n = task.name
+        if res is not None and res.get("status") == "complete":
+            records[n] = res["record"]
+            status[n] = "complete"
+            r = records[n]
+            echo(f"[{done_count[0]}/{len(all_names)}] {n}: rms error "
+                 f"{r['rms_error_rad']:.3e} rad ({r['wall_time_s']:.1f} s)")
+        else:
+            status[n] = "failed"
+            errors[n] = (res or {}).get("error") or err or "failed"
+            echo(f"[{done_count[0]}/{len(all_names)}] {n}: FAILED: {errors[n]}")
+        checkpoint()
+
+    tasks = [Task(n, f"{n}-{hashes[n][:12]}", study_task,
+                  (n, str(out), plot, duration)) for n in todo]
+    ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
+                 echo=echo, progress=progress, label="runs", on_result=on_result)
+    remove_stale_temporaries(out)
     sim_wall = time.perf_counter() - t0
-    thesis = [r for r in records if r["scenario"] in names]
-    rec_extra = [r for r in records if r["scenario"] in extra]
-    (out / "summary.json").write_text(json.dumps(thesis, indent=1))
+    thesis = [records[n] for n in names if n in records]
+    rec_extra = [records[n] for n in extra if n in records]
+    atomic_write_json(out / "summary.json", thesis)
     if rec_extra:
-        (out / "summary_recommended.json").write_text(json.dumps(rec_extra, indent=1))
+        atomic_write_json(out / "summary_recommended.json", rec_extra)
+    else:
+        (out / "summary_recommended.json").unlink(missing_ok=True)
     figures = []
-    if plot:
+    interrupted = ex.signum is not None
+    if plot and not interrupted and thesis + rec_extra:
         from .plots import summary_figure
 
         figures.append(summary_figure(thesis + rec_extra, out / "summary.png").name)
+    else:
+        (out / "summary.png").unlink(missing_ok=True)
     checks = acceptance(thesis)
     report = _report(thesis, rec_extra, checks, figures, sim_wall)
-    (out / "report.md").write_text(report)
-    total = time.perf_counter() - t0
-    return {"records": thesis, "recommended": rec_extra, "checks": checks,
-            "wall_time_s": total, "simulation_wall_time_s": sim_wall}
+    missing = [n for n in all_names if status[n] != "complete"]
+    if missing:
+        report += ("\n## Not complete\n\n" + "".join(
+            f"- {n}: {status[n]}" + (f" ({errors[n]})" if n in errors else "") + "\n"
+            for n in missing))
+    atomic_write_text(out / "report.md", report)
+    final = ("interrupted" if interrupted else "failed" if missing else "complete")
+    write_manifest(out, status=final, started=started, runs=runs_list())
+    outcome = {"records": thesis, "recommended": rec_extra, "checks": checks,
+               "wall_time_s": time.perf_counter() - t0, "simulation_wall_time_s": sim_wall,
+               "computed": [n for n in todo if n in ex.results or n in ex.errors],
+               "reused": reused, "failed": {n: errors[n] for n in errors},
+               "not_complete": missing, "worker_deaths": ex.deaths,
+               "status": final}
+    if interrupted:
+        assert ex.signum is not None
+        raise StudyInterrupted(ex.signum, outcome)
+    return outcome
