@@ -71,6 +71,10 @@ class StudyInterrupted(KeyboardInterrupt):
         self.outcome = outcome
 
 
+class EngineError(OSError):
+    """The Dask cluster could not be started or reached."""
+
+
 class _Stop(BaseException):
     def __init__(self, signum: int) -> None:
         super().__init__(signum)
@@ -82,7 +86,7 @@ class Task:
     """One run for the engine: `fn(*args)` on a worker; `name` is what the user sees."""
 
     name: str
-    key: str
+    key: Any  # a Dask key: ("group", i) lets the scheduler queue the runs of one study
     fn: Callable[..., dict[str, Any]]
     args: tuple[Any, ...]
 
@@ -185,25 +189,35 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
     cluster = client = None
     bar = None
     futures: list[Any] = []
+    pids: dict[str, int] = {}
     with _signals_raise(), _quiet_distributed():
         try:
             if address is None:
+                # allowed-failures 1: a run whose worker dies is retried once, then
+                # reported lost (KilledWorker). worker-saturation 1.0: a worker holds only
+                # the run it is running, so a death names exactly that run.
                 with dask.config.set({"distributed.scheduler.allowed-failures": 1,
-                                      "distributed.worker.daemon": False}):
-                    cluster = distributed.LocalCluster(
-                        n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=dashboard_address, silence_logs=logging.CRITICAL,
-                        env=_worker_env())
+                                      "distributed.scheduler.worker-saturation": 1.0}):
+                    try:
+                        cluster = distributed.LocalCluster(
+                            n_workers=n, threads_per_worker=1, processes=True,
+                            dashboard_address=dashboard_address,
+                            silence_logs=logging.CRITICAL, env=_worker_env())
+                    except Exception as exc:
+                        raise EngineError(f"cannot start a local Dask cluster of {n} "
+                                          f"worker(s): {type(exc).__name__}: {exc}") from None
                 client = distributed.Client(cluster)
             else:
                 try:
                     client = distributed.Client(address, timeout="20s")
                 except OSError as exc:
-                    raise OutputError(f"--scheduler {address}: cannot connect: {exc}") from None
+                    raise EngineError(f"--scheduler {address}: cannot connect: {exc}") from None
             ex.dashboard = client.dashboard_link if _has_dashboard(client) else None
             info = client.scheduler_info()
+            with contextlib.suppress(Exception):
+                pids = client.run(os.getpid)
             for addr, w in info.get("workers", {}).items():
-                known[addr] = (str(w.get("name", addr)), w.get("pid"))
+                known[addr] = (str(w.get("name", addr)), pids.get(addr))
             ex.workers = len(known)
             where = "local cluster" if address is None else f"scheduler {address}"
             echo(f"{len(tasks)} {label} on a {where} with {ex.workers} worker(s)"
@@ -244,9 +258,8 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
                     if res is not None:
                         ex.results[task.name] = res
                         w = res.get("worker")
-                        if w:
-                            known.setdefault(w, (str(res.get("worker_name", w)),
-                                                 res.get("worker_pid")))
+                        if w:  # workers restarted after a death are new to `known`
+                            known[w] = (str(res.get("worker_name", w)), res.get("worker_pid"))
                         if res.get("status") != "complete":
                             n_failed += 1
                     else:
@@ -307,8 +320,7 @@ def _report_deaths(deaths: queue.Queue[dict[str, Any]], known: dict[str, tuple[s
         runs = sorted(by_key[k].name for k in msg.get("processing-tasks", ()) if k in by_key)
         who = f"worker {name} ({addr}" + (f", pid {pid}" if pid else "") + ")"
         line = (f"{who} died" + (f" while running {', '.join(runs)}; Dask retries "
-                                 f"{'it' if len(runs) == 1 else 'them'} on another worker"
-                                 if runs else ""))
+                                 f"{'it' if len(runs) == 1 else 'them'}" if runs else ""))
         ex.deaths.append(line)
         if bar is not None:
             bar.write(line, file=sys.stderr)
@@ -366,17 +378,9 @@ def remove_stale_temporaries(out: Path) -> None:
 
 def _run_into(sc: Any, target: Path, plot: bool) -> dict[str, Any]:
     """One scenario into its own run folder (owned and atomic, cosim/outputs.py)."""
-    import inspect
-
-    from .outputs import RunFolder
     from .runner import run_scenario
 
-    if "overwrite" in inspect.signature(run_scenario).parameters:
-        _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False)
-        return rec
-    with RunFolder(target, overwrite=True) as rf:
-        _, rec = run_scenario(sc, rf.tmp, plot=plot, progress=False)
-        rf.finish("complete")
+    _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False)
     return rec
 
 
@@ -496,8 +500,8 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
             echo(f"[{done_count[0]}/{len(all_names)}] {n}: FAILED: {errors[n]}")
         checkpoint()
 
-    tasks = [Task(n, f"{n}-{hashes[n][:12]}", study_task,
-                  (n, str(out), plot, duration)) for n in todo]
+    tasks = [Task(n, ("soacosim-study", i), study_task,
+                  (n, str(out), plot, duration)) for i, n in enumerate(todo)]
     ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
                  echo=echo, progress=progress, label="runs", on_result=on_result)
     remove_stale_temporaries(out)

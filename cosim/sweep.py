@@ -551,7 +551,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
 
     todo = [run for run in sw.runs if run.name not in rows]
     base_path = str(sw.base.path) if sw.base.path else None
-    tasks = [Task(run.name, f"{sw.name}-{run.name}-{run.hash[:12]}", _task_entry,
+    tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
                   (run.data, base_path, str(runs_dir / run.name) if keep_logs else None,
                    sw.metrics, run.index)) for run in todo]
     try:
