@@ -1,0 +1,125 @@
+"""The thesis study on the Dask engine (issue 9 item 2, issue 14 item 6), on real
+processes: kill -9 of one worker mid-study (its run retried, the others unharmed, the summary
+complete), SIGINT to `soacosim thesis --jobs 2` then --resume (only the unfinished runs are
+computed), a reused folder refused, --overwrite replacing it whole.
+
+"Bit for bit": summary.json of the resumed study equals the uninterrupted one's byte for
+byte once each record's `wall_time_s` (how long that run took on this machine) is removed;
+every other field (RMS, max error, final masses, ...) is compared exactly."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+
+import pytest
+from dask_helpers import kill9, run_cli, soacosim, spawned_workers, wait_until
+
+from cosim.outputs import read_manifest, verify
+from cosim.study import run_study
+from cosim.thesis import THESIS_CASES
+
+ARGS = ("--jobs", "2", "--duration", "0.2", "--no-plots", "--thesis-only",
+        "--dashboard-address", ":0")
+
+
+def _complete(out):
+    man = read_manifest(out)
+    return [] if man is None else [r["name"] for r in man.get("runs", [])
+                                   if r["status"] == "complete"]
+
+
+def _summary_without_wall_time(out):
+    recs = json.loads((out / "summary.json").read_text())
+    for r in recs:
+        r.pop("wall_time_s")
+    return json.dumps(recs, indent=1)
+
+
+@pytest.fixture(scope="module")
+def killed_worker_study(tmp_path_factory):
+    """The study with one worker killed (kill -9) after its first runs."""
+    out = tmp_path_factory.mktemp("thesis") / "ref"
+    p = soacosim("thesis", "--out", str(out), *ARGS)
+    wait_until(lambda: len(_complete(out)) >= 2, 180, "2 runs complete", p)
+    victim = spawned_workers(p.pid)[0]
+    kill9(victim)
+    stdout, stderr = p.communicate(timeout=300)
+    return out, p.returncode, stdout, stderr, victim.pid
+
+
+def test_killed_worker_run_retried_others_unharmed(killed_worker_study):
+    out, rc, stdout, stderr, pid = killed_worker_study
+    assert rc in (0, 1), stderr  # 1 only if a check of the 0.2 s runs fails: not a crash
+    assert "Traceback" not in stderr and "BrokenProcessPool" not in stderr
+    assert re.search(rf"worker \S+ \(tcp://\S+, pid {pid}\) died", stdout), stdout
+    # killed between two runs it holds none; mid-run, that run is named and retried
+    m = re.search(rf"pid {pid}\) died while running (\S+); Dask retries it", stdout)
+    killed_run = m.group(1) if m else THESIS_CASES[0]
+    man = read_manifest(out)
+    assert man["status"] == "complete"
+    assert [r["name"] for r in man["runs"]] == THESIS_CASES
+    assert all(r["status"] == "complete" for r in man["runs"])
+    assert all(verify(out / name) for name in THESIS_CASES)
+    recs = json.loads((out / "summary.json").read_text())
+    assert [r["scenario"] for r in recs] == THESIS_CASES and killed_run in THESIS_CASES
+    assert stdout.count(f"] {killed_run}: rms error") == 1  # reported once, when it ended
+    assert not list(out.glob(".*tmp*"))
+
+
+def test_sigint_then_resume_equals_uninterrupted(killed_worker_study, tmp_path):
+    ref = killed_worker_study[0]
+    out = tmp_path / "int"
+    p = soacosim("thesis", "--out", str(out), *ARGS)
+    wait_until(lambda: len(_complete(out)) >= 3, 180, "3 runs complete", p)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr
+    assert "continue with --resume" in stderr
+    man = read_manifest(out)
+    assert man["status"] == "interrupted" and len(man["runs"]) == len(THESIS_CASES)
+    done = [r["name"] for r in man["runs"] if r["status"] == "complete"]
+    assert 3 <= len(done) < len(THESIS_CASES)
+    assert all(r["status"] == "interrupted" for r in man["runs"] if r["name"] not in done)
+    assert all(verify(out / n) for n in done)
+    assert [r["scenario"] for r in json.loads((out / "summary.json").read_text())] == [
+        n for n in THESIS_CASES if n in done]  # the top-level summary of what finished
+    assert "## Not complete" in (out / "report.md").read_text()
+    assert not list(out.glob(".*tmp*"))
+
+    r = run_cli("thesis", "--out", str(out), *ARGS[:-2])
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "--overwrite" in r.stderr and "--resume" in r.stderr and "Traceback" not in r.stderr
+
+    r = run_cli("thesis", "--out", str(out), "--resume", *ARGS)
+    assert r.returncode in (0, 1), r.stderr
+    missing = len(THESIS_CASES) - len(done)
+    assert f"computed {missing}, reused {len(done)}" in r.stdout
+    assert f"resume: {len(done)} of {len(THESIS_CASES)} runs complete and verified" in r.stdout
+    assert read_manifest(out)["status"] == "complete"
+    assert _summary_without_wall_time(out) == _summary_without_wall_time(ref)
+
+
+def test_resume_verifies_run_folders_and_overwrite_replaces_whole(tmp_path):
+    out = tmp_path / "s"
+    cases = ["joint_ctc_x1", "joint_actc_x1"]
+    kw = dict(jobs=1, plot=False, cases=cases, duration=0.1, echo=lambda s: None,
+              dashboard_address=":0")
+    first = run_study(out, **kw)
+    assert first["computed"] == cases
+    again = run_study(out, resume=True, **kw)
+    assert again["computed"] == [] and again["reused"] == cases
+    # a run folder whose files no longer match its manifest is computed again
+    with open(out / "joint_actc_x1" / "summary.json", "a") as fh:
+        fh.write(" ")
+    again = run_study(out, resume=True, **kw)
+    assert again["computed"] == ["joint_actc_x1"]
+    # a changed scenario (another duration: another content hash) is computed again
+    changed = run_study(out, resume=True, **{**kw, "duration": 0.12})
+    assert changed["computed"] == cases
+    (out / "stale.txt").write_text("from an earlier study")
+    run_study(out, overwrite=True, **{**kw, "cases": cases[:1]})
+    assert not (out / "stale.txt").exists() and not (out / "joint_actc_x1").exists()
+    assert [r["name"] for r in read_manifest(out)["runs"]] == cases[:1]
