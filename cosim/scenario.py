@@ -96,6 +96,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "step": (1e-3, "float", None),
         "duration": (10.0, "float", None),
         "log_every": (1, "int", None),
+        "delay": (0, "int", None),
         "formats": (["parquet"], "any", None),  # result files: parquet, csv, mat
     },
 }
@@ -164,6 +165,9 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     for key in ("step", "duration"):
         if m[key] <= 0:
             raise ScenarioError(f"{where}: [master].{key} must be > 0, got {m[key]}")
+    if m["delay"] < 0:
+        raise ScenarioError(f"{where}: [master].delay (samples of computational delay of the "
+                            f"controller's torque) must be >= 0, got {m['delay']}")
     if m["log_every"] < 1:
         raise ScenarioError(f"{where}: [master].log_every must be >= 1, got {m['log_every']}")
     try:
@@ -425,6 +429,19 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.add(limit)
         d.connect("limit.tau", "plant.tau")
     tau_sink = "limit.tau_in" if limit is not None else "plant.tau"
+    if sc["master"]["delay"] > 0:
+        # A computational delay of whole samples (the analysis's `delay`, cosim/analysis):
+        # the torque computed at t_k reaches the plant at t_{k+delay}; before that the
+        # plant gets the model's gravity torque at the start.
+        from .blocks import UnitDelay
+
+        chain = [UnitDelay(n, name=f"delay{i + 1}", initial=model.gravity_torques(q0))
+                 for i in range(sc["master"]["delay"])]
+        d.add(*chain)
+        for a, b in zip(chain, chain[1:], strict=False):
+            d.connect(f"{a.name}.y", f"{b.name}.u")
+        d.connect(f"{chain[-1].name}.y", tau_sink)
+        tau_sink = f"{chain[0].name}.u"
     kind = c["type"]
     if kind == "ctc":
         outer = ctl.PDOuterLoop(kp, kv, name="outer")

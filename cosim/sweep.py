@@ -20,7 +20,9 @@ the runs that have no row yet (or whose row is not complete), whatever order the
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import io
 import itertools
 import json
 import math
@@ -95,6 +97,7 @@ class Run:
     sample: int | None         # Monte Carlo draw, None without [random]
     data: dict[str, Any]       # the checked scenario
     hash: str
+    path: Path | None = None   # its base scenario's file (relative [robot].urdf, fmu)
 
 
 @dataclass
@@ -110,6 +113,7 @@ class Sweep:
     seed: int | None
     metrics: list[str] | None
     plot: dict[str, Any]
+    bases: list[Scenario] = field(default_factory=list)  # more than one: the axis "base"
     runs: list[Run] = field(default_factory=list)
 
     @property
@@ -255,16 +259,23 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
             close = difflib.get_close_matches(k, TOP_KEYS, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise SweepError(f"{where}: unknown key {k!r}{hint}; allowed: {', '.join(TOP_KEYS)}")
-    if "base" not in raw or not isinstance(raw["base"], str):
-        raise SweepError(f"{where}: 'base' (a shipped scenario name or a scenario file) is "
-                         f"required")
-    base_ref = raw["base"]
-    if path is not None and not Path(base_ref).is_absolute() and (path.parent / base_ref).exists():
-        base_ref = str(path.parent / base_ref)
-    try:
-        base = load(base_ref)
-    except ScenarioError as exc:
-        raise SweepError(f"{where}: base: {exc}") from None
+    refs = raw.get("base")
+    if isinstance(refs, str):
+        refs = [refs]
+    if not isinstance(refs, list) or not refs or not all(isinstance(b, str) for b in refs):
+        raise SweepError(f"{where}: 'base' (a shipped scenario name or a scenario file, or a "
+                         f"list of them: an axis of its own) is required")
+    bases = []
+    for ref in refs:
+        if path is not None and not Path(ref).is_absolute() and (path.parent / ref).exists():
+            ref = str(path.parent / ref)
+        try:
+            bases.append(load(ref))
+        except ScenarioError as exc:
+            raise SweepError(f"{where}: base: {exc}") from None
+    if len({b.name for b in bases}) != len(bases):
+        raise SweepError(f"{where}: base: the scenarios' names repeat")
+    base = bases[0]
     tables = {}
     for t in ("set", "grid", "random", "plot"):
         v = raw.get(t, {})
@@ -275,7 +286,7 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
     for k, v in tables["set"].items():
         _split(k, where, "set")
         fixed[k] = v
-    axes = []
+    axes = [Axis("base", [b.name for b in bases])] if len(bases) > 1 else []
     for k, v in tables["grid"].items():
         _split(k, where, "grid")
         if k in fixed:
@@ -305,7 +316,7 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
         raise SweepError(f"{where}: metrics must be a non-empty list of metric names")
     name = raw.get("name") or (path.stem if path else "sweep")
     sw = Sweep(path, str(name), str(raw.get("description", "")), base, fixed, axes, fields,
-               samples or 1, seed, metrics, tables["plot"])
+               samples or 1, seed, metrics, tables["plot"], bases=bases)
     _check_plot(sw, where)
     sw.runs = _expand(sw, where)
     if metrics is not None:
@@ -337,12 +348,13 @@ def _check_plot(sw: Sweep, where: str) -> None:
 
 def _expand(sw: Sweep, where: str) -> list[Run]:
     """Every run: the grid's full factorial (first axis slowest) crossed with the draws."""
-    base = _apply(sw.base.data, sw.fixed)
-    try:
-        base_sc = check(base, sw.base.path)
-    except ScenarioError as exc:
-        raise SweepError(f"{where}: [set]: {exc}") from None
-    dof = _dof(base_sc)
+    fixed = {}
+    for b in sw.bases or [sw.base]:
+        try:
+            fixed[b.name] = check(_apply(b.data, sw.fixed), b.path)
+        except ScenarioError as exc:
+            raise SweepError(f"{where}: [set]: {exc}") from None
+    dof = _dof(next(iter(fixed.values())))
     rng = np.random.default_rng(sw.seed)
     draws = [{f.path: _draw(rng, f, dof) for f in sw.random} for _ in range(sw.samples)]
     runs = []
@@ -350,16 +362,19 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
     for combo in combos:
         for s, drawn in enumerate(draws):
             changes = {a.path: v for a, v in zip(sw.axes, combo, strict=True)}
+            base_sc = fixed[changes.pop("base", sw.base.name)]
             changes.update(drawn)
             i = len(runs)
             try:
-                sc = check(_apply(base_sc.data, changes), sw.base.path)
+                sc = check(_apply(base_sc.data, changes), base_sc.path)
             except ScenarioError as exc:
                 show = ", ".join(f"{k} = {v!r}" for k, v in changes.items())
                 raise SweepError(f"{where}: run {i} ({show}): {exc}") from None
             values = {k: _get(sc.data, k) for k in changes}
+            if len(fixed) > 1:
+                values = {"base": base_sc.name, **values}
             runs.append(Run(i, f"r{i:05d}", values, s if sw.random else None, sc.data,
-                            scenario_hash(sc.data)))
+                            scenario_hash(sc.data), base_sc.path))
     return runs
 
 
@@ -396,14 +411,18 @@ def sweep_task(data: dict[str, Any], base_path: str | None, keep: str | None,
     t0 = time.perf_counter()
     ident = worker_identity()
     row: dict[str, Any] = {}
+    # The FMU's log lines (printed by fmpy) of hundreds of runs would bury the progress
+    # bar: they are kept, and the last ones end the error message of a failed run.
+    chatter = io.StringIO()
     try:
         sc = Scenario(data, Path(base_path) if base_path else None)
-        if keep is None:
-            _, rec = run_scenario(sc, progress=False)
-        else:
-            from .study import _run_into
+        with contextlib.redirect_stdout(chatter):
+            if keep is None:
+                _, rec = run_scenario(sc, progress=False)
+            else:
+                from .study import _run_into
 
-            rec = _run_into(sc, Path(keep), plot=False)
+                rec = _run_into(sc, Path(keep), plot=False)
         rec = {k: v for k, v in rec.items() if k != "wall_time_s"}
         if metrics is not None:
             rec = {k: rec.get(k) for k in metrics}
@@ -413,6 +432,9 @@ def sweep_task(data: dict[str, Any], base_path: str | None, keep: str | None,
         row.update(status="failed", error=str(exc))
     except Exception as exc:
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+    log = [ln for ln in chatter.getvalue().splitlines() if ln.strip()]
+    if row["status"] == "failed" and log:
+        row["error"] += " | FMU: " + " / ".join(log[-2:])
     row["wall_time_s"] = time.perf_counter() - t0
     row["worker"] = ident.get("worker")
     return {"status": row["status"], "row": row, **ident}
@@ -550,10 +572,10 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
         os.fsync(journal.fileno())
 
     todo = [run for run in sw.runs if run.name not in rows]
-    base_path = str(sw.base.path) if sw.base.path else None
     tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
-                  (run.data, base_path, str(runs_dir / run.name) if keep_logs else None,
-                   sw.metrics, run.index)) for run in todo]
+                  (run.data, str(run.path) if run.path else None,
+                   str(runs_dir / run.name) if keep_logs else None, sw.metrics, run.index))
+             for run in todo]
     try:
         ex = execute(tasks, workers=workers, scheduler=scheduler,
                      dashboard_address=dashboard_address, echo=echo, progress=progress,
@@ -730,7 +752,8 @@ def predicted_stable(sw: Sweep, kp: float, kv: float) -> bool:
     from .analysis.loop import joint_loop
 
     d = sw.runs[0].data
-    alpha = d["plant"]["mass_factor"] / d["controller"]["mass_factor"]
+    # alpha: the controller's masses over the plant's (joint_loop's model error)
+    alpha = d["controller"]["mass_factor"] / d["plant"]["mass_factor"]
     return bool(joint_loop(kp, kv, alpha=alpha, ts=d["master"]["step"], delay=1).stable)
 
 
