@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from distributed.diagnostics.plugin import WorkerPlugin
+
 from .outputs import (
     OutputError,
     atomic_write_json,
@@ -142,6 +144,16 @@ def _quiet_distributed(level: int = logging.CRITICAL) -> Iterator[None]:
             logging.getLogger(n).setLevel(lv)
 
 
+class IgnoreSigint(WorkerPlugin):
+    """Makes a local worker process ignore SIGINT: the client stops the cluster itself."""
+
+    def setup(self, worker: Any) -> None:
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def default_workers() -> int:
     """One worker per core this process may use."""
     try:
@@ -198,6 +210,10 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
                 # the run it is running, so a death names exactly that run.
                 with dask.config.set({"distributed.scheduler.allowed-failures": 1,
                                       "distributed.scheduler.worker-saturation": 1.0}):
+                    # Ctrl-C in a terminal signals the whole process group: the local
+                    # workers ignore SIGINT (inherited while they start, and set by
+                    # IgnoreSigint in those the nanny restarts); this process stops them.
+                    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
                     try:
                         cluster = distributed.LocalCluster(
                             n_workers=n, threads_per_worker=1, processes=True,
@@ -206,7 +222,10 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
                     except Exception as exc:
                         raise EngineError(f"cannot start a local Dask cluster of {n} "
                                           f"worker(s): {type(exc).__name__}: {exc}") from None
+                    finally:
+                        signal.signal(signal.SIGINT, handler)
                 client = distributed.Client(cluster)
+                client.register_plugin(IgnoreSigint(), name="soacosim-ignore-sigint")
             else:
                 try:
                     client = distributed.Client(address, timeout="20s")

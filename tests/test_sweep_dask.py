@@ -7,6 +7,7 @@ worker)."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 
 import pyarrow.parquet as pq
@@ -167,12 +168,14 @@ def test_local_and_external_cluster_same_rows_killed_worker_and_failed_rows(
 def test_sigint_then_resume_equals_uninterrupted(local_run, sweep_file, tmp_path):
     out_local, _ = local_run
     out = tmp_path / "int"
+    # in a session of its own: Ctrl-C as a terminal sends it, to the whole process group
+    # (the CLI and its local worker processes)
     p = soacosim("sweep", str(sweep_file), "--out", str(out), "--workers", "2",
-                 "--dashboard-address", ":0")
+                 "--dashboard-address", ":0", start_new_session=True)
     journal = out / "journal.jsonl"
     wait_until(lambda: journal.exists() and len(journal.read_text().splitlines()) >= 4,
                120, "4 runs done", p)
-    p.send_signal(signal.SIGINT)
+    os.killpg(p.pid, signal.SIGINT)
     stdout, stderr = p.communicate(timeout=120)
     assert p.returncode == 130, stderr
     assert "Traceback" not in stderr and "continue with --resume" in stderr
