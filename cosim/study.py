@@ -477,6 +477,8 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     # Loading every scenario first: a bad case name fails before any work.
     hashes = {n: _study_entry_hash(n, plot, duration) for n in all_names}
     old = prepare_target(out, overwrite=overwrite, resume=resume)
+    if old is not None and old.get("kind") not in (None, "study"):
+        raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a study")
     started = now()
     t0 = time.perf_counter()
     status: dict[str, str] = {n: "interrupted" for n in all_names}
@@ -498,7 +500,7 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
                  **({"error": errors[n]} if n in errors else {})} for n in all_names]
 
     def checkpoint() -> None:
-        write_manifest(out, status="running", started=started, runs=runs_list())
+        write_manifest(out, status="running", started=started, runs=runs_list(), kind="study")
 
     checkpoint()
     todo = [n for n in all_names if n not in records]
@@ -520,7 +522,7 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
         checkpoint()
 
     tasks = [Task(n, ("soacosim-study", i), study_task,
-                  (n, str(out), plot, duration)) for i, n in enumerate(todo)]
+                  (n, str(out.resolve()), plot, duration)) for i, n in enumerate(todo)]
     ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
                  echo=echo, progress=progress, label="runs", on_result=on_result)
     remove_stale_temporaries(out)
@@ -549,7 +551,7 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
             for n in missing))
     atomic_write_text(out / "report.md", report)
     final = ("interrupted" if interrupted else "failed" if missing else "complete")
-    write_manifest(out, status=final, started=started, runs=runs_list())
+    write_manifest(out, status=final, started=started, runs=runs_list(), kind="study")
     outcome = {"records": thesis, "recommended": rec_extra, "checks": checks,
                "wall_time_s": time.perf_counter() - t0, "simulation_wall_time_s": sim_wall,
                "computed": [n for n in todo if n in ex.results or n in ex.errors],

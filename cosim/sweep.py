@@ -516,7 +516,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     out = Path(out)
     old = prepare_target(out, overwrite=overwrite, resume=resume)
     if old is not None and old.get("kind") not in (None, "sweep"):
-        raise OutputError(f"--out {out}: holds a {old.get('kind')} study, not a sweep")
+        raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a sweep")
     started = now()
     t0 = time.perf_counter()
     by_hash = {}
@@ -573,8 +573,9 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
 
     todo = [run for run in sw.runs if run.name not in rows]
     tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
-                  (run.data, str(run.path) if run.path else None,
-                   str(runs_dir / run.name) if keep_logs else None, sw.metrics, run.index))
+                  (run.data, str(run.path.resolve()) if run.path else None,
+                   str((runs_dir / run.name).resolve()) if keep_logs else None, sw.metrics,
+                   run.index))
              for run in todo]
     try:
         ex = execute(tasks, workers=workers, scheduler=scheduler,

@@ -21,7 +21,7 @@ from dask_helpers import (
     wait_until,
 )
 
-from cosim.outputs import read_manifest
+from cosim.outputs import read_manifest, verify
 from cosim.sweep import MACHINE_COLUMNS, SweepError, load_sweep, parse_sweep
 
 # 2 gains x 4 mass factors x 3 draws of per-link plant mass errors = 24 runs of 0.2 s;
@@ -208,3 +208,35 @@ def test_sigint_then_resume_equals_uninterrupted(local_run, sweep_file, tmp_path
     assert r.returncode == 0, r.stderr
     # the 3 complete runs at x2.0 changed, and the 12 failed ones are not complete
     assert "computed 15, reused 9" in r.stdout
+
+
+def test_sigterm_keep_logs_and_resume(tmp_path):
+    f = tmp_path / "k.toml"
+    f.write_text('base = "joint_ctc_x1"\nname = "k"\n[set]\n"master.duration" = 0.3\n'
+                 '[grid]\n"controller.kv" = [15.0, 20.0, 25.0, 30.0, 35.0, 40.0]\n')
+    out = tmp_path / "k"
+    p = soacosim("sweep", str(f), "--out", str(out), "--workers", "1", "--keep-logs",
+                 "--dashboard-address", ":0", "--no-plots")
+    journal = out / "journal.jsonl"
+    wait_until(lambda: journal.exists() and len(journal.read_text().splitlines()) >= 1,
+               120, "1 run done", p)
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 143, stderr
+    assert "interrupted by SIGTERM" in stderr and "Traceback" not in stderr
+    man = read_manifest(out)
+    done = [r["name"] for r in man["runs"] if r["status"] == "complete"]
+    assert man["status"] == "interrupted" and 1 <= len(done) < 6
+    assert all(verify(out / "runs" / n) for n in done)
+    assert not list((out / "runs").glob(".*tmp*"))  # the run cut short left nothing
+    r = run_cli("sweep", str(f), "--out", str(out), "--resume", "--workers", "1",
+                "--keep-logs", "--dashboard-address", ":0", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    assert f"computed {6 - len(done)}, reused {len(done)}" in r.stdout
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    assert [x["controller.kv"] for x in rows] == [15.0, 20.0, 25.0, 30.0, 35.0, 40.0]
+    assert all(x["status"] == "complete" for x in rows)
+    for x in rows:
+        assert verify(out / "runs" / x["run"])
+        summary = json.loads((out / "runs" / x["run"] / "summary.json").read_text())
+        assert summary["rms_error_rad"] == x["rms_error_rad"]
