@@ -52,6 +52,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
     },
     "plant": {
         "mass_factor": (1.0, "float", None),
+        "link_mass_factor": (1.0, "vec", None),
         "fmu": ("default", "str", None),
         "payload_mass": (0.0, "float", None),
         "payload_com": ([0.0, 0.0, 0.0], "vec", None),
@@ -107,6 +108,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "step": (1e-3, "float", None),
         "duration": (10.0, "float", None),
         "log_every": (1, "int", None),
+        "delay": (0, "int", None),
         "formats": (["parquet"], "any", None),  # result files: parquet, csv, mat
     },
 }
@@ -249,6 +251,9 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     for key in ("step", "duration"):
         if m[key] <= 0:
             raise ScenarioError(f"{where}: [master].{key} must be > 0, got {m[key]}")
+    if m["delay"] < 0:
+        raise ScenarioError(f"{where}: [master].delay (samples of computational delay of the "
+                            f"controller's torque) must be >= 0, got {m['delay']}")
     if m["log_every"] < 1:
         raise ScenarioError(f"{where}: [master].log_every must be >= 1, got {m['log_every']}")
     try:
@@ -263,6 +268,9 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         if p[key] < 0:
             raise ScenarioError(f"{where}: [plant].{key} must be >= 0 (0 = none / the FMU's "
                                 f"default), got {p[key]}")
+    if np.any(np.asarray(p["link_mass_factor"]) <= 0):
+        raise ScenarioError(f"{where}: [plant].link_mass_factor must be > 0, got "
+                            f"{p['link_mass_factor']}")
     for key in ("viscous", "coulomb"):
         if np.any(np.asarray(p[key]) < 0):
             raise ScenarioError(f"{where}: [plant].{key} must be >= 0, got {p[key]}")
@@ -456,6 +464,9 @@ def plant_robot(sc: Scenario, robot: Robot) -> Robot:
     p = sc["plant"]
     where = _where(sc.path)
     plant = robot.scaled(p["mass_factor"]) if p["mass_factor"] != 1.0 else robot
+    link_factor = _per_joint(p["link_mass_factor"], robot.dof, "[plant].link_mass_factor", where)
+    if np.any(link_factor != 1.0):  # per-link mass errors (each inertia scales with its mass)
+        plant = plant.with_masses(plant.masses * link_factor)
     if p["payload_mass"] > 0:
         inertia = None
         if p["payload_inertia"] is not None:  # principal moments about the CoM, flange axes
@@ -564,6 +575,19 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         d.add(limit)
         d.connect("limit.tau", "plant.tau")
     tau_sink = "limit.tau_in" if limit is not None else "plant.tau"
+    if sc["master"]["delay"] > 0:
+        # A computational delay of whole samples (the analysis's `delay`, cosim/analysis):
+        # the torque computed at t_k reaches the plant at t_{k+delay}; before that the
+        # plant gets the model's gravity torque at the start.
+        from .blocks import UnitDelay
+
+        chain = [UnitDelay(n, name=f"delay{i + 1}", initial=model.gravity_torques(q0))
+                 for i in range(sc["master"]["delay"])]
+        d.add(*chain)
+        for a, b in zip(chain, chain[1:], strict=False):
+            d.connect(f"{a.name}.y", f"{b.name}.u")
+        d.connect(f"{chain[-1].name}.y", tau_sink)
+        tau_sink = f"{chain[0].name}.u"
     kind = c["type"]
     gain_margin = None
     # The adaptive laws' Euler update runs at [controller].sample_time, by default at every
