@@ -11,6 +11,7 @@ from pathlib import Path
 EPILOG = """examples:
   soacosim thesis --out results/thesis --jobs 2     # the chapter-6 study, 14 runs + report
   soacosim run joint_actc_x1.5 --out results/one --plot
+  soacosim animate results/one                      # results/one/animation.html
   soacosim diagram joint_ctc_x1 --dot > ctc.dot
   soacosim fmu build --robot irb6620 --out IRB6620.fmu
   soacosim analyze --kp 100 --kv 20 --ts 0.001 --delay 1 --out results/analysis
@@ -38,8 +39,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"soacosim run: {exc}\npartial log written to {args.out}", file=sys.stderr)
         return 1
     print(json.dumps({k: v for k, v in rec.items() if k != "final_masses"}, indent=1))
+    if args.animate:
+        from .animate import write_animation
+
+        write_animation([args.out], Path(args.out) / "animation.html")
     print(f"results in {args.out}/ (result.csv, result.mat, metadata.json, summary.json"
-          + (", figures" if args.plot else "") + ")")
+          + (", figures" if args.plot else "") + (", animation.html" if args.animate else "")
+          + ")")
     return 0
 
 
@@ -67,10 +73,50 @@ def _cmd_thesis(args: argparse.Namespace) -> int:
     print()
     for name, ok in out["checks"].items():
         print(f"{'PASS' if ok else 'FAIL'}  {name}")
+    if args.animate:
+        from .report_html import write_report_html
+
+        write_report_html(args.out, out["records"] + out["recommended"], out["checks"],
+                          title=THESIS_TITLE, animate=not args.no_plots, comparisons=True)
     print(f"\nsimulations {out['simulation_wall_time_s']:.1f} s, total "
-          f"{time.perf_counter() - t0:.1f} s; summary.json, summary.png and report.md in "
-          f"{args.out}/")
+          f"{time.perf_counter() - t0:.1f} s; summary.json, summary.png, report.md and "
+          f"report.html in {args.out}/")
     return 0 if all(out["checks"].values()) else 1
+
+
+THESIS_TITLE = "CTC against adaptive CTC on the ABB IRB 6620 (thesis chapter 6)"
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from .animate import write_animation
+
+    if len(args.runs) > 2:
+        print(f"soacosim animate: one or two RUN_DIRs, got {len(args.runs)}", file=sys.stderr)
+        return 2
+    if not args.fps > 0:
+        print(f"soacosim animate: --fps must be > 0, got {args.fps}", file=sys.stderr)
+        return 2
+    runs = [Path(r) for r in args.runs]
+    for r in runs:
+        if not (r / "metadata.json").is_file():
+            print(f"soacosim animate: {r}: not a run folder (no metadata.json; write one with "
+                  "`soacosim run SCENARIO --out DIR`)", file=sys.stderr)
+            return 2
+    if args.out:
+        out = Path(args.out)
+    elif len(runs) == 1:
+        out = runs[0] / "animation.html"
+    else:
+        a, b = (r.resolve() for r in runs)
+        out = a.parent / f"{a.name}_vs_{b.name}.html"
+    if out.is_dir():
+        print(f"soacosim animate: --out {out}: is a directory, give a file name",
+              file=sys.stderr)
+        return 2
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_animation(runs, out, layout="overlay" if args.overlay else "side", fps=args.fps)
+    print(f"animation in {out} ({out.stat().st_size / 1e6:.1f} MB; opens offline in a browser)")
+    return 0
 
 
 def _output_dir(path: str) -> None:
@@ -106,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", action="store_true", help="also write the run's figures (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.add_argument("--animate", action="store_true",
+                   help="also write animation.html (the robot in 3D, offline)")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("thesis", help="the thesis chapter-6 study (14 runs + report)",
@@ -118,7 +166,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--thesis-only", action="store_true",
                    help="only the 14 thesis cases, without the recommended-gain runs")
+    p.add_argument("--animate", action="store_true",
+                   help="also write compare/<study>_x<factor>.html: CTC beside ACTC in 3D "
+                        "(report.html links them; each run's own animation is there anyway)")
     p.set_defaults(func=_cmd_thesis)
+
+    p = sub.add_parser("animate", help="3D animation of one run, or two side by side",
+                       description="Write a self-contained HTML page (three.js inlined, opens "
+                                   "offline) showing the robot of a run folder in 3D: links, "
+                                   "joint axes, flange frame, desired (green) and actual (red) "
+                                   "flange paths, torque bars, time and error; play/pause, "
+                                   "time slider, speed. Two folders: side by side (or "
+                                   "--overlay).")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
+                   help="folder written by `soacosim run ... --out RUN_DIR` (one or two)")
+    p.add_argument("--out", help="HTML file (default RUN_DIR/animation.html; for two runs "
+                                 "A_vs_B.html beside A)")
+    p.add_argument("--overlay", action="store_true",
+                   help="two runs in one scene instead of side by side")
+    p.add_argument("--fps", type=float, default=25.0,
+                   help="frames per simulated second kept from the log (default 25)")
+    p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser("diagram", help="print a scenario's block diagram",
                        description="Print the diagram of a scenario (blocks, ports, "

@@ -13,16 +13,26 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .outputs import atomic_file  # noqa: E402
 from .result import Result  # noqa: E402
 
 
 def _joint_grid(n: int, title: str) -> tuple[Any, np.ndarray]:
+    """A grid of one panel per joint, t [s] under the bottom panel of every column, unused
+    panels hidden."""
     cols = 3 if n > 4 else n
     rows = int(np.ceil(n / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 2.6 * rows), sharex=True,
                              squeeze=False)
     fig.suptitle(title)
-    return fig, axes.ravel()
+    flat = axes.ravel()
+    for k, ax in enumerate(flat):
+        if k >= n:
+            ax.set_visible(False)
+        elif k + cols >= n:  # nothing below it in its column
+            ax.set_xlabel("t [s]")
+            ax.xaxis.set_tick_params(labelbottom=True)
+    return fig, flat[:n]
 
 
 def _tau_signal(res: Result) -> str:
@@ -33,33 +43,54 @@ def _tau_signal(res: Result) -> str:
     raise KeyError("no torque signal in the result")
 
 
+def _torque_panel(ax: Any, t: np.ndarray, tau: np.ndarray, limit: float | None,
+                  joint: int) -> None:
+    """One joint's torque, scaled to the torque itself (scaling every panel to its limit
+    flattens the wrist joints, which use a few percent of theirs). The limit and the peak's
+    share of it head the panel; its lines are drawn when they lie near the torque's range."""
+    ax.plot(t, tau, "k-", lw=1.0)
+    lo, hi = (float(np.min(tau)), float(np.max(tau))) if tau.size else (-1.0, 1.0)
+    peak = max(abs(lo), abs(hi))
+    pad = 0.08 * max(hi - lo, 1e-9)
+    if limit is None or not np.isfinite(limit):
+        ax.set_title(f"joint {joint}: no limit", fontsize=9)
+        ax.set_ylim(lo - pad, hi + pad)
+        return
+    share = 100 * peak / limit
+    share_text = f"{share:.0f}" if share >= 10 else f"{share:.2g}"
+    ax.set_title(f"joint {joint}: limit ±{limit:g} N m, peak {share_text} %",
+                 fontsize=9, color="r" if peak >= 0.999 * limit else "k")
+    if peak >= 0.5 * limit:  # the limit is part of this joint's story: show it to scale
+        for s in (-1, 1):
+            ax.axhline(s * limit, color="r", ls=":", lw=1.2)
+        ax.set_ylim(min(lo, -limit) - pad, max(hi, limit) + pad)
+    else:
+        ax.set_ylim(lo - pad, hi + pad)
+
+
 def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list[Path]:
-    """Write the per-run figures into `out`; returns their paths."""
+    """Write the per-run figures into `out`; returns their paths. Angles in rad, as every
+    table of the project."""
     out.mkdir(parents=True, exist_ok=True)
     t = res.time
     q = res["plant.q"]
     qd_ref = res["traj.q_d"]
     n = q.shape[1]
-    deg = 180.0 / np.pi
     paths = []
 
     fig, axes = _joint_grid(n, f"{title}: joint tracking")
     for j in range(n):
-        axes[j].plot(t, qd_ref[:, j] * deg, "g-", lw=1.5, label="desired")
-        axes[j].plot(t, q[:, j] * deg, "r--", lw=1.0, label="actual")
-        axes[j].set_ylabel(f"q{j + 1} [deg]")
+        axes[j].plot(t, qd_ref[:, j], "g-", lw=1.5, label="desired")
+        axes[j].plot(t, q[:, j], "r--", lw=1.0, label="actual")
+        axes[j].set_ylabel(f"q{j + 1} [rad]")
     axes[0].legend(fontsize=8)
-    for ax in axes[-3:]:
-        ax.set_xlabel("t [s]")
     paths.append(_save(fig, out / "tracking.png"))
 
     fig, axes = _joint_grid(n, f"{title}: position error q_d - q")
-    err = (qd_ref - q) * deg
+    err = qd_ref - q
     for j in range(n):
         axes[j].plot(t, err[:, j], "b-", lw=1.0)
-        axes[j].set_ylabel(f"e{j + 1} [deg]")
-    for ax in axes[-3:]:
-        ax.set_xlabel("t [s]")
+        axes[j].set_ylabel(f"e{j + 1} [rad]")
     paths.append(_save(fig, out / "errors.png"))
 
     tau = res[_tau_signal(res)]
@@ -67,14 +98,19 @@ def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list
     fig, axes = _joint_grid(n, f"{title}: joint torques" + (" and limits" if limits is not None
                                                            else ""))
     for j in range(n):
-        axes[j].plot(t, tau[:, j], "k-", lw=1.0)
-        if limits is not None and np.isfinite(limits[j]):
-            for s in (-1, 1):
-                axes[j].axhline(s * limits[j], color="r", ls=":", lw=1.0)
+        _torque_panel(axes[j], t, tau[:, j], None if limits is None else float(limits[j]), j + 1)
         axes[j].set_ylabel(f"tau{j + 1} [N m]")
-    for ax in axes[-3:]:
-        ax.set_xlabel("t [s]")
-    paths.append(_save(fig, out / "torques.png"))
+    if limits is not None:
+        from matplotlib.lines import Line2D
+
+        fig.legend([Line2D([], [], color="k", lw=1.0), Line2D([], [], color="r", ls=":", lw=1.2)],
+                   ["applied torque", "torque limit ±tau_max (drawn where the peak reaches "
+                    "half of it; every panel's title gives it)"],
+                   loc="lower center", ncol=2, frameon=False, fontsize=8)
+        fig.tight_layout(rect=(0, 0.06, 1, 1))
+        paths.append(_save(fig, out / "torques.png", layout=False))
+    else:
+        paths.append(_save(fig, out / "torques.png"))
 
     est = next((res[k] for k in ("actc.m_hat", "slotine.m_hat") if k in res), None)
     if est is not None:
@@ -111,39 +147,71 @@ def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list
     return paths
 
 
+def settled_rms(record: dict[str, Any]) -> float:
+    """The RMS error once the transient is over: `rms_error_settled_rad` where the record
+    has it, else the last half's RMS (the same number under its older name)."""
+    value = record.get("rms_error_settled_rad")
+    return float(record["rms_error_last_half_rad"] if value is None else value)
+
+
+_CONTROLLER_NAMES = {"ctc": "CTC", "actc": "ACTC (thesis Gamma = 500 I)",
+                     "actc-scaled": "ACTC (Gamma_i = gamma m_i^2)"}
+
+
 def summary_figure(records: list[dict[str, Any]], out: Path) -> Path:
-    """RMS joint error by case and controller (log scale), one panel per study."""
+    """RMS joint error [rad] by case and controller (log scale): a row per study, the
+    whole-run RMS beside the settled RMS; one legend below the panels, clear of the bars."""
     studies = [s for s in ("joint", "operational") if any(r["study"] == s for r in records)]
-    fig, axes = plt.subplots(1, len(studies), figsize=(6 * len(studies), 4), squeeze=False)
-    for ax, study in zip(axes[0], studies, strict=True):
+    fig, axes = plt.subplots(len(studies), 2, figsize=(11, 3.4 * len(studies) + 0.6),
+                             squeeze=False)
+
+    def label(r: dict[str, Any]) -> str:
+        return r["controller"] + ("-scaled" if r.get("gamma_mode") == "scaled" else "")
+
+    order = {"ctc": 0, "actc": 1, "actc-scaled": 2}
+    ctrls = sorted({label(r) for r in records}, key=lambda c: (order.get(c, 9), c))
+    colours = {c: f"C{i}" for i, c in enumerate(ctrls)}
+    metrics = (("whole run", lambda r: float(r["rms_error_rad"])),
+               ("settled (after the transient)", settled_rms))
+    for row, study in zip(axes, studies, strict=True):
         rows = [r for r in records if r["study"] == study]
         factors = sorted({r["mass_factor"] for r in rows})
+        here = [c for c in ctrls if any(label(r) == c for r in rows)]
+        width = 0.8 / len(here)
+        values = [v for r in rows for v in (float(r["rms_error_rad"]), settled_rms(r))
+                  if v > 0]
+        lo, hi = (min(values), max(values)) if values else (1e-6, 1.0)
+        for ax, (what, value) in zip(row, metrics, strict=True):
+            for i, c in enumerate(here):
+                vals = [next((value(r) for r in rows if label(r) == c
+                              and r["mass_factor"] == f), np.nan) for f in factors]
+                ax.bar(np.arange(len(factors)) + i * width, vals, width, color=colours[c],
+                       label=_CONTROLLER_NAMES.get(c, c))
+            ax.set_xticks(np.arange(len(factors)) + width * (len(here) - 1) / 2)
+            ax.set_xticklabels([f"x{f:g}" for f in factors])
+            ax.set_yscale("log")
+            ax.set_ylim(lo / 2, hi * 2)  # both panels of a study on one scale
+            ax.set_xlabel("controller mass factor")
+            ax.set_ylabel("RMS joint error [rad]")
+            ax.set_title(f"{study} study: {what}")
+            ax.grid(axis="y", which="major", alpha=0.3)
+    handles = {}
+    for ax in axes.ravel():
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    fig.legend(handles.values(), handles.keys(), loc="lower center", ncol=len(handles),
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    return _save(fig, out, layout=False)
 
-        def label(r: dict[str, Any]) -> str:
-            return r["controller"] + ("-scaled" if r.get("gamma_mode") == "scaled" else "")
 
-        order = {"ctc": 0, "actc": 1, "actc-scaled": 2}
-        ctrls = sorted({label(r) for r in rows}, key=lambda c: (order.get(c, 9), c))
-        width = 0.8 / len(ctrls)
-        for i, c in enumerate(ctrls):
-            vals = [next((r["rms_error_rad"] for r in rows if label(r) == c
-                          and r["mass_factor"] == f), np.nan) for f in factors]
-            name = {"ctc": "CTC", "actc": "ACTC (thesis Gamma = 500 I)",
-                    "actc-scaled": "ACTC (Gamma_i = gamma m_i^2)"}.get(c, c)
-            ax.bar(np.arange(len(factors)) + i * width, np.asarray(vals) * 180 / np.pi, width,
-                   label=name)
-        ax.set_xticks(np.arange(len(factors)) + width * (len(ctrls) - 1) / 2)
-        ax.set_xticklabels([f"x{f:g}" for f in factors])
-        ax.set_yscale("log")
-        ax.set_xlabel("controller mass factor")
-        ax.set_ylabel("RMS joint error [deg]")
-        ax.set_title(f"{study} study")
-        ax.legend()
-    return _save(fig, out)
-
-
-def _save(fig: Any, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+def _save(fig: Any, path: Path, *, layout: bool = True) -> Path:
+    """Write the figure atomically (a reader never sees half a PNG) and close it."""
+    if layout:
+        fig.tight_layout()
+    try:
+        with atomic_file(path) as fh:
+            fig.savefig(fh, format="png", dpi=90)
+    finally:
+        plt.close(fig)
     return path

@@ -62,6 +62,10 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     checks = acceptance(thesis)
     report = _report(thesis, rec_extra, checks, figures, sim_wall)
     (out / "report.md").write_text(report)
+    from .report_html import write_report_html  # report.html beside report.md (h8, issue 15)
+
+    write_report_html(out, thesis + rec_extra, checks, title=report.splitlines()[0].lstrip("# "),
+                      animate=plot)
     total = time.perf_counter() - t0
     return {"records": thesis, "recommended": rec_extra, "checks": checks,
             "wall_time_s": total, "simulation_wall_time_s": sim_wall}
