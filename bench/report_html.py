@@ -22,7 +22,10 @@ from pathlib import Path
 from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 
-from cosim.animate import write_animation
+# This folder holds bench/cosim.py: keep it from shadowing the cosim package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).parent.resolve()]
+
+from cosim.animate import write_animation  # noqa: E402
 
 
 def browser() -> webdriver.Chrome:

@@ -154,8 +154,8 @@ def settled_rms(record: dict[str, Any]) -> float:
     return float(record["rms_error_last_half_rad"] if value is None else value)
 
 
-_CONTROLLER_NAMES = {"ctc": "CTC", "actc": "ACTC (thesis Gamma = 500 I)",
-                     "actc-scaled": "ACTC (Gamma_i = gamma m_i^2)"}
+_CONTROLLER_NAMES = {"ctc": "CTC", "actc": "ACTC (thesis Γ = 500 I)",
+                     "actc-scaled": "ACTC (Γ_i = γ m_i²)"}
 
 
 def summary_figure(records: list[dict[str, Any]], out: Path) -> Path:

@@ -180,7 +180,7 @@ background:#fdf2f2}
 li.pass{color:#161} li.fail{color:#b11;font-weight:bold}
 table{border-collapse:collapse;font-variant-numeric:tabular-nums}
 th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}
-td:nth-child(-n+4),th:nth-child(-n+4){text-align:left}
+td:nth-child(-n+4),th:nth-child(-n+4){text-align:left} td:first-child{white-space:nowrap}
 th{background:#eee;cursor:pointer;user-select:none}
 th[aria-sort=ascending]::after{content:" \\25B2"} th[aria-sort=descending]::after{content:" \\25BC"}
 img{max-width:100%} img.summary{max-width:900px}
