@@ -19,6 +19,7 @@ from selenium import webdriver
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
+from selenium.webdriver.support.ui import Select
 
 from cosim.animate import load_run
 from cosim.cli import main
@@ -35,9 +36,9 @@ WIDTH, HEIGHT = 1100, 760
 def artifacts(request):
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     yield ARTIFACTS
-    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
-    if reporter is not None:
-        reporter.write_line(f"\nbrowser screenshots: {ARTIFACTS.resolve()}/")
+    capture = request.config.pluginmanager.get_plugin("capturemanager")
+    with capture.global_and_fixture_disabled():  # shown even when output is captured
+        print(f"\nbrowser screenshots: {ARTIFACTS.resolve()}/")
 
 
 @pytest.fixture(scope="module")
@@ -150,12 +151,13 @@ def test_animation_draws_the_arm_where_the_plant_puts_it_and_it_moves(study, bro
     slider.send_keys(Keys.HOME)
     assert browser.find_element(By.ID, "clock").text == "t = 0.000 s"
 
-    # Play: time runs on its own and the arm moves; pause stops it.
+    # Play at 4x: time runs on its own (wall clock x speed) and the arm moves; pause stops.
+    Select(browser.find_element(By.ID, "speed")).select_by_visible_text("4")
     browser.find_element(By.ID, "play").click()
     time.sleep(1.0)
     browser.find_element(By.ID, "play").click()
     t_paused = browser.execute_script("return window.soacosim.time()")
-    assert t_paused > 0.2 and not browser.execute_script("return window.soacosim.playing()")
+    assert t_paused > 2.0 and not browser.execute_script("return window.soacosim.playing()")
     img2 = _screenshot(browser, "animation_after_play", artifacts)
     assert (_is_link(img0) != _is_link(img2)).sum() > 100
     time.sleep(0.3)
@@ -186,6 +188,28 @@ def test_two_runs_side_by_side(study, browser, artifacts):
     img = _screenshot(browser, "pair", artifacts)
     half = img.shape[1] // 2
     assert _is_link(img[:, :half]).sum() > 1000 and _is_link(img[:, half:]).sum() > 1000
+    assert _console_errors(browser) == []
+
+
+def test_torque_bars_turn_red_at_the_limit(tmp_path, browser, artifacts):
+    sc = tmp_path / "weak.toml"  # limits far below gravity's torques: the arm sags on them
+    sc.write_text('name = "weak"\nstudy = "joint"\n[controller]\ntype = "ctc"\n'
+                  '[limits]\ntorque = [300.0, 800.0, 400.0, 100.0, 100.0, 50.0]\n'
+                  '[master]\nduration = 0.4\n')
+    assert main(["run", str(sc), "--out", str(tmp_path / "w"), "--quiet", "--animate"]) == 0
+    run = load_run(tmp_path / "w")
+    limits = np.array([300.0, 800.0, 400.0, 100.0, 100.0, 50.0])
+    _open(browser, tmp_path / "w" / "animation.html")
+    times = browser.execute_script("return window.soacosim.times")
+    for t in (times[0], times[len(times) // 2], times[-1]):
+        browser.execute_script("window.soacosim.setTime(arguments[0])", t)
+        red = browser.execute_script(
+            "return Array.from(document.querySelectorAll('.barfill'))"
+            ".map(b => b.classList.contains('at'))")
+        tau = run["limit.tau"][int(np.searchsorted(run.time, t))]
+        assert red == (np.abs(tau) >= 0.999 * limits).tolist()
+    assert any(red)  # by the end joint 2 at least sits on its limit
+    _screenshot(browser, "torque_bars_at_limit", artifacts)
     assert _console_errors(browser) == []
 
 
