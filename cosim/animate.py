@@ -247,7 +247,7 @@ _APP = r"""
   const t0 = Math.min(...runs.map(r => r.times[0]));
   const t1 = Math.max(...runs.map(r => r.times[r.times.length - 1]));
   slider.min = t0; slider.max = t1; slider.step = (t1 - t0) / 2000 || 1;
-  let t = t0, playing = false, last = null;
+  let t = t0, playing = false;
 
   function frameAt(run, time) {  // largest k with times[k] <= time
     const ts = run.times;
@@ -293,16 +293,21 @@ _APP = r"""
   }
 
   function makeRobot(scene, run, index, view) {
-    const n = run.dof, r = 0.035 * run.reach;
-    const color = index === 0 ? LINK : LINK_B;
-    const mat = new THREE.MeshLambertMaterial({color: color, transparent: overlay && index > 0,
-                                               opacity: overlay && index > 0 ? 0.7 : 1});
+    // Overlaid, the second arm is a wider translucent shell around the first: where they
+    // agree both show, without the two surfaces fighting for the same pixels.
+    const ghost = overlay && index > 0;
+    const n = run.dof, r = 0.035 * run.reach * (ghost ? 1.3 : 1);
+    const mat = new THREE.MeshLambertMaterial({color: index === 0 ? LINK : LINK_B,
+                                               transparent: ghost, opacity: ghost ? 0.45 : 1,
+                                               depthWrite: !ghost});
     const unit = new THREE.CylinderGeometry(1, 1, 1, 20);
     const links = [];
     for (let k = 0; k <= n; k++) {  // base->joint 1, joint k->joint k+1, last->flange
       const mesh = new THREE.Mesh(unit, mat); scene.add(mesh); links.push(mesh);
     }
-    const axisMat = new THREE.MeshLambertMaterial({color: AXIS});
+    const axisMat = new THREE.MeshLambertMaterial({color: AXIS, transparent: ghost,
+                                                   opacity: ghost ? 0.3 : 1,
+                                                   depthWrite: !ghost});
     const joints = [];
     for (let k = 0; k < n; k++) {
       const mesh = new THREE.Mesh(unit, axisMat); mesh.scale.set(1.3 * r, 3.2 * r, 1.3 * r);
@@ -311,7 +316,8 @@ _APP = r"""
     const flange = new THREE.AxesHelper(0.25 * run.reach); scene.add(flange);
     flange.matrixAutoUpdate = false;
     const base = new THREE.Mesh(new THREE.CylinderGeometry(3 * r, 3 * r, r, 32), axisMat);
-    base.rotation.x = Math.PI / 2; base.position.z = -r / 2; scene.add(base);
+    base.rotation.x = Math.PI / 2; base.position.z = -r / 2;
+    if (!ghost) scene.add(base);
     scene.add(pathLine(run.tip_desired, 0x1a9a1a, 3, view));
     scene.add(pathLine(run.tip, index === 0 ? 0xd01010 : 0x8a10d0, 2, view));
     return {run, links, joints, flange, radius: r};
@@ -381,9 +387,10 @@ _APP = r"""
   }
 
   function updateHud(view) {
-    view.hud.innerHTML = view.members.map(m => {
+    view.hud.innerHTML = view.members.map((m, i) => {
       const run = m.run, k = frameAt(run, t);
-      let s = "<b>" + run.name + "</b><br>t = " + run.times[k].toFixed(3) + " s, |e| = " +
+      const s = "<b>" + run.name + "</b>" + (overlay && i > 0 ? " (translucent arm)" : "") +
+        "<br>t = " + run.times[k].toFixed(3) + " s, |e| = " +
         run.error_rad[k].toExponential(2) + " rad, flange error " +
         (1000 * run.tip_error_m[k]).toFixed(3) + " mm";
       return s;
@@ -428,24 +435,32 @@ _APP = r"""
   }
 
   function setTime(time) { t = Math.min(t1, Math.max(t0, Number(time))); draw(); }
-  function tick(now) {
+  // Playing, the time follows the wall clock times the speed from an anchor (not a sum of
+  // frame intervals), so a slow renderer drops frames but never slows the run down.
+  let anchorWall = 0, anchorT = 0;
+  function anchor() { anchorWall = performance.now(); anchorT = t; }
+  function clockTime() {
+    return anchorT + (performance.now() - anchorWall) / 1000 * Number(speedSel.value);
+  }
+  function tick() {
     if (!playing) return;
-    if (last !== null) {
-      t += (now - last) / 1000 * Number(speedSel.value);
-      if (t >= t1) { t = t1; pause(); }
-    }
-    last = now; draw();
-    if (playing) requestAnimationFrame(tick);
+    t = Math.min(t1, clockTime());
+    if (t >= t1) pause(); else requestAnimationFrame(tick);
+    draw();
   }
   function play() {
     if (playing) return;
     if (t >= t1) t = t0;
-    playing = true; last = null; playBtn.textContent = "pause"; requestAnimationFrame(tick);
+    playing = true; anchor(); playBtn.textContent = "pause"; requestAnimationFrame(tick);
   }
-  function pause() { playing = false; playBtn.textContent = "play"; }
+  function pause() {
+    if (playing) { playing = false; t = Math.min(t1, clockTime()); draw(); }
+    playBtn.textContent = "play";
+  }
 
   playBtn.addEventListener("click", () => (playing ? pause() : play()));
   slider.addEventListener("input", () => { pause(); setTime(slider.value); });
+  speedSel.addEventListener("change", () => anchor());
   window.addEventListener("resize", resize);
 
   function project(point, index) {  // CSS pixel of a world point in view `index`

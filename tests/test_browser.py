@@ -213,6 +213,14 @@ def test_torque_bars_turn_red_at_the_limit(tmp_path, browser, artifacts):
     assert _console_errors(browser) == []
 
 
+def _wait(driver, script: str, *args, timeout: float = 20.0) -> None:
+    """Until `script` returns true (a page loading after a click, on a loaded machine)."""
+    end = time.monotonic() + timeout
+    while not driver.execute_script(script, *args):
+        assert time.monotonic() < end, f"timed out waiting for: {script}"
+        time.sleep(0.05)
+
+
 def _column(driver, col: int) -> list[str]:
     return [td.get_attribute(f"data-{kind}") for td in driver.find_elements(
         By.CSS_SELECTOR, f"#summary tbody tr td:nth-child({col + 1})")
@@ -251,18 +259,18 @@ def test_report_sorts_loads_runs_lazily_and_stays_inside_its_folder(study, brows
     run = browser.find_element(By.ID, f"run-{CASES[1]}")
     run.find_element(By.TAG_NAME, "summary").click()
     frame = run.find_element(By.TAG_NAME, "iframe")
+    _wait(browser, "return !!arguments[0].getAttribute('src')", frame)  # after 'toggle'
     assert frame.get_attribute("src").endswith(f"{CASES[1]}/animation.html")
     browser.execute_script("arguments[0].scrollIntoView()", frame)
     browser.switch_to.frame(frame)
-    for _ in range(100):  # the iframe loads after the click
-        if browser.execute_script("return !!(window.soacosim && window.soacosim.times)"):
-            break
-        time.sleep(0.05)
+    _wait(browser, "return !!(window.soacosim && window.soacosim.times)")  # loads on open
     assert len(browser.execute_script("return window.soacosim.times")) == 501
     browser.switch_to.default_content()
     images = run.find_elements(By.TAG_NAME, "img")
-    assert len(images) == 4 and all(browser.execute_script(
-        "return arguments[0].complete && arguments[0].naturalWidth > 0", im) for im in images)
+    assert len(images) == 4
+    for im in images:
+        _wait(browser, "return arguments[0].complete", im)
+        assert browser.execute_script("return arguments[0].naturalWidth", im) > 0
     _screenshot(browser, "report_run_open", artifacts)
     assert _console_errors(browser) == []
 
