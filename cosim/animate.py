@@ -393,7 +393,8 @@ _APP = r"""
         "<br>t = " + run.times[k].toFixed(3) + " s, |e| = " +
         run.error_rad[k].toExponential(2) + " rad, flange error " +
         (1000 * run.tip_error_m[k]).toFixed(3) + " mm";
-      return s;
+      return run.error ? s + "<br><span style='color:#c00'>run stopped early: " +
+        String(run.error).replace(/</g, "&lt;") + "</span>" : s;
     }).join("<br>");
     view.members.forEach(m => {
       const run = m.run, k = frameAt(run, t), tau = run.tau[k];
