@@ -63,7 +63,7 @@ def browser():
                 # No network: name lookups fail and the page is emulated offline.
                 "--host-resolver-rules=MAP * ~NOTFOUND", "--allow-file-access-from-files"):
         opts.add_argument(arg)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
     driver = webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=opts)
     driver.execute_cdp_cmd("Network.enable", {})
     driver.execute_cdp_cmd("Network.emulateNetworkConditions", {
@@ -73,8 +73,19 @@ def browser():
 
 
 def _open(driver, path: Path) -> None:
-    driver.get_log("browser")  # drop the previous page's messages
+    driver.get_log("browser")  # drop the previous page's messages and requests
+    driver.get_log("performance")
     driver.get(path.resolve().as_uri())
+
+
+def _requests(driver) -> list[str]:
+    """Every URL the page asked for since it was opened (DevTools Network events)."""
+    urls = []
+    for entry in driver.get_log("performance"):
+        msg = json.loads(entry["message"])["message"]
+        if msg["method"] == "Network.requestWillBeSent":
+            urls.append(msg["params"]["request"]["url"])
+    return urls
 
 
 def _console_errors(driver) -> list[str]:
@@ -125,6 +136,8 @@ def test_animation_draws_the_arm_where_the_plant_puts_it_and_it_moves(study, bro
     _open(browser, out / "alone.html")
     times = browser.execute_script("return window.soacosim.times")
     assert times[0] == 0.0 and times[-1] == pytest.approx(20.0)
+    # Self-contained: the page fetched nothing besides itself.
+    assert _requests(browser) == [(out / "alone.html").resolve().as_uri()]
     img0 = _screenshot(browser, "animation_t0", artifacts)
     assert _is_link(img0).sum() > 2000  # the arm covers a good part of the view
     mids0 = _link_midpoints(robot, _q_at(run, times[0]))
@@ -271,6 +284,15 @@ def test_report_sorts_loads_runs_lazily_and_stays_inside_its_folder(study, brows
     for im in images:
         _wait(browser, "return arguments[0].complete", im)
         assert browser.execute_script("return arguments[0].naturalWidth", im) > 0
+    fetched = _requests(browser)
+    # Fetched: the report, the summary figure, and only the opened run's files (its
+    # animation with the one shared three.js, its figures), all inside the folder.
+    base = out.resolve().as_uri() + "/"
+    assert all(u.startswith(base) for u in fetched), fetched
+    assert sorted(u[len(base):] for u in fetched) == sorted(
+        ["report.html", "summary.png", "three.min.js", f"{CASES[1]}/animation.html"]
+        + [f"{CASES[1]}/{f}" for f in ("tracking.png", "errors.png", "torques.png",
+                                       "masses.png")])
     _screenshot(browser, "report_run_open", artifacts)
     assert _console_errors(browser) == []
 
