@@ -114,12 +114,18 @@ def _link_midpoints(robot: Robot, q: np.ndarray, min_length: float = 0.3) -> lis
             if np.linalg.norm(b - a) > min_length]
 
 
-def _drawn_at(driver, img: np.ndarray, point: np.ndarray, half: int = 2) -> bool:
+def _is_colour(rgb: np.ndarray) -> np.ndarray:
+    """Anything but the grey background and grid."""
+    return (rgb.max(axis=-1) - rgb.min(axis=-1)) > 40
+
+
+def _drawn_at(driver, img: np.ndarray, point: np.ndarray, half: int = 2,
+              drawn=_is_link) -> bool:
     x, y = driver.execute_script("return window.soacosim.project(arguments[0], 0)",
                                  [float(v) for v in point])
     x, y = int(round(x)), int(round(y))
     patch = img[max(y - half, 0): y + half + 1, max(x - half, 0): x + half + 1]
-    return bool(_is_link(patch).any())
+    return bool(drawn(patch).any())
 
 
 def _q_at(res, t: float) -> np.ndarray:
@@ -201,6 +207,21 @@ def test_two_runs_side_by_side(study, browser, artifacts):
     img = _screenshot(browser, "pair", artifacts)
     half = img.shape[1] // 2
     assert _is_link(img[:, :half]).sum() > 1000 and _is_link(img[:, half:]).sum() > 1000
+    assert _console_errors(browser) == []
+
+    # Overlaid, into the default file beside the first run: one scene, both arms.
+    assert main(["animate", str(out / CASES[0]), str(out / CASES[1]), "--overlay"]) == 0
+    _open(browser, out / f"{CASES[0]}_vs_{CASES[1]}.html")
+    assert browser.execute_script("return window.soacosim.runs.length") == 2
+    assert len(browser.find_elements(By.CSS_SELECTOR, "#views canvas")) == 1
+    browser.execute_script("window.soacosim.setTime(3.0)")
+    img = _screenshot(browser, "overlay", artifacts)
+    robot = Robot.irb6620()
+    for case in CASES:  # each arm shows (the second as a shell around the first)
+        q = _q_at(load_run(out / case), 3.0)
+        assert all(_drawn_at(browser, img, p, drawn=_is_colour)
+                   for p in _link_midpoints(robot, q))
+    assert not _drawn_at(browser, img, np.array([0.0, 0.0, 3.5]), drawn=_is_colour)
     assert _console_errors(browser) == []
 
 
