@@ -51,19 +51,27 @@ def _log_files(run: Path) -> list[Path]:
     return [p for p in run.iterdir() if p.name.startswith(("result.", "metadata."))]
 
 
-def write_run_animations(out: Path, records: list[dict[str, Any]]) -> dict[str, str]:
+def write_run_animations(out: Path, records: list[dict[str, Any]]
+                         ) -> tuple[dict[str, str], dict[str, str]]:
     """Each run's animation.html (sharing out/three.min.js), written where it is missing or
-    older than the run's log; returns {scenario: relative path}."""
+    older than the run's log. Returns ({scenario: relative path}, {scenario: why not}): a
+    run whose log cannot be animated costs its animation, not the study's report."""
     found: dict[str, str] = {}
+    failed: dict[str, str] = {}
     for r in records:
         run = out / r["scenario"]
         if not (run / "metadata.json").is_file():
+            failed[r["scenario"]] = "no metadata.json in its folder"
             continue
         target = run / ANIMATION
-        if _needs_update(target, _log_files(run)):
-            write_animation([run], target, library=f"../{LIBRARY_NAME}")
+        try:
+            if _needs_update(target, _log_files(run)):
+                write_animation([run], target, library=f"../{LIBRARY_NAME}")
+        except (ValueError, KeyError, OSError) as exc:
+            failed[r["scenario"]] = f"{type(exc).__name__}: {exc}"
+            continue
         found[r["scenario"]] = f"{r['scenario']}/{ANIMATION}"
-    return found
+    return found, failed
 
 
 def write_comparisons(out: Path, records: list[dict[str, Any]]) -> dict[str, str]:
@@ -110,8 +118,10 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
 
 
 def report_html(out: Path, records: list[dict[str, Any]], checks: dict[str, bool], *,
-                title: str, animations: dict[str, str], comparisons: dict[str, str]) -> str:
+                title: str, animations: dict[str, str], comparisons: dict[str, str],
+                missing: dict[str, str] | None = None) -> str:
     ok = all(checks.values())
+    missing = missing or {}
     parts = [f"<h1>{html.escape(title)}</h1>",
              f"<section id='checks' class='{'pass' if ok else 'fail'}'>",
              f"<h2>Checks: {'all pass' if ok else 'FAILED'} "
@@ -143,7 +153,9 @@ def report_html(out: Path, records: list[dict[str, Any]], checks: dict[str, bool
                          "(full page)</a></p><iframe class='anim' "
                          f"data-src='{html.escape(animations[name])}' title='{html.escape(name)}"
                          " animation'></iframe>")
-        if not figs and name not in animations:
+        if name in missing:
+            parts.append(f"<p class='fail'>No animation: {html.escape(missing[name])}</p>")
+        elif not figs and name not in animations:
             parts.append("<p>No figures or animation in this run's folder.</p>")
         parts.append("</details>")
     body = "\n".join(parts)
@@ -159,14 +171,16 @@ def write_report_html(out: str | Path, records: list[dict[str, Any]],
     three.min.js; with `comparisons`, the CTC | ACTC pages). Returns the report's path."""
     out = Path(out)
     anims: dict[str, str] = {}
+    missing: dict[str, str] = {}
     pairs: dict[str, str] = {}
     if animate or comparisons:
         write_library(out)
         if animate:
-            anims = write_run_animations(out, records)
+            anims, missing = write_run_animations(out, records)
         if comparisons:
             pairs = write_comparisons(out, records)
-    page = report_html(out, records, checks, title=title, animations=anims, comparisons=pairs)
+    page = report_html(out, records, checks, title=title, animations=anims, comparisons=pairs,
+                       missing=missing)
     path = out / "report.html"
     atomic_write_text(path, page)
     return path
@@ -177,7 +191,7 @@ body{font:14px system-ui,sans-serif;margin:1.5em auto;max-width:1200px;padding:0
 #checks{border-left:6px solid;padding:.2em 1em;margin-bottom:1em}
 #checks.pass{border-color:#2a2;background:#f2fbf2} #checks.fail{border-color:#d22;
 background:#fdf2f2}
-li.pass{color:#161} li.fail{color:#b11;font-weight:bold}
+li.pass{color:#161} li.fail,p.fail{color:#b11;font-weight:bold}
 table{border-collapse:collapse;font-variant-numeric:tabular-nums}
 th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}
 td:nth-child(-n+4),th:nth-child(-n+4){text-align:left} td:first-child{white-space:nowrap}

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 
 import numpy as np
 import pytest
 
 from cosim.animate import animation_html, frame_indices, load_run
 from cosim.cli import main
+from cosim.report_html import write_report_html
 from plant import Robot
 
 
@@ -88,3 +90,20 @@ def test_animate_two_runs_overlaid(short_run, tmp_path, capsys):
     assert "animation in" in capsys.readouterr().out
     with pytest.raises(ValueError, match="layout must be one of side, overlay"):
         animation_html(data["runs"], layout="stacked")
+
+
+def test_report_html_survives_a_run_it_cannot_animate(short_run, tmp_path):
+    study = tmp_path / "study"
+    records = []
+    for name in ("good", "empty"):
+        shutil.copytree(short_run, study / name)
+        rec = json.loads((study / name / "summary.json").read_text()) | {"scenario": name}
+        records.append(rec)
+        (study / name / "animation.html").unlink()
+    csv = study / "empty" / "result.csv"
+    csv.write_text(csv.read_text().splitlines()[0] + "\n")  # a run stopped before its 1st step
+    page = write_report_html(study, records, {"a check": False}).read_text()
+    assert "No animation: ValueError: the run has no samples to animate" in page
+    assert "data-src='good/animation.html'" in page and (study / "good/animation.html").is_file()
+    assert "Checks: FAILED (0/1)" in page and "FAIL: a check" in page
+    assert (study / "three.min.js").is_file()
