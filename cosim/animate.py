@@ -24,6 +24,7 @@ from .result import Result
 
 LIBRARY_NAME = "three.min.js"
 DEFAULT_FPS = 25.0
+MAX_FRAMES = 2001  # ~2 MB of frame data for the IRB 6620
 LAYOUTS = ("side", "overlay")
 
 
@@ -73,13 +74,17 @@ def _tau_signal(res: Result) -> str | None:
     return None
 
 
-def frame_indices(time: np.ndarray, fps: float) -> np.ndarray:
-    """Log samples closest to a uniform grid of `fps` frames per simulated second, first and
-    last sample kept: a 20 s run at 1 kHz becomes 501 frames."""
+def frame_indices(time: np.ndarray, fps: float, max_frames: int = MAX_FRAMES) -> np.ndarray:
+    """Log samples closest to a uniform grid of `fps` frames per simulated second (fewer
+    for a run so long that it would pass `max_frames`), first and last sample kept: a 20 s
+    run at 1 kHz becomes 501 frames, and no page grows past ~2 MB of data."""
     if time.size == 0:
         raise ValueError("the run has no samples to animate")
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
+    duration = float(time[-1] - time[0])
+    if duration > 0:
+        fps = min(fps, (max_frames - 1) / duration)
     grid = np.arange(time[0], time[-1], 1.0 / fps)
     idx = np.searchsorted(time, grid)
     idx = np.unique(np.append(np.clip(idx, 0, time.size - 1), time.size - 1))

@@ -185,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overlay", action="store_true",
                    help="two runs in one scene instead of side by side")
     p.add_argument("--fps", type=float, default=25.0,
-                   help="frames per simulated second kept from the log (default 25)")
+                   help="frames per simulated second kept from the log (default 25; at most "
+                        "2001 frames per run)")
     p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser("diagram", help="print a scenario's block diagram",

@@ -23,6 +23,8 @@ def test_frames_are_logged_samples_on_a_uniform_grid():
     assert np.allclose(np.diff(t[idx]), 0.04)
     uneven = np.array([0.0, 0.01, 0.5, 0.52, 1.0])
     assert frame_indices(uneven, 2.0).tolist() == [0, 2, 4]
+    long = np.arange(600001) * 1e-3  # 10 minutes: 2001 frames, not 15001
+    assert frame_indices(long, 25.0).size == 2001
     with pytest.raises(ValueError, match="fps must be > 0"):
         frame_indices(t, 0.0)
     with pytest.raises(ValueError, match="no samples"):
