@@ -204,6 +204,18 @@ def write_manifest(folder: str | Path, *, status: str, started: str,
     return man
 
 
+def refresh_manifest(folder: str | Path) -> dict[str, Any] | None:
+    """Re-list the files of a finished folder in its manifest (after a page or figure was
+    added to it), keeping every other field; None when the folder has no manifest."""
+    folder = Path(folder)
+    man = read_manifest(folder)
+    if man is None:
+        return None
+    man["files"] = file_entries(folder)
+    atomic_write_json(folder / MANIFEST, man)
+    return man
+
+
 def read_manifest(folder: str | Path) -> dict[str, Any] | None:
     """The folder's manifest, or None when it has none or it cannot be read."""
     try:

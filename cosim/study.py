@@ -547,6 +547,11 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
             f"- {n}: {status[n]}" + (f" ({errors[n]})" if n in errors else "") + "\n"
             for n in missing))
     atomic_write_text(out / "report.md", report)
+    if not interrupted:
+        from .report_html import write_report_html  # report.html beside report.md (issue 15)
+
+        write_report_html(out, everything, checks, title=report.splitlines()[0].lstrip("# "),
+                          animate=plot)
     final = ("interrupted" if interrupted else "failed" if missing else "complete")
     write_manifest(out, status=final, started=started, runs=runs_list(), kind="study")
     outcome = {"records": everything, "checks": checks,
