@@ -46,14 +46,34 @@ const char* phase_name(unsigned p) {
   return "?";
 }
 
+#ifdef _WIN32
+constexpr bool kWindowsPaths = true;
+#else
+constexpr bool kWindowsPaths = false;
+#endif
+
+// The log categories of modelDescription.xml <LogCategories>, one bit each.
+enum Category : unsigned {
+  kCatWarning = 1u << 0,  // logStatusWarning
+  kCatDiscard = 1u << 1,  // logStatusDiscard
+  kCatError = 1u << 2,    // logStatusError
+  kCatLimits = 1u << 3,   // logLimits: limit excursions under range_policy = 1 (log)
+  kCatAll = 1u << 4,      // logAll: everything else (debug)
+};
+constexpr unsigned kAllCategories = kCatWarning | kCatDiscard | kCatError | kCatLimits | kCatAll;
+const char* const kCategoryNames[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
+                                      "logLimits", "logAll"};
+
 struct Instance {
   Instance(const char* name, fmi2Type t, const fmi2CallbackFunctions* f, bool log,
            const char* resources, const char* guid)
-      : instance_name(name), type(t), callbacks(*f), logging(log), robot(resources, guid) {}
+      : instance_name(name), type(t), callbacks(*f), logging(log),
+        robot(resources, guid, kWindowsPaths) {}
   std::string instance_name;
   fmi2Type type;
   fmi2CallbackFunctions callbacks;
-  bool logging;
+  bool logging;                        // debug logging (fmi2SetDebugLogging / loggingOn)
+  unsigned categories = kAllCategories;  // categories enabled by fmi2SetDebugLogging
   unsigned phase = kInstantiated;
   unsigned last_good = kInstantiated;
   bool step_failed = false;  // FMI 2.0 stepFailed: a doStep returned fmi2Discard
@@ -73,11 +93,20 @@ void log_raw(const fmi2CallbackFunctions& cb, const char* name, fmi2Status statu
   cb.logger(cb.componentEnvironment, name, status, category, esc.c_str());
 }
 
-void log(Instance* inst, fmi2Status status, const std::string& msg) {
-  const char* cat = status >= fmi2Error ? "logStatusError"
-                    : status == fmi2Warning ? "logStatusWarning" : "logAll";
-  if (status < fmi2Warning && !inst->logging) return;
-  log_raw(inst->callbacks, inst->instance_name.c_str(), status, cat, msg);
+// Warnings, discards and errors are always reported; limit messages (range_policy = 1,
+// what that policy asks for) unless their category was switched off; logAll only with
+// debug logging on.
+void log(Instance* inst, fmi2Status status, const std::string& msg, unsigned cat = 0) {
+  if (cat == 0)
+    cat = status >= fmi2Error     ? kCatError
+          : status == fmi2Discard ? kCatDiscard
+          : status == fmi2Warning ? kCatWarning
+                                  : kCatAll;
+  if (cat == kCatAll && !inst->logging) return;
+  if (inst->logging && !(inst->categories & cat) && status < fmi2Warning) return;
+  int bit = 0;
+  while ((1u << bit) != cat) ++bit;
+  log_raw(inst->callbacks, inst->instance_name.c_str(), status, kCategoryNames[bit], msg);
 }
 
 fmi2Status fail(Instance* inst, const char* fn, const std::string& msg,
@@ -108,6 +137,15 @@ bool allowed(Instance* inst, const char* fn, unsigned mask, int only_type = -1) 
 fmi2Status flush(Instance* inst, const char* fn, Status st) {
   Robot& r = inst->robot;
   fmi2Status out = fmi2OK;
+  if (!r.infos.empty()) {
+    size_t start = 0;
+    while (start < r.infos.size()) {
+      const size_t end = r.infos.find('\n', start);
+      log(inst, fmi2OK, std::string(fn) + ": " + r.infos.substr(start, end - start), kCatLimits);
+      start = end == std::string::npos ? r.infos.size() : end + 1;
+    }
+    r.infos.clear();
+  }
   if (!r.warnings.empty()) {
     size_t start = 0;
     while (start < r.warnings.size()) {
@@ -196,12 +234,19 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
                                const fmi2String categories[]) {
   FMI_BEGIN("fmi2SetDebugLogging", kAnyAlive, -1)
   if (nCategories > 0) NEED(categories);
+  unsigned mask = nCategories == 0 ? kAllCategories : 0u;
   for (size_t i = 0; i < nCategories; ++i) {
     const std::string cat = categories[i] ? categories[i] : "";
-    if (cat != "logStatusWarning" && cat != "logStatusError" && cat != "logAll")
-      return fail(inst, kFn, "unknown log category '" + cat + "'");
+    unsigned bit = 0;
+    for (unsigned b = 0; b < 5; ++b)
+      if (cat == kCategoryNames[b]) bit = 1u << b;
+    if (bit == 0)
+      return fail(inst, kFn, "unknown log category '" + cat + "' (declared: logStatusWarning, "
+                             "logStatusDiscard, logStatusError, logLimits, logAll)");
+    mask |= bit;
   }
   inst->logging = loggingOn != fmi2False;
+  inst->categories = mask;
   return fmi2OK;
   FMI_END
 }
@@ -319,9 +364,15 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
   if (nvr == 0) return fmi2OK;
   NEED(vr);
   NEED(value);
+  Robot& r = inst->robot;
   for (size_t i = 0; i < nvr; ++i) {
-    if (vr[i] != 0) return fail(inst, kFn, "unknown Integer value reference " + std::to_string(vr[i]));
-    value[i] = inst->robot.n();
+    if (vr[i] == 0) {  // dof
+      value[i] = r.n();
+      continue;
+    }
+    int g, idx;
+    if (!r.decode_integer(vr[i], g, idx)) return fail(inst, kFn, r.message);
+    value[i] = static_cast<fmi2Integer>(r.get_real(g, idx));
   }
   return fmi2OK;
   FMI_END
@@ -351,11 +402,25 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
                           const fmi2Integer value[]) {
   FMI_BEGIN("fmi2SetInteger", kInstantiated | kInitialization | kStepComplete | kEventMode |
                                   kContinuousTime, -1)
-  (void)value;
   if (nvr == 0) return fmi2OK;
   NEED(vr);
-  if (vr[0] == 0) return fail(inst, kFn, "dof is a constant and cannot be set");
-  return fail(inst, kFn, "unknown Integer value reference " + std::to_string(vr[0]));
+  NEED(value);
+  Robot& r = inst->robot;
+  const bool before_sim = inst->phase & (kInstantiated | kInitialization);
+  for (size_t i = 0; i < nvr; ++i) {
+    if (vr[i] == 0) return fail(inst, kFn, "dof is a constant and cannot be set");
+    int g, idx;
+    if (!r.decode_integer(vr[i], g, idx)) return fail(inst, kFn, r.message);
+    const soafmu::GroupInfo& info = soafmu::kGroups[g];
+    if (!(before_sim || (info.variability == soafmu::kTunable &&
+                         (inst->phase & (kStepComplete | kEventMode)))))
+      return fail(inst, kFn, r.variable_name(g, idx) +
+                                 " is a parameter and cannot be set in state " +
+                                 phase_name(inst->phase));
+    const Status st = r.set_real(g, idx, static_cast<double>(value[i]));
+    if (st != Status::kOk) return flush(inst, kFn, st);
+  }
+  return fmi2OK;
   FMI_END
 }
 
@@ -426,7 +491,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
   FMI_BEGIN("fmi2SerializedFMUstateSize", kAnyAlive, -1)
   NEED(FMUstate);
   NEED(size);
-  *size = sizeof(State);
+  *size = soafmu::kSerializedStateSize;
   return fmi2OK;
   FMI_END
 }
@@ -436,10 +501,11 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
   FMI_BEGIN("fmi2SerializeFMUstate", kAnyAlive, -1)
   NEED(FMUstate);
   NEED(serialized);
-  if (size < sizeof(State))
+  if (size < soafmu::kSerializedStateSize)
     return fail(inst, kFn, "buffer of " + std::to_string(size) + " bytes, need " +
-                               std::to_string(sizeof(State)));
-  std::memcpy(serialized, FMUstate, sizeof(State));
+                               std::to_string(soafmu::kSerializedStateSize));
+  soafmu::serialize_state(*static_cast<const State*>(FMUstate),
+                          reinterpret_cast<unsigned char*>(serialized));
   return fmi2OK;
   FMI_END
 }
@@ -449,13 +515,11 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serialized[],
   FMI_BEGIN("fmi2DeSerializeFMUstate", kAnyAlive, -1)
   NEED(serialized);
   NEED(FMUstate);
-  if (size != sizeof(State))
-    return fail(inst, kFn, "serialized state has " + std::to_string(size) + " bytes, expected " +
-                               std::to_string(sizeof(State)));
   State tmp;
-  std::memcpy(&tmp, serialized, sizeof(State));
-  if (!state_matches(inst, tmp))
-    return fail(inst, kFn, "the serialized state belongs to another FMU (GUID or dof differs)");
+  std::string why;
+  if (!soafmu::deserialize_state(reinterpret_cast<const unsigned char*>(serialized), size,
+                                 inst->robot.s.guid_hash, inst->robot.n(), tmp, why))
+    return fail(inst, kFn, why);
   State* s = static_cast<State*>(*FMUstate);
   if (!s) s = new State;
   *s = tmp;

@@ -15,10 +15,16 @@
 namespace soafmu {
 
 const GroupInfo kGroups[kNumGroups] = {
-#define SOA_INFO(id, field, pj, w, cap, c, v, name, labels) \
-  {id, #field, pj != 0, w, cap, c, v, name, labels},
+#define SOA_INFO(id, field, pj, w, cap, c, v, name, labels, integer) \
+  {id, #field, pj != 0, w, cap, c, v, name, labels, integer != 0},
     SOA_GROUPS(SOA_INFO)
 #undef SOA_INFO
+};
+
+const ViewInfo kViews[] = {
+#define SOA_VIEW_INFO(g, offset, width, name) {g, offset, width, name},
+    SOA_VIEWS(SOA_VIEW_INFO)
+#undef SOA_VIEW_INFO
 };
 
 namespace {
@@ -28,7 +34,7 @@ using MVec = Eigen::Map<soa::VecX>;
 
 double* group_ptr(State& s, int g) {
   switch (g) {
-#define SOA_PTR(id, field, pj, w, cap, c, v, name, labels) \
+#define SOA_PTR(id, field, pj, w, cap, c, v, name, labels, integer) \
   case id:                                                 \
     return s.field;
     SOA_GROUPS(SOA_PTR)
@@ -39,34 +45,38 @@ double* group_ptr(State& s, int g) {
 
 int group_size(int g, int n) { return kGroups[g].per_joint ? kGroups[g].width * n : kGroups[g].width; }
 
-uint64_t fnv1a(const std::string& text) {
+uint64_t fnv1a(const unsigned char* p, size_t size) {
   uint64_t h = 1469598103934665603ull;
-  for (unsigned char c : text) h = (h ^ c) * 1099511628211ull;
+  for (size_t i = 0; i < size; ++i) h = (h ^ p[i]) * 1099511628211ull;
   return h;
 }
 
-std::string decode_uri(const std::string& uri) {
-  std::string p = uri;
-  if (p.rfind("file:", 0) == 0) {
-    p = p.substr(5);
-    if (p.rfind("///", 0) == 0) {
-      p = p.substr(2);
-    } else if (p.rfind("//", 0) == 0) {  // file://host/path
-      const size_t slash = p.find('/', 2);
-      p = slash == std::string::npos ? std::string() : p.substr(slash);
+uint64_t fnv1a(const std::string& text) {
+  return fnv1a(reinterpret_cast<const unsigned char*>(text.data()), text.size());
+}
+
+bool is_limit_group(int g) {
+  return g == kG_q_min || g == kG_q_max || g == kG_qd_max || g == kG_tau_max;
+}
+
+// Value of attribute `name` in the start tag `tag` (between '<' and '>'), "" if absent.
+std::string xml_attr(const std::string& tag, const std::string& name) {
+  size_t pos = 0;
+  while ((pos = tag.find(name, pos)) != std::string::npos) {
+    const bool starts = pos > 0 && std::isspace(static_cast<unsigned char>(tag[pos - 1]));
+    size_t eq = pos + name.size();
+    while (eq < tag.size() && std::isspace(static_cast<unsigned char>(tag[eq]))) ++eq;
+    if (starts && eq < tag.size() && tag[eq] == '=') {
+      size_t q = eq + 1;
+      while (q < tag.size() && std::isspace(static_cast<unsigned char>(tag[q]))) ++q;
+      if (q < tag.size() && (tag[q] == '"' || tag[q] == '\'')) {
+        const size_t end = tag.find(tag[q], q + 1);
+        if (end != std::string::npos) return tag.substr(q + 1, end - q - 1);
+      }
     }
+    pos += name.size();
   }
-  std::string out;
-  for (size_t i = 0; i < p.size(); ++i) {
-    if (p[i] == '%' && i + 2 < p.size()) {
-      out += static_cast<char>(std::strtol(p.substr(i + 1, 2).c_str(), nullptr, 16));
-      i += 2;
-    } else {
-      out += p[i];
-    }
-  }
-  while (out.size() > 1 && out.back() == '/') out.pop_back();
-  return out;
+  return std::string();
 }
 
 std::string fmt(double v) {
@@ -117,10 +127,82 @@ inline double sgn(double x) { return (x > 0.0) - (x < 0.0); }
 
 }  // namespace
 
+std::string path_from_uri(const std::string& uri, bool windows) {
+  std::string p = uri;
+  const bool is_uri = p.rfind("file:", 0) == 0;
+  if (is_uri) {
+    p = p.substr(5);
+    if (p.rfind("////", 0) == 0) {  // file:////server/share (UNC, the old form)
+      p = p.substr(2);
+    } else if (p.rfind("///", 0) == 0) {  // file:///path, file:///C:/path
+      p = p.substr(2);
+    } else if (p.rfind("//", 0) == 0) {  // file://host/path
+      const size_t slash = p.find('/', 2);
+      const std::string host = p.substr(2, slash == std::string::npos ? std::string::npos
+                                                                       : slash - 2);
+      const std::string rest = slash == std::string::npos ? std::string() : p.substr(slash);
+      if (host.empty() || host == "localhost" || !windows) {
+        p = rest;
+      } else {
+        p = "//" + host + rest;  // UNC: \\server\share\...
+      }
+    }
+  }
+  std::string out;
+  for (size_t i = 0; i < p.size(); ++i) {
+    if (is_uri && p[i] == '%' && i + 2 < p.size() &&
+        std::isxdigit(static_cast<unsigned char>(p[i + 1])) &&
+        std::isxdigit(static_cast<unsigned char>(p[i + 2]))) {
+      out += static_cast<char>(std::strtol(p.substr(i + 1, 2).c_str(), nullptr, 16));
+      i += 2;
+    } else {
+      out += p[i];
+    }
+  }
+  // /C:/path -> C:/path on Windows.
+  if (windows && out.size() >= 3 && out[0] == '/' &&
+      std::isalpha(static_cast<unsigned char>(out[1])) && out[2] == ':')
+    out = out.substr(1);
+  if (windows)
+    for (char& c : out)
+      if (c == '\\') c = '/';
+  while (out.size() > 1 && out.back() == '/') out.pop_back();
+  return out;
+}
+
+void serialize_state(const State& s, unsigned char* out) {
+  State copy = s;
+  copy.checksum = fnv1a(reinterpret_cast<const unsigned char*>(&copy), offsetof(State, checksum));
+  std::memcpy(out, &copy, sizeof(State));
+}
+
+bool deserialize_state(const unsigned char* in, size_t size, uint64_t guid_hash, int n,
+                       State& out, std::string& why) {
+  if (size != sizeof(State)) {
+    why = "serialized state has " + std::to_string(size) + " bytes, expected " +
+          std::to_string(sizeof(State));
+    return false;
+  }
+  State tmp;
+  std::memcpy(&tmp, in, sizeof(State));
+  if (tmp.checksum != fnv1a(in, offsetof(State, checksum))) {
+    why = "the serialized state is corrupted (checksum mismatch)";
+    return false;
+  }
+  if (tmp.magic != kStateMagic || tmp.guid_hash != guid_hash || tmp.n != n) {
+    why = "the serialized state belongs to another FMU (GUID or dof differs)";
+    return false;
+  }
+  out = tmp;
+  return true;
+}
+
 // ------------------------------------------------------------------ resources
-Robot::Robot(const std::string& resource_dir, const std::string& guid) {
+Robot::Robot(const std::string& resource_location, const std::string& guid,
+             bool windows_paths) {
   auto d = std::make_shared<Description>();
-  const std::string path = decode_uri(resource_dir) + "/robot.txt";
+  const std::string resource_dir = path_from_uri(resource_location, windows_paths);
+  const std::string path = resource_dir + "/robot.txt";
   std::ifstream in(path);
   if (!in) throw std::runtime_error("cannot open the resource file " + path);
   std::stringstream buf;
@@ -140,8 +222,8 @@ Robot::Robot(const std::string& resource_dir, const std::string& guid) {
     }
   };
   int version = 0;
-  if (!(tok >> key >> version) || key != "soacosim-fmu" || version != 1)
-    throw std::runtime_error(path + ": not a soacosim FMU resource file (version 1)");
+  if (!(tok >> key >> version) || key != "soacosim-fmu" || version != 2)
+    throw std::runtime_error(path + ": not a soacosim FMU resource file (version 2)");
   if (!(tok >> key >> d->guid) || key != "guid")
     throw std::runtime_error(path + ": no guid line");
   if (d->guid != guid)
@@ -158,8 +240,6 @@ Robot::Robot(const std::string& resource_dir, const std::string& guid) {
   numbers("axis", d->axis, 3 * n);
   numbers("R_tip", d->R_tip, 9);
   numbers("p_tip", d->p_tip, 3);
-  numbers("q_min", d->q_min, n);
-  numbers("q_max", d->q_max, n);
   std::memset(&d->defaults, 0, sizeof(State));
   for (int g = 0; g < kNumGroups; ++g)
     if (kGroups[g].causality == kParameter)
@@ -170,7 +250,59 @@ Robot::Robot(const std::string& resource_dir, const std::string& guid) {
   d->defaults.guid_hash = d->guid_hash;
   d->defaults.n = n;
   d->defaults.params_dirty = 1;
-  desc_ = std::move(d);
+  desc_ = d;
+
+  // Parameter start values from modelDescription.xml (beside resources/): a start a tool
+  // edited there wins over robot.txt's copy. Each goes through set_real's checks.
+  const size_t slash = resource_dir.find_last_of('/');
+  const std::string xml_path =
+      (slash == std::string::npos ? std::string(".") : resource_dir.substr(0, slash)) +
+      "/modelDescription.xml";
+  std::ifstream xin(xml_path, std::ios::binary);
+  if (xin) {
+    std::stringstream xbuf;
+    xbuf << xin.rdbuf();
+    const std::string xml = xbuf.str();
+    s = d->defaults;
+    size_t pos = 0;
+    while ((pos = xml.find("<ScalarVariable", pos)) != std::string::npos) {
+      const size_t tag_end = xml.find('>', pos);
+      const size_t var_end = xml.find("</ScalarVariable>", pos);
+      if (tag_end == std::string::npos) break;
+      const std::string tag = xml.substr(pos, tag_end - pos);
+      pos = tag_end;
+      if (xml_attr(tag, "causality") != "parameter") continue;
+      const std::string vr_text = xml_attr(tag, "valueReference");
+      const std::string name = xml_attr(tag, "name");
+      // The type element: <Real .../> or <Integer .../> before </ScalarVariable>.
+      const size_t body_end = var_end == std::string::npos ? xml.size() : var_end;
+      const size_t t = xml.find('<', tag_end);
+      if (t == std::string::npos || t >= body_end) continue;
+      const size_t t_end = xml.find('>', t);
+      const std::string type_tag = xml.substr(t, t_end - t);
+      const bool is_real = type_tag.rfind("<Real", 0) == 0;
+      const bool is_int = type_tag.rfind("<Integer", 0) == 0;
+      const std::string start = xml_attr(type_tag, "start");
+      if ((!is_real && !is_int) || start.empty() || vr_text.empty()) continue;
+      char* end = nullptr;
+      const unsigned long vr = std::strtoul(vr_text.c_str(), &end, 10);
+      int g = 0, idx = 0;
+      if (*end != '\0' || !(is_real ? decode(static_cast<unsigned>(vr), g, idx)
+                                     : decode_integer(static_cast<unsigned>(vr), g, idx)) ||
+          kGroups[g].causality != kParameter)
+        throw std::runtime_error(xml_path + ": parameter '" + name + "' has value reference " +
+                                 vr_text + ", which is not a parameter of this FMU");
+      const double value = std::strtod(start.c_str(), &end);
+      if (end == start.c_str() || *end != '\0')
+        throw std::runtime_error(xml_path + ": parameter '" + name + "': bad start '" + start +
+                                 "'");
+      if (set_real(g, idx, value) != Status::kOk)
+        throw std::runtime_error(xml_path + ": start value of " + message);
+    }
+    d->defaults = s;
+    d->defaults.params_dirty = 1;
+    d->starts_from_xml = true;
+  }
 
   soa::resize(model_, n);
   data_ = std::make_unique<soa::Data>(model_);
@@ -195,8 +327,20 @@ void Robot::apply_initial_state() {
 bool Robot::decode(unsigned vr, int& group, int& index) {
   group = static_cast<int>(vr / kVrBlock);
   index = static_cast<int>(vr % kVrBlock);
-  if (group >= kNumGroups || index >= group_size(group, desc_->n)) {
+  if (group >= kNumGroups || kGroups[group].is_integer ||
+      index >= group_size(group, desc_->n)) {
     message = "unknown value reference " + std::to_string(vr);
+    return false;
+  }
+  return true;
+}
+
+bool Robot::decode_integer(unsigned vr, int& group, int& index) {
+  group = static_cast<int>(vr / kVrBlock);
+  index = static_cast<int>(vr % kVrBlock);
+  if (group >= kNumGroups || !kGroups[group].is_integer ||
+      index >= group_size(group, desc_->n)) {
+    message = "unknown Integer value reference " + std::to_string(vr);
     return false;
   }
   return true;
@@ -204,6 +348,12 @@ bool Robot::decode(unsigned vr, int& group, int& index) {
 
 std::string Robot::variable_name(int group, int index) const {
   const GroupInfo& g = kGroups[group];
+  for (const ViewInfo& view : kViews)  // the unit-consistent name (force_tip[2], not f_tip[5])
+    if (view.group == group && index >= view.offset && index < view.offset + view.width) {
+      const std::string tmpl = view.name;
+      const size_t at = tmpl.find("{j}");
+      return tmpl.substr(0, at) + std::to_string(index - view.offset + 1) + tmpl.substr(at + 3);
+    }
   int k = 0, j = index;
   if (g.per_joint) {
     k = index / g.width;
@@ -235,11 +385,34 @@ std::string Robot::variable_name(int group, int index) const {
 
 Status Robot::set_real(int group, int index, double value) {
   const std::string name = variable_name(group, index);
-  if (!std::isfinite(value)) {
+  // Limits may be infinite (no limit); everything else must be finite.
+  const bool inf_ok = is_limit_group(group) &&
+                      (group == kG_q_min ? value != HUGE_VAL : value != -HUGE_VAL);
+  if (std::isnan(value) || (!std::isfinite(value) && !inf_ok)) {
     message = name + " = " + fmt(value) + ": not a finite number";
     return Status::kError;
   }
   switch (group) {
+    case kG_qd_max:
+    case kG_tau_max:
+      if (value < 0.0) {
+        message = name + " = " + fmt(value) + ": must be >= 0";
+        return Status::kError;
+      }
+      break;
+    case kG_range_policy:
+      if (value != std::floor(value) || value < 0.0 || value > 3.0) {
+        message = name + " = " + fmt(value) +
+                  ": must be 0 (ignore), 1 (log), 2 (warning) or 3 (error)";
+        return Status::kError;
+      }
+      break;
+    case kG_max_substeps:
+      if (value != std::floor(value) || value < 1.0 || value > 2147483647.0) {
+        message = name + " = " + fmt(value) + ": must be an integer >= 1";
+        return Status::kError;
+      }
+      break;
     case kG_mass:
     case kG_payload_mass:
     case kG_viscous:
@@ -261,7 +434,7 @@ Status Robot::set_real(int group, int index, double value) {
   }
   group_ptr(s, group)[index] = value;
   if (kGroups[group].causality == kParameter && group != kG_q0 && group != kG_qd0 &&
-      group != kG_h_internal)
+      group != kG_h_internal && !is_limit_group(group) && !kGroups[group].is_integer)
     s.params_dirty = 1;
   s.outputs_valid = 0;
   return Status::kOk;
@@ -313,7 +486,7 @@ Status Robot::ensure_model() {
   // Every scalar was checked finite and in range when set; resources are trusted
   // only after the same check.
   for (int g = 0; g < kNumGroups; ++g) {
-    if (kGroups[g].causality != kParameter) continue;
+    if (kGroups[g].causality != kParameter || is_limit_group(g)) continue;
     const double* p = group_ptr(s, g);
     for (int i = 0; i < group_size(g, n); ++i)
       if (!std::isfinite(p[i])) {
@@ -375,7 +548,7 @@ Status Robot::update_outputs() {
   eval_outputs(model_, s.q, s.qd, s.tau, s.f_tip, y);
   for (int i = 0; i < 3 * n + 13; ++i)
     if (!std::isfinite(y[i])) {
-      message = "the dynamics gave a non-finite value (singular mass matrix?)";
+      message = singular_cause(i < 3 * n ? i - 2 * n : -1);
       return Status::kError;
     }
   std::copy(y + 2 * n, y + 3 * n, s.qdd);
@@ -387,20 +560,51 @@ Status Robot::update_outputs() {
 }
 
 // ------------------------------------------------------------------ integration
+// Why the forward dynamics gave a non-finite value from finite q, qd, inputs (the
+// articulated-body pivots D_k, eq. 3.56, of the last evaluation).
+std::string Robot::singular_cause(int joint) const {
+  const int n = desc_->n;
+  std::string what = joint >= 0 ? "qdd[" + std::to_string(joint + 1) + "]" : "an output";
+  for (int k = 0; k < n; ++k)
+    if (!(data_->D[k] > 0.0) || !std::isfinite(data_->D[k]))
+      return "the forward dynamics gave a non-finite " + what + " at t = " + fmt(s.time) +
+             ": singular mass matrix, the links from " + std::to_string(k + 1) +
+             " outward have no inertia about joint " + std::to_string(k + 1) +
+             "'s axis (articulated inertia " + fmt(data_->D[k]) + ")";
+  return "the forward dynamics gave a non-finite " + what + " at t = " + fmt(s.time) +
+         " from finite q, qd and inputs";
+}
+
+bool Robot::check_rhs(const double* x, const double* dx) {
+  const int n = desc_->n;
+  for (int i = n; i < 2 * n; ++i)
+    if (!std::isfinite(dx[i])) {
+      for (int j = 0; j < 2 * n; ++j)
+        if (!std::isfinite(x[j])) return true;  // diverged: the caller discards the step
+      message = singular_cause(i - n);
+      return false;
+    }
+  return true;
+}
+
 // One classical RK4 step x <- x + h/6 (k1 + 2 k2 + 2 k3 + k4), inputs held.
-Status Robot::rk4(double h) {
+bool Robot::rk4(double h) {
   const int m = 2 * desc_->n;
   const double h2 = 0.5 * h, h6 = h / 6.0;
   rhs(x_, k_[0]);
+  if (!check_rhs(x_, k_[0])) return false;
   for (int i = 0; i < m; ++i) xt_[i] = x_[i] + h2 * k_[0][i];
   rhs(xt_, k_[1]);
+  if (!check_rhs(xt_, k_[1])) return false;
   for (int i = 0; i < m; ++i) xt_[i] = x_[i] + h2 * k_[1][i];
   rhs(xt_, k_[2]);
+  if (!check_rhs(xt_, k_[2])) return false;
   for (int i = 0; i < m; ++i) xt_[i] = x_[i] + h * k_[2][i];
   rhs(xt_, k_[3]);
+  if (!check_rhs(xt_, k_[3])) return false;
   for (int i = 0; i < m; ++i)
     x_[i] = x_[i] + h6 * (k_[0][i] + 2.0 * k_[1][i] + 2.0 * k_[2][i] + k_[3][i]);
-  return Status::kOk;
+  return true;
 }
 
 Status Robot::do_step(double H) {
@@ -415,16 +619,20 @@ Status Robot::do_step(double H) {
   // Whole internal steps, then one shorter step for the remainder (skipped when it is
   // rounding noise of H being a multiple of h).
   const double full = std::floor(H / h);
-  if (full > 1e9) {
-    message = "communicationStepSize / h_internal = " + fmt(H / h) + " substeps: too many";
+  const double rest = H - full * h;
+  const double substeps = full + (rest > 1e-9 * h ? 1.0 : 0.0);
+  if (substeps > s.max_substeps[0]) {
+    message = "communicationStepSize = " + fmt(H) + " needs " + fmt(substeps) +
+              " substeps of h_internal = " + fmt(h) + ", more than max_substeps = " +
+              fmt(s.max_substeps[0]) + " (state unchanged)";
     return Status::kError;
   }
-  const double rest = H - full * h;
   std::copy(s.q, s.q + n, x_);
   std::copy(s.qd, s.qd + n, x_ + n);
   const long steps = static_cast<long>(full);
-  for (long i = 0; i < steps; ++i) rk4(h);
-  if (rest > 1e-9 * h) rk4(rest);
+  for (long i = 0; i < steps; ++i)
+    if (!rk4(h)) return Status::kError;
+  if (rest > 1e-9 * h && !rk4(rest)) return Status::kError;
   for (int i = 0; i < 2 * n; ++i)
     if (!std::isfinite(x_[i])) {
       message = "the integration diverged (non-finite " + variable_name(i < n ? kG_q : kG_qd, i % n) +
@@ -439,18 +647,47 @@ Status Robot::do_step(double H) {
 }
 
 Status Robot::check_limits() {
-  const Description& d = *desc_;
-  Status st = Status::kOk;
-  for (int k = 0; k < d.n; ++k) {
-    const bool out = s.q[k] < d.q_min[k] || s.q[k] > d.q_max[k];
-    if (out && !s.outside[k]) {
-      warnings += "q[" + std::to_string(k + 1) + "] = " + fmt(s.q[k]) + " left the joint range [" +
-                  fmt(d.q_min[k]) + ", " + fmt(d.q_max[k]) + "] at t = " + fmt(s.time) + "\n";
-      st = Status::kWarning;
-    }
-    s.outside[k] = out ? 1 : 0;
+  const int policy = static_cast<int>(s.range_policy[0]);
+  if (policy == kPolicyIgnore) {
+    std::memset(s.outside, 0, sizeof s.outside);
+    std::memset(s.too_fast, 0, sizeof s.too_fast);
+    std::memset(s.over_torque, 0, sizeof s.over_torque);
+    return Status::kOk;
   }
-  return st;
+  std::string found;
+  const int n = desc_->n;
+  for (int k = 0; k < n; ++k) {
+    const std::string j = std::to_string(k + 1);
+    const bool out = s.q[k] < s.q_min[k] || s.q[k] > s.q_max[k];
+    if (out && !s.outside[k])
+      found += "q[" + j + "] = " + fmt(s.q[k]) + " left the joint range [q_min[" + j +
+               "], q_max[" + j + "]] = [" + fmt(s.q_min[k]) + ", " + fmt(s.q_max[k]) +
+               "] at t = " + fmt(s.time) + "\n";
+    s.outside[k] = out ? 1 : 0;
+    const bool fast = std::abs(s.qd[k]) > s.qd_max[k];
+    if (fast && !s.too_fast[k])
+      found += "qd[" + j + "] = " + fmt(s.qd[k]) + " exceeds the speed limit qd_max[" + j +
+               "] = " + fmt(s.qd_max[k]) + " at t = " + fmt(s.time) + "\n";
+    s.too_fast[k] = fast ? 1 : 0;
+    const bool over = std::abs(s.tau[k]) > s.tau_max[k];
+    if (over && !s.over_torque[k])
+      found += "tau[" + j + "] = " + fmt(s.tau[k]) + " exceeds the torque limit tau_max[" + j +
+               "] = " + fmt(s.tau_max[k]) + " at t = " + fmt(s.time) + "\n";
+    s.over_torque[k] = over ? 1 : 0;
+  }
+  if (found.empty()) return Status::kOk;
+  switch (policy) {
+    case kPolicyLog:
+      infos += found;
+      return Status::kOk;
+    case kPolicyWarning:
+      warnings += found;
+      return Status::kWarning;
+    default:
+      found.pop_back();
+      message = found + " (range_policy = 3, error)";
+      return Status::kError;
+  }
 }
 
 // ------------------------------------------------------------------ derivatives

@@ -6,6 +6,7 @@
 // table modelDescription.xml is written from).
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -25,7 +26,7 @@ constexpr int kVrBlock = SOA_VR_BLOCK;
 constexpr int kNumGroups = SOA_N_GROUPS;
 
 enum GroupId : int {
-#define SOA_ENUM(id, field, pj, w, cap, c, v, name, labels) kG_##field = id,
+#define SOA_ENUM(id, field, pj, w, cap, c, v, name, labels, integer) kG_##field = id,
   SOA_GROUPS(SOA_ENUM)
 #undef SOA_ENUM
 };
@@ -40,8 +41,23 @@ struct GroupInfo {
   Variability variability;
   const char* name;    // format with {k}, {j}, {c}
   const char* labels;  // comma-separated values of {c}
+  bool is_integer;     // an FMI Integer (stored as a double in State)
 };
 extern const GroupInfo kGroups[kNumGroups];
+
+// A view names part of a group by one unit (f_tip[4..6] -> force_tip[1..3]).
+struct ViewInfo {
+  int group, offset, width;
+  const char* name;  // format with {j}
+};
+
+// Limit policy (parameter range_policy), as in modelDescription.xml.
+enum RangePolicy : int { kPolicyIgnore = 0, kPolicyLog = 1, kPolicyWarning = 2, kPolicyError = 3 };
+
+// The path a resource URI names: file:///C:/x -> C:/x and file://server/share/x ->
+// //server/share/x on Windows; file:///x and file://localhost/x -> /x elsewhere; a
+// plain path is kept. Percent escapes are decoded, trailing slashes dropped.
+std::string path_from_uri(const std::string& uri, bool windows);
 
 // Everything that evolves or can be set: get/set/serialize FMU state is a memcpy.
 struct State {
@@ -52,13 +68,25 @@ struct State {
   int32_t outputs_valid;   // qdd / tip outputs match (q, qd, inputs, parameters)
   int32_t pad_;
   double time;
-#define SOA_FIELD(id, field, pj, w, cap, c, v, name, labels) double field[cap];
+#define SOA_FIELD(id, field, pj, w, cap, c, v, name, labels, integer) double field[cap];
   SOA_GROUPS(SOA_FIELD)
 #undef SOA_FIELD
-  uint8_t outside[kMaxDof];  // joint k is outside its range (warned once per excursion)
+  // Limit excursions in progress (reported once per excursion): position, speed, torque.
+  uint8_t outside[kMaxDof], too_fast[kMaxDof], over_torque[kMaxDof];
+  uint64_t checksum;  // FNV-1a of every byte before it (set by serialize_state)
 };
 static_assert(std::is_trivially_copyable<State>::value, "State must stay a flat struct");
-constexpr uint64_t kStateMagic = 0x31534f4d55464153ull;  // "SAFUMOS1"
+static_assert(offsetof(State, checksum) == sizeof(State) - sizeof(uint64_t),
+              "no padding: the checksum covers every other byte of the state");
+constexpr uint64_t kStateMagic = 0x32534f4d55464153ull;  // "SAFUMOS2"
+
+// Serialized FMU state: the State bytes with its checksum filled in. deserialize_state
+// refuses (false, `why`) a buffer of the wrong size, a wrong checksum (corrupted), or a
+// state of another FMU (magic, GUID hash, dof).
+constexpr size_t kSerializedStateSize = sizeof(State);
+void serialize_state(const State& s, unsigned char* out);
+bool deserialize_state(const unsigned char* in, size_t size, uint64_t guid_hash, int n,
+                       State& out, std::string& why);
 
 enum class Status { kOk, kWarning, kDiscard, kError };
 
@@ -69,14 +97,16 @@ struct Description {
   int n = 0;
   double type[kMaxDof], R_joint[9 * kMaxDof], p_joint[3 * kMaxDof], axis[3 * kMaxDof];
   double R_tip[9], p_tip[3];
-  double q_min[kMaxDof], q_max[kMaxDof];
-  State defaults;  // parameter start values (inputs zero)
+  State defaults;  // parameter start values (inputs zero): modelDescription.xml's starts
+  bool starts_from_xml = false;  // false: modelDescription.xml not found, robot.txt's used
 };
 
 class Robot {
  public:
-  // Reads <resource_dir>/robot.txt; throws std::runtime_error naming what is wrong.
-  Robot(const std::string& resource_dir, const std::string& guid);
+  // Reads <resource_dir>/robot.txt, then the parameter start values of
+  // <resource_dir>/../modelDescription.xml (they win over robot.txt's copy, so an edited
+  // start is honoured); throws std::runtime_error naming what is wrong.
+  Robot(const std::string& resource_location, const std::string& guid, bool windows_paths);
 
   State s;
   const Description& description() const { return *desc_; }
@@ -92,8 +122,12 @@ class Robot {
   // qdd and the flange outputs at the current (q, qd, inputs).
   Status update_outputs();
   // Advance from s.time by H with RK4 substeps of h_internal, the last one shorter.
+  // kError (state unchanged) when it would take more than max_substeps substeps or the
+  // dynamics give a non-finite value from a finite state; kDiscard when it diverges.
   Status do_step(double H);
-  // Warn once per excursion when a joint leaves its range.
+  // Limit excursions (q outside [q_min, q_max], |qd| > qd_max, |tau| > tau_max), each
+  // reported once per excursion as range_policy says: into `infos` (log, kOk),
+  // `warnings` (kWarning) or `message` (kError).
   Status check_limits();
   // d unknowns / d knowns along a seed (FMI directional derivative).
   Status directional_derivative(const unsigned* unknowns, size_t n_unknowns,
@@ -102,6 +136,8 @@ class Robot {
 
   // Variable table access; false (and `message`) when the value reference is unknown.
   bool decode(unsigned vr, int& group, int& index);
+  // Integer value references: the Integer groups (range_policy, ...); false otherwise.
+  bool decode_integer(unsigned vr, int& group, int& index);
   std::string variable_name(int group, int index) const;
   // Checks the value for the variable (finite, sign) and stores it.
   Status set_real(int group, int index, double value);
@@ -109,6 +145,7 @@ class Robot {
 
   std::string message;   // why the last call failed
   std::string warnings;  // warnings of the last call, one per line
+  std::string infos;     // log messages (status OK) of the last call, one per line
 
  private:
   std::shared_ptr<const Description> desc_;
@@ -123,7 +160,9 @@ class Robot {
   void rhs(const double* x, double* dx);
   void eval_outputs(soa::Model& m, const double* q, const double* qd, const double* tau,
                     const double* f_tip, double* y);
-  Status rk4(double h);
+  bool rk4(double h);  // false: a non-finite derivative from a finite state (message set)
+  bool check_rhs(const double* x, const double* dx);
+  std::string singular_cause(int joint) const;
 };
 
 }  // namespace soafmu

@@ -2,27 +2,39 @@
 // Do not edit: tests/test_fmu_variables.py checks this file against the table.
 #define SOA_MAX_DOF 64
 #define SOA_VR_BLOCK 1024
-#define SOA_N_GROUPS 21
+#define SOA_N_GROUPS 27
 #define SOA_GROUPS(SOA_GROUP) \
-  SOA_GROUP(0, tau, 1, 1, 64, kInput, kContinuous, "tau[{k}]", "") \
-  SOA_GROUP(1, f_tip, 0, 6, 6, kInput, kContinuous, "f_tip[{j}]", "") \
-  SOA_GROUP(2, q, 1, 1, 64, kOutput, kContinuous, "q[{k}]", "") \
-  SOA_GROUP(3, qd, 1, 1, 64, kOutput, kContinuous, "qd[{k}]", "") \
-  SOA_GROUP(4, qdd, 1, 1, 64, kOutput, kContinuous, "qdd[{k}]", "") \
-  SOA_GROUP(5, p_tip, 0, 3, 3, kOutput, kContinuous, "p_tip[{j}]", "") \
-  SOA_GROUP(6, quat_tip, 0, 4, 4, kOutput, kContinuous, "quat_tip[{j}]", "w,x,y,z") \
-  SOA_GROUP(7, v_tip, 0, 6, 6, kOutput, kContinuous, "v_tip[{j}]", "") \
-  SOA_GROUP(8, mass, 1, 1, 64, kParameter, kTunable, "link[{k}].mass", "") \
-  SOA_GROUP(9, com, 1, 3, 192, kParameter, kTunable, "link[{k}].com[{j}]", "") \
-  SOA_GROUP(10, inertia, 1, 6, 384, kParameter, kTunable, "link[{k}].{c}", "Ixx,Ixy,Ixz,Iyy,Iyz,Izz") \
-  SOA_GROUP(11, payload_mass, 0, 1, 1, kParameter, kTunable, "payload.mass", "") \
-  SOA_GROUP(12, payload_com, 0, 3, 3, kParameter, kTunable, "payload.com[{j}]", "") \
-  SOA_GROUP(13, payload_inertia, 0, 6, 6, kParameter, kTunable, "payload.{c}", "Ixx,Ixy,Ixz,Iyy,Iyz,Izz") \
-  SOA_GROUP(14, viscous, 1, 1, 64, kParameter, kTunable, "joint[{k}].viscous", "") \
-  SOA_GROUP(15, coulomb, 1, 1, 64, kParameter, kTunable, "joint[{k}].coulomb", "") \
-  SOA_GROUP(16, armature, 1, 1, 64, kParameter, kTunable, "joint[{k}].armature", "") \
-  SOA_GROUP(17, gravity, 0, 3, 3, kParameter, kTunable, "gravity[{j}]", "") \
-  SOA_GROUP(18, q0, 1, 1, 64, kParameter, kFixed, "q0[{k}]", "") \
-  SOA_GROUP(19, qd0, 1, 1, 64, kParameter, kFixed, "qd0[{k}]", "") \
-  SOA_GROUP(20, h_internal, 0, 1, 1, kParameter, kTunable, "h_internal", "") \
+  SOA_GROUP(0, tau, 1, 1, 64, kInput, kContinuous, "tau[{k}]", "", 0) \
+  SOA_GROUP(1, f_tip, 0, 6, 6, kInput, kContinuous, "f_tip[{j}]", "", 0) \
+  SOA_GROUP(2, q, 1, 1, 64, kOutput, kContinuous, "q[{k}]", "", 0) \
+  SOA_GROUP(3, qd, 1, 1, 64, kOutput, kContinuous, "qd[{k}]", "", 0) \
+  SOA_GROUP(4, qdd, 1, 1, 64, kOutput, kContinuous, "qdd[{k}]", "", 0) \
+  SOA_GROUP(5, p_tip, 0, 3, 3, kOutput, kContinuous, "p_tip[{j}]", "", 0) \
+  SOA_GROUP(6, quat_tip, 0, 4, 4, kOutput, kContinuous, "quat_tip[{j}]", "w,x,y,z", 0) \
+  SOA_GROUP(7, v_tip, 0, 6, 6, kOutput, kContinuous, "v_tip[{j}]", "", 0) \
+  SOA_GROUP(8, mass, 1, 1, 64, kParameter, kTunable, "link[{k}].mass", "", 0) \
+  SOA_GROUP(9, com, 1, 3, 192, kParameter, kTunable, "link[{k}].com[{j}]", "", 0) \
+  SOA_GROUP(10, inertia, 1, 6, 384, kParameter, kTunable, "link[{k}].{c}", "Ixx,Ixy,Ixz,Iyy,Iyz,Izz", 0) \
+  SOA_GROUP(11, payload_mass, 0, 1, 1, kParameter, kTunable, "payload.mass", "", 0) \
+  SOA_GROUP(12, payload_com, 0, 3, 3, kParameter, kTunable, "payload.com[{j}]", "", 0) \
+  SOA_GROUP(13, payload_inertia, 0, 6, 6, kParameter, kTunable, "payload.{c}", "Ixx,Ixy,Ixz,Iyy,Iyz,Izz", 0) \
+  SOA_GROUP(14, viscous, 1, 1, 64, kParameter, kTunable, "joint[{k}].viscous", "", 0) \
+  SOA_GROUP(15, coulomb, 1, 1, 64, kParameter, kTunable, "joint[{k}].coulomb", "", 0) \
+  SOA_GROUP(16, armature, 1, 1, 64, kParameter, kTunable, "joint[{k}].armature", "", 0) \
+  SOA_GROUP(17, gravity, 0, 3, 3, kParameter, kTunable, "gravity[{j}]", "", 0) \
+  SOA_GROUP(18, q0, 1, 1, 64, kParameter, kFixed, "q0[{k}]", "", 0) \
+  SOA_GROUP(19, qd0, 1, 1, 64, kParameter, kFixed, "qd0[{k}]", "", 0) \
+  SOA_GROUP(20, h_internal, 0, 1, 1, kParameter, kTunable, "h_internal", "", 0) \
+  SOA_GROUP(21, q_min, 1, 1, 64, kParameter, kTunable, "q_min[{k}]", "", 0) \
+  SOA_GROUP(22, q_max, 1, 1, 64, kParameter, kTunable, "q_max[{k}]", "", 0) \
+  SOA_GROUP(23, qd_max, 1, 1, 64, kParameter, kTunable, "qd_max[{k}]", "", 0) \
+  SOA_GROUP(24, tau_max, 1, 1, 64, kParameter, kTunable, "tau_max[{k}]", "", 0) \
+  SOA_GROUP(25, range_policy, 0, 1, 1, kParameter, kTunable, "range_policy", "", 1) \
+  SOA_GROUP(26, max_substeps, 0, 1, 1, kParameter, kTunable, "max_substeps", "", 1) \
+
+#define SOA_VIEWS(SOA_VIEW) \
+  SOA_VIEW(1, 0, 3, "moment_tip[{j}]") \
+  SOA_VIEW(1, 3, 3, "force_tip[{j}]") \
+  SOA_VIEW(7, 0, 3, "omega_tip[{j}]") \
+  SOA_VIEW(7, 3, 3, "velocity_tip[{j}]") \
 
