@@ -1,4 +1,6 @@
-# The generic FMU binary (one for every robot; the robot comes from resources/robot.txt)
+# The generic FMU binaries (one per platform for every robot; the robot comes from
+# resources/robot.txt and modelDescription.xml), cross-built by fmu/crossbuild.py with
+# zig's clang (the ziglang wheel, a build requirement), the source FMU's sources.zip,
 # and the prebuilt IRB 6620 FMU shipped with the package.
 execute_process(
   COMMAND "${Python_EXECUTABLE}" -c "import fmpy, os; print(os.path.dirname(fmpy.__file__))"
@@ -6,20 +8,20 @@ execute_process(
 if(NOT FMPY_RC EQUAL 0 OR NOT EXISTS "${FMPY_DIR}/c-code/fmi2Functions.h")
   message(FATAL_ERROR "FMI 2 headers not found: fmpy (a build requirement) must be importable")
 endif()
+get_target_property(EIGEN_INCLUDE Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
+list(GET EIGEN_INCLUDE 0 EIGEN_INCLUDE)
 
-add_library(soacosim_robot SHARED cpp/fmi2.cpp cpp/model.cpp)
-set_target_properties(soacosim_robot PROPERTIES PREFIX "" OUTPUT_NAME "soacosim_robot"
-                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
-target_include_directories(soacosim_robot PRIVATE cpp "${FMPY_DIR}/c-code")
-target_link_libraries(soacosim_robot PRIVATE soa_core)
-target_compile_options(soacosim_robot PRIVATE -O3)
-# Loadable by any FMI tool: no libstdc++/libgcc of ours leaks, only fmi2* is exported.
-target_link_options(soacosim_robot PRIVATE -static-libstdc++ -static-libgcc
-                    "-Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map"
-                    -Wl,--no-undefined -Wl,--gc-sections "$<$<CONFIG:Release>:-s>")
-set_property(TARGET soacosim_robot APPEND PROPERTY LINK_DEPENDS
-             "${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map")
-install(TARGETS soacosim_robot LIBRARY DESTINATION fmu/binaries/linux64)
+set(FMU_OUT "${CMAKE_CURRENT_BINARY_DIR}/fmu_out")
+set(FMU_STAMP "${FMU_OUT}/crossbuild.stamp")
+file(GLOB FMU_CPP CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/*")
+add_custom_command(
+  OUTPUT "${FMU_STAMP}"
+  COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/crossbuild.py"
+          --eigen "${EIGEN_INCLUDE}" --fmi-headers "${FMPY_DIR}/c-code" --out "${FMU_OUT}"
+  COMMAND "${CMAKE_COMMAND}" -E touch "${FMU_STAMP}"
+  DEPENDS crossbuild.py ${FMU_CPP} "${PROJECT_SOURCE_DIR}/plant/cpp/soa.cpp"
+          "${PROJECT_SOURCE_DIR}/plant/cpp/soa.hpp"
+  COMMENT "Cross-building the FMU binaries (zig c++)")
 
 # The IRB 6620 FMU, packed by the standard-library generator (the compiled `plant`
 # extension is not importable in an isolated build environment).
@@ -28,9 +30,15 @@ add_custom_command(
   OUTPUT "${IRB6620_FMU}"
   COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/generate.py"
           --json "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
-          --binary "$<TARGET_FILE:soacosim_robot>" --out "${IRB6620_FMU}"
-  DEPENDS soacosim_robot generate.py description.py variables.py
+          --binaries "${FMU_OUT}/binaries" --sources "${FMU_OUT}/sources.zip"
+          --out "${IRB6620_FMU}"
+  DEPENDS "${FMU_STAMP}" generate.py description.py variables.py crossbuild.py
           "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
   COMMENT "Packing IRB6620.fmu")
-add_custom_target(irb6620_fmu ALL DEPENDS "${IRB6620_FMU}")
-install(FILES "${IRB6620_FMU}" DESTINATION fmu)
+add_custom_target(fmu_binaries ALL DEPENDS "${FMU_STAMP}" "${IRB6620_FMU}")
+install(DIRECTORY "${FMU_OUT}/binaries" DESTINATION fmu)
+install(FILES "${FMU_OUT}/sources.zip" "${IRB6620_FMU}" DESTINATION fmu)
+# h5 (FMI 3.0): install(DIRECTORY "${FMU_OUT}/binaries3" DESTINATION fmu) when present.
+if(EXISTS "${FMU_OUT}/binaries3" OR EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/fmi3.cpp")
+  install(DIRECTORY "${FMU_OUT}/binaries3" DESTINATION fmu OPTIONAL)
+endif()

@@ -19,14 +19,24 @@ import sysconfig
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .description import BINARY_NAME, write_fmu
+from .description import (
+    MODEL_IDENTIFIER,
+    PLATFORM_SUFFIX,
+    fingerprint,
+    read_fingerprint,
+    write_fmu,
+)
 from .variables import GROUPS, MAX_DOF, VR_BLOCK, expand
 
 if TYPE_CHECKING:
     from plant import Robot
 
-__all__ = ["GROUPS", "MAX_DOF", "VR_BLOCK", "binary_path", "build", "default_fmu", "expand",
+__all__ = ["GROUPS", "MAX_DOF", "PLATFORMS", "VR_BLOCK", "binary_path", "build", "default_fmu",
+           "expand", "fingerprint", "read_fingerprint", "robot_fingerprint", "sources_path",
            "spec_from_robot"]
+
+# FMI 2.0 platforms every FMU carries by default (binaries cross-built at install time).
+PLATFORMS = tuple(PLATFORM_SUFFIX)
 
 DEFAULT_FMU_NAME = "IRB6620.fmu"
 
@@ -57,9 +67,18 @@ def _find(relative: str, what: str) -> Path:
     )
 
 
-def binary_path() -> Path:
-    """The generic FMU shared library installed with the package."""
-    return _find(f"binaries/linux64/{BINARY_NAME}", "the FMU binary")
+def binary_path(platform: str = "linux64") -> Path:
+    """The generic FMU library for an FMI 2.0 platform (linux64, win64, darwin64),
+    installed with the package."""
+    if platform not in PLATFORM_SUFFIX:
+        raise ValueError(f"unknown platform {platform!r} (known: {', '.join(PLATFORMS)})")
+    return _find(f"binaries/{platform}/{MODEL_IDENTIFIER}{PLATFORM_SUFFIX[platform]}",
+                 f"the {platform} FMU binary")
+
+
+def sources_path() -> Path:
+    """sources.zip: the source FMU's sources/ (our C++, FMI headers, Eigen headers)."""
+    return _find("sources.zip", "the FMU sources")
 
 
 def default_fmu() -> Path:
@@ -77,6 +96,9 @@ def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
         "link_names": robot.link_names,
         "description": robot.description(),
         "position_limits": robot.joint_limits.position.tolist(),
+        "velocity_limits": robot.joint_limits.velocity.tolist(),
+        "torque_limits": robot.joint_limits.torque.tolist(),
+        "provenance": dict(getattr(robot, "provenance", {}) or {}),
     }
     if q0 is not None:
         spec["q0"] = list(map(float, q0))
@@ -88,7 +110,24 @@ def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
 
 
 def build(robot: Robot, path: str | os.PathLike[str], *, q0: Any = None, qd0: Any = None,
-          h_internal: float | None = None) -> Path:
-    """Write an FMU of `robot` to `path` (start values of q0, qd0, h_internal optional)."""
+          h_internal: float | None = None, platforms: Any = None,
+          sources: bool = True) -> Path:
+    """Write an FMU of `robot` to `path` (start values of q0, qd0, h_internal optional).
+
+    `platforms`: the FMI 2.0 binaries to pack (default all of `PLATFORMS`; an empty list
+    gives a source-only FMU); `sources`: pack sources/ (a source FMU)."""
+    chosen = list(PLATFORMS if platforms is None else platforms)
+    bad = [p for p in chosen if p not in PLATFORM_SUFFIX]
+    if bad:
+        raise ValueError(f"unknown platform(s) {', '.join(map(repr, bad))} "
+                         f"(known: {', '.join(PLATFORMS)})")
+    if not chosen and not sources:
+        raise ValueError("an FMU needs binaries (platforms) or sources")
     spec = spec_from_robot(robot, q0=q0, qd0=qd0, h_internal=h_internal)
-    return write_fmu(spec, binary_path(), path)
+    return write_fmu(spec, {p: binary_path(p) for p in chosen}, path,
+                     sources=sources_path() if sources else None)
+
+
+def robot_fingerprint(robot: Robot) -> dict[str, Any]:
+    """The fingerprint an FMU built from `robot` carries (see fmu.description.fingerprint)."""
+    return fingerprint(spec_from_robot(robot))
