@@ -71,8 +71,19 @@ class FMUBlock:
             raise ValueError(f"block {name!r}: {self.path.name} has no co-simulation interface")
         self.sample_time = float(sample_time)
         self._by_name = {v.name: v for v in self.md.modelVariables}
-        in_groups = _group([v for v in self.md.modelVariables if v.causality == "input"])
-        out_groups = _group([v for v in self.md.modelVariables if v.causality == "output"])
+        # Old names kept as local aliases of an input or output (f_tip of moment_tip and
+        # force_tip, v_tip of omega_tip and velocity_tip) are ports too.
+        primary = {(v.type, v.valueReference): v for v in self.md.modelVariables
+                   if v.causality in ("input", "output")}
+        alias_of = {id(v): primary[(v.type, v.valueReference)]
+                    for v in self.md.modelVariables if v.causality == "local"
+                    and (v.type, v.valueReference) in primary}
+
+        def causality(v: Any) -> str:
+            return alias_of[id(v)].causality if id(v) in alias_of else v.causality
+
+        in_groups = _group([v for v in self.md.modelVariables if causality(v) == "input"])
+        out_groups = _group([v for v in self.md.modelVariables if causality(v) == "output"])
         if isinstance(inputs, str):
             inputs = (inputs,)
         if inputs is not None:
@@ -83,18 +94,30 @@ class FMUBlock:
                         f"{', '.join(in_groups)})"
                     )
             in_groups = {p: in_groups[p] for p in inputs}
+        else:  # by default the old names (aliases) stand for the inputs they cover
+            covered = {(v.type, v.valueReference) for vs in in_groups.values() for v in vs
+                       if id(v) in alias_of}
+            in_groups = {b: vs for b, vs in in_groups.items()
+                         if any(id(v) in alias_of for v in vs)
+                         or not all((v.type, v.valueReference) in covered for v in vs)}
         self._in_groups = in_groups
         input_of = {id(v): base for base, vs in in_groups.items() for v in vs}
+        for base, vs in in_groups.items():  # a dependency on a primary reaches its aliases
+            for v in vs:
+                if id(v) in alias_of:
+                    input_of.setdefault(("alias", id(alias_of[id(v)])), set()).add(base)
         feed: dict[str, set[str]] = {base: set() for base in out_groups}
         all_inputs = set(in_groups)
         unknown_of = {id(u.variable): u for u in self.md.outputs}
         for base, vs in out_groups.items():
             for v in vs:
-                u = unknown_of.get(id(v))
+                u = unknown_of.get(id(alias_of.get(id(v), v)))
                 if u is None or u.dependencies is None:  # FMI: absent = depends on all
                     feed[base] |= all_inputs
                 else:
                     feed[base] |= {input_of[id(d)] for d in u.dependencies if id(d) in input_of}
+                    for d in u.dependencies:
+                        feed[base] |= input_of.get(("alias", id(d)), set())
         # State-only outputs first so each schedule call reads one contiguous range.
         order = sorted(out_groups, key=lambda b: bool(feed[b]))
         self.input_ports = tuple(

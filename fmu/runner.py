@@ -40,6 +40,8 @@ class Session:
         self.unzipdir = unzipdir or extract(self.path, tempfile.mkdtemp(prefix="soafmu_"))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables
                    if v.type == "Real"}
+        self.ivr = {v.name: v.valueReference for v in self.md.modelVariables
+                    if v.type == "Integer"}
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.messages: list[tuple[str, str, str]] = []
         cls = FMU2Slave if kind == "CoSimulation" else FMU2Model
@@ -70,6 +72,9 @@ class Session:
     def names(self, base: str, count: int | None = None) -> list[str]:
         """["q[1]", ..., "q[n]"] (count defaults to the dof)."""
         return [f"{base}[{i + 1}]" for i in range(self.dof if count is None else count)]
+
+    def set_integer(self, names: list[str], values: Any) -> None:
+        self.fmu.setInteger([self.ivr[n] for n in names], [int(v) for v in np.ravel(values)])
 
     def set(self, names: list[str], values: Any) -> None:
         self.fmu.setReal(self.refs(names), [float(v) for v in np.ravel(values)])

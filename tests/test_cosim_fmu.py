@@ -225,8 +225,14 @@ def test_fmu_block_ports_and_feedthrough_from_model_description():
     b = FMUBlock(fmu_pkg.default_fmu())
     ports = {p.name: p for p in b.output_ports}
     assert ports["q"].depends_on == () and ports["qd"].depends_on == ()
+    # f_tip (the old name, an alias of moment_tip and force_tip) stays the default port;
+    # the one-unit ports are there when asked for.
     assert set(ports["qdd"].depends_on) == {"f_tip", "tau"}
     assert {p.name: p.width for p in b.input_ports} == {"tau": 6, "f_tip": 6}
+    split = FMUBlock(fmu_pkg.default_fmu(), inputs=("tau", "moment_tip", "force_tip"))
+    assert set({p.name: p for p in split.output_ports}["qdd"].depends_on) == {
+        "tau", "moment_tip", "force_tip"}
+    assert ports["v_tip"].depends_on == () and ports["omega_tip"].depends_on == ()
     assert ports["q"].unit == "rad"
 
 

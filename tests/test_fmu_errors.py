@@ -47,7 +47,8 @@ def test_nan_input(cs: Session) -> None:
 
 def test_inf_wrench(cs: Session) -> None:
     cs.initialize()
-    expect(cs, lambda: cs.set(["f_tip[5]"], [math.inf]), ERROR, "f_tip[5]")
+    # f_tip[5] is an alias of force_tip[2]: the message names the one-unit variable.
+    expect(cs, lambda: cs.set(["f_tip[5]"], [math.inf]), ERROR, "force_tip[2]")
 
 
 def test_inf_parameter(cs: Session) -> None:
@@ -159,9 +160,11 @@ def test_wrong_guid() -> None:
     s.close()
 
 
-def test_range_warning_once_per_excursion(tmp_path: Path) -> None:
+@pytest.mark.parametrize("policy", [1, 2])
+def test_range_warning_once_per_excursion(tmp_path: Path, policy: int) -> None:
     """A pendulum with limits [-0.5, 0.5] rad released at 0.8 rad leaves its range on both
-    sides every swing; each excursion warns exactly once."""
+    sides every swing; each excursion is reported exactly once: range_policy 1 (log) as an
+    OK message of category logLimits, 2 (warning) as fmi2Warning."""
     robot = Robot(name="limited", link_names=["bob"], joint_names=["hinge"],
                   joint_types=["revolute"], joint_origin=[[0, 0, 0]],
                   joint_rotation=[np.eye(3)], axis=[[0, 1, 0]], mass=[2.0],
@@ -169,12 +172,17 @@ def test_range_warning_once_per_excursion(tmp_path: Path) -> None:
                   position_limits=[[-0.5, 0.5]])
     path = fmu.build(robot, tmp_path / "limited.fmu", q0=[0.8])
     with Session(path) as s:
+        s.set_integer(["range_policy"], [policy])
         s.initialize()
         q = [s.get(["q[1]"])[0]]
         for k in range(3000):  # about two periods
             s.fmu.doStep(k * 1e-3, 1e-3)
             q.append(s.get(["q[1]"])[0])
-        warnings = [m for m in s.warnings() if "left the joint range" in m]
+        want = ("ok", "logLimits") if policy == 1 else ("warning", "logStatusWarning")
+        warnings = [m for st, c, m in s.messages
+                    if "left the joint range" in m and (st, c) == want]
+        if policy == 1:
+            assert not s.warnings()
     outside = np.abs(np.array(q)) > 0.5
     excursions = int(outside[0]) + int(np.sum(outside[1:] & ~outside[:-1]))
     assert excursions >= 4

@@ -40,12 +40,12 @@ def test_json_reader_matches_robot_description() -> None:
 def test_model_description_lists_the_table() -> None:
     robot = Robot.irb6620()
     md = read_model_description(str(fmu.default_fmu()))
-    real = [v for v in md.modelVariables if v.type == "Real"]
+    real = [v for v in md.modelVariables if v.name != "dof"]
     expected = variables.expand(robot.joint_types, robot.joint_names, robot.link_names)
     assert [(v.name, v.valueReference) for v in real] == [(e.name, e.vr) for e in expected]
     assert len({v.name for v in real}) == len(real)
     for v in real:
-        assert v.unit and v.description, v.name
+        assert (v.unit or v.type == "Integer") and v.description, v.name
     names = {v.name for v in real}
     for k in range(1, 7):
         assert {f"tau[{k}]", f"q[{k}]", f"qd[{k}]", f"qdd[{k}]", f"link[{k}].mass",

@@ -575,14 +575,21 @@ std::string Robot::singular_cause(int joint) const {
          " from finite q, qd and inputs";
 }
 
+// A non-finite derivative is an error when the mass matrix is singular (an articulated
+// inertia D_k not > 0: no step size helps); otherwise it is an overflow of a diverging
+// step, which do_step reports as fmi2Discard.
 bool Robot::check_rhs(const double* x, const double* dx) {
   const int n = desc_->n;
   for (int i = n; i < 2 * n; ++i)
     if (!std::isfinite(dx[i])) {
       for (int j = 0; j < 2 * n; ++j)
-        if (!std::isfinite(x[j])) return true;  // diverged: the caller discards the step
-      message = singular_cause(i - n);
-      return false;
+        if (!std::isfinite(x[j])) return true;  // the step diverged
+      for (int k = 0; k < n; ++k)
+        if (!(data_->D[k] > 0.0) || !std::isfinite(data_->D[k])) {
+          message = singular_cause(i - n);
+          return false;
+        }
+      return true;
     }
   return true;
 }
