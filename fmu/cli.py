@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 ROBOTS = ("irb6620",)
+PLATFORMS = ("linux64", "win64", "darwin64")  # fmu.PLATFORMS (not imported: startup time)
 
 
 def _floats(text: str) -> list[float]:
@@ -33,16 +34,38 @@ def cmd_build(args: argparse.Namespace) -> int:
     robot = Robot.from_urdf(args.urdf) if args.urdf else Robot.irb6620()
     if args.q0 is not None and len(args.q0) != robot.dof:
         raise SystemExit(f"--q0 needs {robot.dof} values, got {len(args.q0)}")
-    path = build(robot, args.out, q0=args.q0, h_internal=args.h_internal)
-    print(f"wrote {path} ({robot.name}, {robot.dof} joints)")
+    try:
+        path = build(robot, args.out, q0=args.q0, h_internal=args.h_internal,
+                     platforms=args.platforms, sources=not args.no_sources)
+    except (OSError, ValueError) as exc:  # nothing is left behind (fmu.description)
+        print(f"soacosim fmu build: {exc}", file=sys.stderr)
+        return 2
+    what = ", ".join(args.platforms if args.platforms is not None else PLATFORMS)
+    print(f"wrote {path} ({robot.name}, {robot.dof} joints; binaries: {what or 'none'}"
+          f"{'' if args.no_sources else '; sources'})")
     return 0
+
+
+def _platforms(text: str) -> list[str]:
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    bad = [p for p in names if p not in PLATFORMS]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown platform(s) {', '.join(bad)} (known: {', '.join(PLATFORMS)})")
+    return names
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     from fmpy import read_model_description
 
+    from .description import read_fingerprint
+
     md = read_model_description(str(args.file))
     print(f"{md.modelName}  (FMI {md.fmiVersion}, GUID {md.guid})")
+    fp = read_fingerprint(args.file)
+    if fp is not None:
+        print(f"robot: {fp['name']}, {fp['dof']} joints, fingerprint {fp['robot']} "
+              f"(geometry {fp['geometry']}, parameters {fp['parameters']})")
     kinds = [k for k, v in (("co-simulation", md.coSimulation),
                             ("model exchange", md.modelExchange)) if v is not None]
     print("interfaces: " + ", ".join(kinds))
@@ -94,6 +117,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     b.add_argument("--out", type=Path, required=True, help="the .fmu to write")
     b.add_argument("--q0", type=_floats, help="start value of q0, e.g. '0,0.5,0,0,0,0'")
     b.add_argument("--h-internal", type=float, help="start value of h_internal [s]")
+    b.add_argument("--platforms", type=_platforms,
+                   help=f"binaries to pack, comma-separated subset of {','.join(PLATFORMS)} "
+                        "(default: all)")
+    b.add_argument("--no-sources", action="store_true",
+                   help="leave out sources/ (the source FMU)")
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="print the variables (causality, unit, description)")
