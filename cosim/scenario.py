@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -396,6 +397,12 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         if sc["robot"]["model"] != "irb6620" and sc["plant"]["fmu"] == "default":
             raise ScenarioError(f"{where}: a URDF robot needs [plant].fmu = 'file.fmu' "
                                 "(build it with `soacosim fmu build --urdf ...`)")
+    try:  # issue 9: an FMU of another robot is refused; other parameters are set
+        fmu_note = fmu_pkg.match_robot(fmu_path, plant)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    if fmu_note:
+        logging.getLogger(__name__).info("%s: %s", where, fmu_note)
     params = fmu_parameters(plant)
     params["q0"] = q0
     params["qd0"] = np.asarray(qd0, dtype=float)
@@ -463,7 +470,7 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     log = [f"{b}.{p}" for b, p in (("limit", "saturated"), ("actc", "m_hat"),
                                     ("slotine", "m_hat")) if b in d.blocks]
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
-               "fmu": str(fmu_path), "q0": q0, "log": log,
+               "fmu": str(fmu_path), "fmu_note": fmu_note, "q0": q0, "log": log,
                "torque_limits": None if limit is None else limit.limits.copy()}
     return d, context
 
@@ -488,5 +495,6 @@ def fmu_parameters(robot: Robot) -> dict[str, Any]:
     for k in range(robot.dof):
         params[f"joint[{k + 1}].viscous"] = visc[k]
         params[f"joint[{k + 1}].coulomb"] = coul[k]
+        params[f"joint[{k + 1}].armature"] = robot.armature[k]
     params["gravity"] = robot.gravity
     return params

@@ -32,7 +32,8 @@ if TYPE_CHECKING:
     from plant import Robot
 
 __all__ = ["GROUPS", "MAX_DOF", "PLATFORMS", "VR_BLOCK", "binary_path", "build", "default_fmu",
-           "expand", "fingerprint", "read_fingerprint", "robot_fingerprint", "sources_path",
+           "expand", "fingerprint", "match_robot", "read_fingerprint", "robot_fingerprint",
+           "sources_path",
            "spec_from_robot"]
 
 # FMI 2.0 platforms every FMU carries by default (binaries cross-built at install time).
@@ -126,6 +127,41 @@ def build(robot: Robot, path: str | os.PathLike[str], *, q0: Any = None, qd0: An
     spec = spec_from_robot(robot, q0=q0, qd0=qd0, h_internal=h_internal)
     return write_fmu(spec, {p: binary_path(p) for p in chosen}, path,
                      sources=sources_path() if sources else None)
+
+
+def match_robot(path: str | os.PathLike[str], robot: Robot) -> str:
+    """Check that the FMU at `path` was built for `robot` (issue 9: mismatched files).
+
+    Another dof or another geometry (joint frames, axes, flange: fixed in the FMU) raises
+    ValueError naming the FMU and both robots. Other masses, inertias, friction, payload
+    or gravity are parameters the caller sets: returns a note saying so ("" when equal).
+    An FMU without a fingerprint (not built by soacosim) is checked for its dof only."""
+    from .description import read_fingerprint
+
+    name = os.fspath(path)
+    mine = robot_fingerprint(robot)
+    theirs = read_fingerprint(path)
+    if theirs is None:
+        from fmpy import read_model_description
+        md = read_model_description(name)
+        dof = sum(1 for v in md.modelVariables
+                  if v.causality == "input" and v.name.startswith("tau["))
+        theirs = {"name": md.modelName, "dof": dof}
+    if theirs["dof"] != mine["dof"]:
+        raise ValueError(f"the FMU {name} has {theirs['dof']} joints ({theirs['name']}), "
+                         f"the scenario's robot {mine['name']} has {mine['dof']}")
+    if "geometry" not in theirs:
+        return ""
+    if theirs["geometry"] != mine["geometry"]:
+        raise ValueError(f"the FMU {name} was built from robot {theirs['name']} (fingerprint "
+                         f"{theirs['robot']}, geometry {theirs['geometry']}), not from the "
+                         f"scenario's robot {mine['name']} (fingerprint {mine['robot']}, "
+                         f"geometry {mine['geometry']}): rebuild it with soacosim fmu build")
+    if theirs["parameters"] != mine["parameters"]:
+        return (f"the FMU {name} was built from robot {theirs['name']} with parameters "
+                f"{theirs['parameters']}; the scenario's robot {mine['name']} has parameters "
+                f"{mine['parameters']} (same geometry): set through the FMU's parameters")
+    return ""
 
 
 def robot_fingerprint(robot: Robot) -> dict[str, Any]:
