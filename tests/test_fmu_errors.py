@@ -69,7 +69,7 @@ def test_negative_friction(cs: Session) -> None:
 def test_inertia_not_positive_definite(cs: Session) -> None:
     init(cs)
     cs.set(["link[3].Iyy"], [-2.0])
-    expect(cs, cs.fmu.exitInitializationMode, ERROR, "link[3]", "not positive definite")
+    expect(cs, cs.fmu.exitInitializationMode, ERROR, "link[3]", "not positive semi-definite")
 
 
 def test_inertia_triangle_inequality_between_steps(cs: Session) -> None:

@@ -98,8 +98,10 @@ bool check_inertia(double m, const double* I6, std::string& why) {
   }
   Eigen::SelfAdjointEigenSolver<soa::Mat3> es(I, Eigen::EigenvaluesOnly);
   const soa::Vec3 ev = es.eigenvalues();  // ascending
-  if (!(ev[0] > 0.0)) {
-    why = "inertia is not positive definite (principal moments " + fmt(ev[0]) + ", " +
+  // Positive semi-definite: a point mass (zero inertia about its CoM) is physical; a
+  // singular mass matrix it may cause is reported by the dynamics (singular_cause).
+  if (!(ev[0] >= -1e-12 * std::max(1.0, std::abs(ev[2])))) {
+    why = "inertia is not positive semi-definite (principal moments " + fmt(ev[0]) + ", " +
           fmt(ev[1]) + ", " + fmt(ev[2]) + ")";
     return false;
   }
