@@ -115,7 +115,9 @@ def test_initial_unknowns_have_exact_dependencies() -> None:
             s.fmu.reset()
             s.fmu.setupExperiment(startTime=0.0)
             s.fmu.enterInitializationMode()
-            s.set(["q0[2]", "qd0[3]", "qd0[6]"], [0.3, 0.2, -0.4])  # a generic point
+            s.set([f"q0[{k}]" for k in range(1, 7)] + [f"qd0[{k}]" for k in range(1, 7)],
+                  [0.1, 0.3, -0.2, 0.4, 0.5, -0.3, 0.2, -0.1, 0.3, 0.4, -0.2, 0.5])  # generic
+            s.set(["tau[1]", "tau[4]"], [50.0, -20.0])
             if change:
                 s.set([change[0]], [change[1]])
             values = s.get(names)
@@ -123,12 +125,18 @@ def test_initial_unknowns_have_exact_dependencies() -> None:
             return values
 
         base = initial(None)
+        base_point = dict(zip([f"q0[{k}]" for k in range(1, 7)] +
+                              [f"qd0[{k}]" for k in range(1, 7)] + ["tau[1]", "tau[4]"],
+                              [0.1, 0.3, -0.2, 0.4, 0.5, -0.3, 0.2, -0.1, 0.3, 0.4, -0.2,
+                               0.5, 50.0, -20.0], strict=True))
         pairs_listed = pairs_changed = 0
         for v in knowns:
             start = float(v.start) if v.start is not None else 0.0
             if not np.isfinite(start):
                 start = 1e3
             # Small changes keep every inertia physical (triangle inequality).
+            if v.name.startswith(("q0", "qd0", "tau[")):
+                start = float(base_point.get(v.name, 0.0))
             value = start + 0.01 if v.name.startswith(("q0", "qd0")) else (
                 start * 1.01 + 1e-3)
             if v.name.endswith(("Ixx", "Iyy", "Izz")):  # the largest moment shrinks
