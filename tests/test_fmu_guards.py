@@ -94,6 +94,11 @@ def test_singular_mass_matrix_is_an_error_not_nan(tmp_path: Path) -> None:
         with pytest.raises(FMICallException):
             s.fmu.getDerivatives(dx, 2)
         assert "singular mass matrix" in errors(s)
+    with Session(path) as s:  # the directional derivative of qdd: an error, not NaN
+        s.initialize(zero)
+        with pytest.raises(FMICallException):
+            s.fmu.getDirectionalDerivative(s.refs(["qdd[1]"]), s.refs(["tau[1]"]), [1.0])
+        assert "singular mass matrix" in errors(s)
 
 
 def test_build_leaves_nothing_behind(tmp_path: Path) -> None:

@@ -786,6 +786,11 @@ Status Robot::directional_derivative(const unsigned* unknowns, size_t n_unknowns
         return Status::kError;
     }
     result[i] = dy[off + idx];
+    if (!std::isfinite(result[i])) {  // never NaN from finite input without an error
+      message = "the directional derivative of " + variable_name(g, idx) +
+                " is not finite: " + singular_cause(g == kG_qdd ? idx : -1);
+      return Status::kError;
+    }
   }
   return Status::kOk;
 }
