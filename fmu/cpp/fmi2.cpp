@@ -337,16 +337,15 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     int g, idx;
     if (!r.decode(vr[i], g, idx)) return fail(inst, kFn, r.message);
     const soafmu::GroupInfo& info = soafmu::kGroups[g];
-    const std::string name = r.variable_name(g, idx);
     if (info.causality == soafmu::kOutput)
-      return fail(inst, kFn, name + " is an output and cannot be set");
+      return fail(inst, kFn, r.variable_name(g, idx) + " is an output and cannot be set");
     if (info.causality == soafmu::kParameter) {
       const bool ok = before_sim ||
                       (info.variability == soafmu::kTunable &&
                        (inst->phase & (kStepComplete | kEventMode)));
       if (!ok)
         return fail(inst, kFn,
-                    name + " is a " +
+                    r.variable_name(g, idx) + " is a " +
                         (info.variability == soafmu::kFixed ? "fixed" : "tunable") +
                         " parameter and cannot be set in state " + phase_name(inst->phase));
     }

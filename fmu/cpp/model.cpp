@@ -386,32 +386,33 @@ std::string Robot::variable_name(int group, int index) const {
 }
 
 Status Robot::set_real(int group, int index, double value) {
-  const std::string name = variable_name(group, index);
+  // The name is built only for a message: no allocation on the hot path.
+  auto name_of = [&] { return variable_name(group, index); };
   // Limits may be infinite (no limit); everything else must be finite.
   const bool inf_ok = is_limit_group(group) &&
                       (group == kG_q_min ? value != HUGE_VAL : value != -HUGE_VAL);
   if (std::isnan(value) || (!std::isfinite(value) && !inf_ok)) {
-    message = name + " = " + fmt(value) + ": not a finite number";
+    message = name_of() + " = " + fmt(value) + ": not a finite number";
     return Status::kError;
   }
   switch (group) {
     case kG_qd_max:
     case kG_tau_max:
       if (value < 0.0) {
-        message = name + " = " + fmt(value) + ": must be >= 0";
+        message = name_of() + " = " + fmt(value) + ": must be >= 0";
         return Status::kError;
       }
       break;
     case kG_range_policy:
       if (value != std::floor(value) || value < 0.0 || value > 3.0) {
-        message = name + " = " + fmt(value) +
+        message = name_of() + " = " + fmt(value) +
                   ": must be 0 (ignore), 1 (log), 2 (warning) or 3 (error)";
         return Status::kError;
       }
       break;
     case kG_max_substeps:
       if (value != std::floor(value) || value < 1.0 || value > 2147483647.0) {
-        message = name + " = " + fmt(value) + ": must be an integer >= 1";
+        message = name_of() + " = " + fmt(value) + ": must be an integer >= 1";
         return Status::kError;
       }
       break;
@@ -421,13 +422,13 @@ Status Robot::set_real(int group, int index, double value) {
     case kG_coulomb:
     case kG_armature:
       if (value < 0.0) {
-        message = name + " = " + fmt(value) + ": must be >= 0";
+        message = name_of() + " = " + fmt(value) + ": must be >= 0";
         return Status::kError;
       }
       break;
     case kG_h_internal:
       if (!(value > 0.0)) {
-        message = name + " = " + fmt(value) + ": the internal step must be > 0";
+        message = name_of() + " = " + fmt(value) + ": the internal step must be > 0";
         return Status::kError;
       }
       break;
