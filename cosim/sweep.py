@@ -43,7 +43,7 @@ from .outputs import (
     verify,
     write_manifest,
 )
-from .scenario import SCHEMA, Scenario, ScenarioError, check, load
+from .scenario import SCHEMA, Scenario, ScenarioError, _explicit, check, load
 from .study import (
     StudyInterrupted,
     Task,
@@ -230,11 +230,17 @@ def _draw(rng: np.random.Generator, f: RandomField, n: int) -> Any:
     return np.asarray(v, dtype=float).tolist() if f.per_link else float(v)
 
 
+def _given(sc: Scenario) -> dict[str, Any]:
+    """The fields a scenario sets explicitly: what a changed copy is checked from, so that
+    the strictness check (cosim/scenario.py, USED_BY) sees only fields someone set."""
+    return sc.given if sc.given is not None else _explicit(sc.data)
+
+
 def _apply(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
     raw = json.loads(json.dumps(base))
     for path, value in changes.items():
         sec, key = path.split(".")
-        raw[sec][key] = value
+        raw.setdefault(sec, {})[key] = value
     return raw
 
 
@@ -351,7 +357,7 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
     fixed = {}
     for b in sw.bases or [sw.base]:
         try:
-            fixed[b.name] = check(_apply(b.data, sw.fixed), b.path)
+            fixed[b.name] = check(_apply(_given(b), sw.fixed), b.path)
         except ScenarioError as exc:
             raise SweepError(f"{where}: [set]: {exc}") from None
     dof = _dof(next(iter(fixed.values())))
@@ -366,7 +372,7 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
             changes.update(drawn)
             i = len(runs)
             try:
-                sc = check(_apply(base_sc.data, changes), base_sc.path)
+                sc = check(_apply(_given(base_sc), changes), base_sc.path)
             except ScenarioError as exc:
                 show = ", ".join(f"{k} = {v!r}" for k, v in changes.items())
                 raise SweepError(f"{where}: run {i} ({show}): {exc}") from None
@@ -394,7 +400,8 @@ def _metric_names(sw: Sweep) -> list[str]:
     from .runner import run_scenario
 
     step = sw.runs[0].data["master"]["step"]
-    sc = check(_apply(sw.runs[0].data, {"master.duration": 2 * step}), sw.base.path)
+    sc = check(_apply(_explicit(sw.runs[0].data), {"master.duration": 2 * step}),
+               sw.base.path)
     _, rec = run_scenario(sc, progress=False)
     return list(rec)
 

@@ -81,7 +81,7 @@ def test_defaults_do_not_count_and_shipped_files_load():
     # every field of every controller type has a default: none of them is "given"
     for kind in ("ctc", "actc", "pd", "slotine"):
         check({"controller": {"type": kind}})
-    assert len(shipped()) == 21
+    assert len(shipped()) >= 21  # the 21 of the first release and those added since
     for path in shipped():
         load(path)
     # changing the type drops nothing silently: the adaptive fields must be removed
