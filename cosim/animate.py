@@ -49,12 +49,12 @@ def load_run(run_dir: str | Path) -> Result:
 def _robot_and_limits(meta: dict[str, Any], where: Path) -> tuple[Any, np.ndarray]:
     """The run's robot (from the scenario in its metadata) and its torque limits (inf where
     the run had none)."""
-    from .scenario import check, robot_of
+    from .scenario import recheck, robot_of
 
     if "scenario" not in meta:
         raise ValueError(f"{where}/metadata.json: no 'scenario' (which robot ran?)")
     file = meta.get("scenario_file")
-    sc = check(meta["scenario"], Path(file) if file else None)
+    sc = recheck(meta["scenario"], Path(file) if file else None)
     robot = robot_of(sc)
     lim = sc["limits"]["torque"]
     if lim is True:

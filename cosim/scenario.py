@@ -217,6 +217,12 @@ def _explicit(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def recheck(data: dict[str, Any], path: Path | None = None) -> Scenario:
+    """Check a scenario's full data again (e.g. `metadata.json`'s `scenario`, every default
+    filled in): only the fields that differ from their defaults count as given."""
+    return check(_explicit(data), path)
+
+
 def _where(path: Path | None) -> str:
     return f"scenario {path.name}" if path else "scenario"
 
