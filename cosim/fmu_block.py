@@ -25,6 +25,18 @@ from .block import Port
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 
 
+def _needed_to_run(name: str) -> bool:
+    """The members of an FMU an instance needs here: its description, resources and this
+    platform's binary (not sources/, documentation/ or the other platforms' binaries, which
+    would make every run unpack megabytes it never reads)."""
+    import fmpy
+
+    if name.startswith("binaries/"):
+        return name.startswith((f"binaries/{fmpy.platform}/",
+                                f"binaries/{fmpy.platform_tuple}/"))
+    return not name.startswith(("sources/", "documentation/"))
+
+
 class FMUError(RuntimeError):
     """An FMI call failed; the message names the block, the call and the time."""
 
@@ -206,7 +218,7 @@ class FMUBlock:
         self._t = float(t0)
         self._failed = False
         if self._fmu is None:
-            self._unzipdir = extract(str(self.path))
+            self._unzipdir = extract(str(self.path), include=_needed_to_run)
             self._fmu = FMU2Slave(
                 guid=self.md.guid,
                 unzipDirectory=self._unzipdir,
