@@ -4,6 +4,16 @@ Each block satisfies `cosim.block.Block` by shape (name, input_ports, output_por
 sample_time, parameters, reset, outputs, update) and works alone on numpy arrays.
 """
 
+import sysconfig as _sysconfig
+from pathlib import Path as _Path
+
+# Run from a source checkout (the repository root first on sys.path, as `python -c ...` in
+# a clone does), this folder lacks the compiled extension: the installed package's folder
+# supplies it, searched after this one (the way fmu._package_dirs finds the built FMU).
+_installed = _Path(_sysconfig.get_paths()["platlib"]) / __name__
+if _installed.is_dir() and _installed.resolve() != _Path(__file__).resolve().parent:
+    __path__.append(str(_installed))
+
 from ._ports import Port
 from .adaptive import (
     THESIS_GAMMA,
