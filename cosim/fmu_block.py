@@ -1,9 +1,13 @@
-"""An FMI 2.0 co-simulation FMU as a diagram block (through fmpy's FMU2Slave).
+"""An FMI 2.0 or 3.0 co-simulation FMU as a diagram block (through fmpy's FMU2Slave or
+FMU3Slave).
 
-Ports come from modelDescription.xml: scalar variables named `base[i]` (1-based) form a
-vector port `base`; an output's direct feedthrough comes from <ModelStructure>. The FMU
-advances with its own internal solver in `update` (fmi2DoStep over the block's step).
-Hot path: raw ctypes calls on preallocated buffers, one fmi2GetReal per schedule call.
+Ports come from modelDescription.xml: FMI 2.0 scalar variables named `base[i]` (1-based)
+form a vector port `base`; an FMI 3.0 variable is one port (an array variable a vector
+port of its size). An output's direct feedthrough comes from <ModelStructure>. The FMU
+advances with its own internal solver in `update` (fmi2DoStep / fmi3DoStep over the
+block's step). Hot path: raw ctypes calls on preallocated buffers, one fmi2GetReal /
+fmi3GetFloat64 per schedule call. An FMI 3.0 instance binds its own variants of the hot
+methods at construction, so the FMI 2.0 path tests no version per call.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
 
 from .block import Port
 
@@ -29,8 +34,16 @@ class FMUError(RuntimeError):
     """An FMI call failed; the message names the block, the call and the time."""
 
 
-def _group(variables: Sequence[Any]) -> dict[str, list[Any]]:
-    """Group scalar variables into vector ports by their `name[i]` base, in index order."""
+def _size(v: Any) -> int:
+    """Number of elements of a variable (FMI 3.0 arrays; 1 for a scalar)."""
+    return int(np.prod(v.shape)) if getattr(v, "shape", None) else 1
+
+
+def _group(variables: Sequence[Any], fmi3: bool = False) -> dict[str, list[Any]]:
+    """Group scalar variables into vector ports by their `name[i]` base, in index order
+    (FMI 3.0: each variable is its own port, arrays included)."""
+    if fmi3:
+        return {v.name: [v] for v in variables}
     groups: dict[str, list[tuple[int, Any]]] = {}
     for v in variables:
         m = _INDEXED.match(v.name)
@@ -69,10 +82,19 @@ class FMUBlock:
         self.md = read_model_description(str(self.path))
         if self.md.coSimulation is None:
             raise ValueError(f"block {name!r}: {self.path.name} has no co-simulation interface")
+        self.fmi3 = self.md.fmiVersion.startswith("3.")
+        if self.fmi3:
+            bad = [v.name for v in self.md.modelVariables if v.causality in ("input", "output")
+                   and v.type != "Float64"]
+            if bad:
+                raise ValueError(f"block {name!r}: only Float64 inputs and outputs are "
+                                 f"supported, not {', '.join(bad)}")
         self.sample_time = float(sample_time)
         self._by_name = {v.name: v for v in self.md.modelVariables}
-        in_groups = _group([v for v in self.md.modelVariables if v.causality == "input"])
-        out_groups = _group([v for v in self.md.modelVariables if v.causality == "output"])
+        in_groups = _group([v for v in self.md.modelVariables if v.causality == "input"],
+                           self.fmi3)
+        out_groups = _group([v for v in self.md.modelVariables if v.causality == "output"],
+                            self.fmi3)
         if isinstance(inputs, str):
             inputs = (inputs,)
         if inputs is not None:
@@ -97,37 +119,44 @@ class FMUBlock:
                     feed[base] |= {input_of[id(d)] for d in u.dependencies if id(d) in input_of}
         # State-only outputs first so each schedule call reads one contiguous range.
         order = sorted(out_groups, key=lambda b: bool(feed[b]))
+        width = {b: sum(_size(v) for v in vs) for b, vs in {**in_groups, **out_groups}.items()}
         self.input_ports = tuple(
-            Port(b, len(vs), unit=vs[0].unit or "", description=vs[0].description or "")
+            Port(b, width[b], unit=vs[0].unit or "", description=vs[0].description or "")
             for b, vs in in_groups.items()
         )
         self.output_ports = tuple(
-            Port(b, len(out_groups[b]), tuple(sorted(feed[b])), out_groups[b][0].unit or "",
+            Port(b, width[b], tuple(sorted(feed[b])), out_groups[b][0].unit or "",
                  out_groups[b][0].description or "")
             for b in order
         )
         self._feed_ports = {b for b in order if feed[b]}
         self.parameters: dict[str, Any] = {}
         self._param_values: list[tuple[int, float]] = []
+        self._param_arrays: dict[str, np.ndarray] = {}  # FMI 3.0: variable -> all its values
         for key, value in (parameters or {}).items():
             self._add_parameter(key, value)
         # Output buffer: all output ports back to back; ports are numpy views into it.
         out_vars = [v for b in order for v in out_groups[b]]
+        n_out = sum(_size(v) for v in out_vars)
         self._out_vr = (ctypes.c_uint * len(out_vars))(*[v.valueReference for v in out_vars])
-        self._out_buf = (ctypes.c_double * len(out_vars))()
+        self._out_buf = (ctypes.c_double * n_out)()
         flat = np.ctypeslib.as_array(self._out_buf)
         self._out: dict[str, np.ndarray] = {}
         self._range: dict[str, tuple[int, int]] = {}
-        i = 0
+        self._vr_range: dict[str, tuple[int, int]] = {}  # FMI 3.0: the ports' value references
+        i = j = 0
         for b in order:
-            w = len(out_groups[b])
+            w = width[b]
             self._out[b] = flat[i:i + w]
             self._range[b] = (i, i + w)
+            self._vr_range[b] = (j, j + len(out_groups[b]))
             i += w
+            j += len(out_groups[b])
         self._in_vr = {
             b: (ctypes.c_uint * len(vs))(*[v.valueReference for v in vs])
             for b, vs in in_groups.items()
         }
+        self._in_width = {b: width[b] for b in in_groups}
         self._in_bound: dict[str, tuple[np.ndarray, Any]] = {}
         self._fmu: FMU2Slave | None = None
         self._unzipdir: str | None = None
@@ -138,8 +167,14 @@ class FMUBlock:
         self._depends = {p.name: set(p.depends_on) for p in self.output_ports}
         self._all_ports = tuple(p.name for p in self.output_ports)
         self._inputs_at: float | None = None
+        if self.fmi3:  # the FMI 3.0 variants of the hot methods (module docstring)
+            self._set_inputs = self._set_inputs3
+            self.update = self._update3
 
     def _add_parameter(self, key: str, value: Any) -> None:
+        if self.fmi3:
+            self._add_parameter3(key, value)
+            return
         values = np.atleast_1d(np.asarray(value, dtype=float))
         if key in self._by_name:
             names = [key]
@@ -168,6 +203,62 @@ class FMUBlock:
             (self._by_name[n].valueReference, float(x)) for n, x in zip(names, values, strict=True)
         )
 
+    def _add_parameter3(self, key: str, value: Any) -> None:
+        """FMI 3.0: `key` names a variable (an array takes all its values) or one element
+        `array[i]` (1-based; the FMI 2.0 scalar name)."""
+        values = np.atleast_1d(np.asarray(value, dtype=float))
+        element = None
+        if key in self._by_name:
+            v = self._by_name[key]
+        elif (m := _INDEXED.match(key)) and m.group(1) in self._by_name and \
+                self._by_name[m.group(1)].shape:
+            v = self._by_name[m.group(1)]
+            element = int(m.group(2)) - 1
+            if not 0 <= element < _size(v):
+                raise ValueError(f"block {self.name!r}: {key!r}: index out of 1..{_size(v)}")
+        else:
+            close = difflib.get_close_matches(key, sorted(self._by_name), n=4)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise ValueError(f"block {self.name!r}: the FMU has no parameter {key!r}{hint}")
+        if v.causality not in ("parameter", "input"):
+            raise ValueError(f"block {self.name!r}: {v.name!r} is not a parameter "
+                             f"(causality {v.causality})")
+        if v.type not in ("Float64", "Int32", "Enumeration"):
+            raise ValueError(f"block {self.name!r}: parameter {v.name!r} has type {v.type}, "
+                             "not a number")
+        want = 1 if element is not None else _size(v)
+        if values.size != want:
+            raise ValueError(f"block {self.name!r}: parameter {key!r} takes {want} values, "
+                             f"got {values.size}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"block {self.name!r}: parameter {key!r} is not finite: "
+                             f"{values.tolist()}")
+        if v.type != "Float64" and not np.all(values == np.round(values)):
+            raise ValueError(f"block {self.name!r}: parameter {key!r} is an integer "
+                             f"({v.type}), got {values.tolist()}")
+        current = self._param_arrays.get(v.name)
+        if current is None:  # start from the start values: an element sets only itself
+            start = v.start if v.start is not None else [0.0] * _size(v)
+            start = start.split() if isinstance(start, str) else np.atleast_1d(start)
+            current = np.asarray([float(x) for x in start], dtype=float)
+            self._param_arrays[v.name] = current
+        if element is None:
+            current[:] = values
+        else:
+            current[element] = values[0]
+        self.parameters[key] = value
+
+    def _set_parameters3(self) -> None:
+        fmu = self._fmu
+        for vname, values in self._param_arrays.items():
+            v = self._by_name[vname]
+            if v.type == "Float64":
+                fmu.setFloat64([v.valueReference], values.tolist())
+            elif v.type == "Int32":
+                fmu.setInt32([v.valueReference], [int(x) for x in values])
+            else:  # Enumeration: set as Int64
+                fmu.setInt64([v.valueReference], [int(x) for x in values])
+
     # ------------------------------------------------------------------ lifecycle
     def bind_step(self, step: float) -> None:
         """Called by the master: the communication step of this block."""
@@ -180,6 +271,9 @@ class FMUBlock:
                            f"at t = {self._t:.6g} s")
 
     def reset(self, t0: float) -> None:
+        if self.fmi3:
+            self._reset3(t0)
+            return
         self._t = float(t0)
         self._failed = False
         if self._fmu is None:
@@ -212,10 +306,45 @@ class FMUBlock:
         self._in_bound.clear()
         self._inputs_at = None
 
+    def _reset3(self, t0: float) -> None:
+        self._t = float(t0)
+        self._failed = False
+        if self._fmu is None:
+            self._unzipdir = extract(str(self.path))
+            self._fmu = FMU3Slave(
+                guid=self.md.guid,
+                unzipDirectory=self._unzipdir,
+                modelIdentifier=self.md.coSimulation.modelIdentifier,
+                instanceName=self.name,
+            )
+            self._fmu.instantiate()
+            fns = self._fmu._functions  # raw ctypes entry points: no per-call Python layer
+            self._c_get = fns["fmi3GetFloat64"]
+            self._c_set = fns["fmi3SetFloat64"]
+            self._c_step = fns["fmi3DoStep"]
+            # fmi3DoStep's out-arguments, passed as the same pointers at every step.
+            self._step_flags = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool())
+            self._last_time = ctypes.c_double()
+            self._step_out = (*(ctypes.pointer(f) for f in self._step_flags),
+                              ctypes.pointer(self._last_time))
+        else:
+            self._fmu.reset()
+        fmu = self._fmu
+        try:
+            fmu.enterInitializationMode(startTime=t0)
+            self._set_parameters3()
+            fmu.exitInitializationMode()
+        except Exception as exc:  # fmpy raises on fmi3Error; the FMU logged the variable
+            self._failed = True
+            raise FMUError(f"block {self.name!r}: initialisation failed ({exc}); the FMU's "
+                           "log above names the variable") from exc
+        self._in_bound.clear()
+        self._inputs_at = None
+
     def close(self) -> None:
         if self._fmu is not None:
             try:
-                if not self._failed:  # FMI 2.0: no fmi2Terminate after an error
+                if not self._failed:  # FMI 2.0/3.0: no terminate after an error
                     self._fmu.terminate()
             finally:
                 self._fmu.freeInstance()
@@ -246,20 +375,41 @@ class FMUBlock:
             if self._c_set(comp, vr, len(vr), entry[1]) > 1:
                 self._check(2, f"fmi2SetReal({b})")
 
+    def _set_inputs3(self, inputs: Mapping[str, np.ndarray]) -> None:
+        comp = self._fmu.component
+        bound = self._in_bound
+        width = self._in_width
+        for b, vr in self._in_vr.items():
+            arr = inputs[b]
+            entry = bound.get(b)
+            if entry is None or entry[0] is not arr:
+                if arr.dtype != np.float64 or not arr.flags.c_contiguous:
+                    raise ValueError(f"block {self.name!r}: input {b!r} must be a contiguous "
+                                     "float64 array")
+                entry = (arr, arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+                bound[b] = entry
+            if self._c_set(comp, vr, len(vr), entry[1], width[b]) > 1:
+                self._check(2, f"fmi3SetFloat64({b})")
+
     def _plan(self, ports: Sequence[str]) -> tuple[bool, bool, int, Any, Any]:
         """(sets inputs?, all inputs current?, count, vr pointer, buffer pointer) of one
-        schedule call."""
+        schedule call; FMI 3.0: count is (number of value references, number of values)."""
         plan = self._plans.get(tuple(ports))
         if plan is None:
             lo = min(self._range[p][0] for p in ports)
             hi = max(self._range[p][1] for p in ports)
-            vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * lo), ctypes.POINTER(ctypes.c_uint))
+            vlo = min(self._vr_range[p][0] for p in ports)
+            vhi = max(self._vr_range[p][1] for p in ports)
+            vr_at = vlo if self.fmi3 else lo
+            vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * vr_at),
+                             ctypes.POINTER(ctypes.c_uint))
             buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo),
                               ctypes.POINTER(ctypes.c_double))
             deps = set().union(*(self._depends[p] for p in ports))
             # The inputs count as sent for this instant only if these ports depend on all
             # of them: the others' drivers may still run later in the same instant.
-            plan = (bool(deps), deps >= set(self._in_vr), hi - lo, vr, buf)
+            count: Any = (vhi - vlo, hi - lo) if self.fmi3 else hi - lo
+            plan = (bool(deps), deps >= set(self._in_vr), count, vr, buf)
             self._plans[tuple(ports)] = plan
         return plan
 
@@ -272,7 +422,10 @@ class FMUBlock:
             self._set_inputs(inputs)
             if current:
                 self._inputs_at = t
-        if self._c_get(self._fmu.component, vr, count, buf) > 1:
+        if self.fmi3:
+            if self._c_get(self._fmu.component, vr, count[0], buf, count[1]) > 1:
+                self._check(2, "fmi3GetFloat64")
+        elif self._c_get(self._fmu.component, vr, count, buf) > 1:
             self._check(2, "fmi2GetReal")
         return self._out
 
@@ -287,6 +440,20 @@ class FMUBlock:
         sets, current, count, vr, buf = self._plan(ports)
         get, out, fmu = self._c_get, self._out, self._fmu
         comp = fmu.component
+        if self.fmi3:
+            nvr, nvalues = count
+
+            def evaluate3(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+                self._t = t
+                if sets:
+                    self._set_inputs(inputs)
+                    if current:
+                        self._inputs_at = t
+                if get(comp, vr, nvr, buf, nvalues) > 1:
+                    self._check(2, "fmi3GetFloat64")
+                return out
+
+            return evaluate3
 
         def evaluate(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
             self._t = t
@@ -308,9 +475,20 @@ class FMUBlock:
         if self._c_step(self._fmu.component, t, self._step, 1) > 1:
             self._check(2, "fmi2DoStep")
 
+    def _update3(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        self._t = t
+        if self._inputs_at != t:  # not yet sent at this instant by a feedthrough read
+            self._set_inputs(inputs)
+        self._inputs_at = None
+        if self._c_step(self._fmu.component, t, self._step, True, *self._step_out) > 1:
+            self._check(2, "fmi3DoStep")
+
     # ------------------------------------------------------------------ state
     def get_state(self) -> Any:
-        return self._fmu.getFMUstate()
+        return self._fmu.getFMUState() if self.fmi3 else self._fmu.getFMUstate()
 
     def set_state(self, state: Any) -> None:
-        self._fmu.setFMUstate(state)
+        if self.fmi3:
+            self._fmu.setFMUState(state)
+        else:
+            self._fmu.setFMUstate(state)

@@ -21,6 +21,21 @@ set_property(TARGET soacosim_robot APPEND PROPERTY LINK_DEPENDS
              "${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map")
 install(TARGETS soacosim_robot LIBRARY DESTINATION fmu/binaries/linux64)
 
+# The FMI 3.0 binary: the same model and core behind the FMI 3.0 layer (cpp/fmi3.cpp).
+add_library(soacosim_robot3 SHARED cpp/fmi3.cpp cpp/model.cpp)
+set_target_properties(soacosim_robot3 PROPERTIES PREFIX "" OUTPUT_NAME "soacosim_robot"
+                      LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/fmi3"
+                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+target_include_directories(soacosim_robot3 PRIVATE cpp "${FMPY_DIR}/c-code")
+target_link_libraries(soacosim_robot3 PRIVATE soa_core)
+target_compile_options(soacosim_robot3 PRIVATE -O3)
+target_link_options(soacosim_robot3 PRIVATE -static-libstdc++ -static-libgcc
+                    "-Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map"
+                    -Wl,--no-undefined -Wl,--gc-sections "$<$<CONFIG:Release>:-s>")
+set_property(TARGET soacosim_robot3 APPEND PROPERTY LINK_DEPENDS
+             "${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map")
+install(TARGETS soacosim_robot3 LIBRARY DESTINATION fmu/binaries3/x86_64-linux)
+
 # The IRB 6620 FMU, packed by the standard-library generator (the compiled `plant`
 # extension is not importable in an isolated build environment).
 set(IRB6620_FMU "${CMAKE_CURRENT_BINARY_DIR}/IRB6620.fmu")
@@ -34,3 +49,16 @@ add_custom_command(
   COMMENT "Packing IRB6620.fmu")
 add_custom_target(irb6620_fmu ALL DEPENDS "${IRB6620_FMU}")
 install(FILES "${IRB6620_FMU}" DESTINATION fmu)
+
+# Its FMI 3.0 twin (fmu.default_fmu(fmi=3)).
+set(IRB6620_FMU3 "${CMAKE_CURRENT_BINARY_DIR}/IRB6620_fmi3.fmu")
+add_custom_command(
+  OUTPUT "${IRB6620_FMU3}"
+  COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/generate.py" --fmi 3
+          --json "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
+          --binary "$<TARGET_FILE:soacosim_robot3>" --out "${IRB6620_FMU3}"
+  DEPENDS soacosim_robot3 generate.py description.py description3.py variables.py
+          "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
+  COMMENT "Packing IRB6620_fmi3.fmu")
+add_custom_target(irb6620_fmu3 ALL DEPENDS "${IRB6620_FMU3}")
+install(FILES "${IRB6620_FMU3}" DESTINATION fmu)

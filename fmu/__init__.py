@@ -1,4 +1,4 @@
-"""soacosim fmu: the SOA robot as an FMI 2.0 co-simulation and model-exchange FMU.
+"""soacosim fmu: the SOA robot as an FMI 2.0 and 3.0 co-simulation and model-exchange FMU.
 
 One generic binary (C++ SOA core + a thin FMI layer) serves every robot; `build`
 packs it with a modelDescription.xml and a resource file generated from a
@@ -6,6 +6,7 @@ packs it with a modelDescription.xml and a resource file generated from a
 
     import fmu
     path = fmu.default_fmu()                       # IRB6620.fmu shipped with the package
+    path3 = fmu.default_fmu(fmi=3)                 # its FMI 3.0 twin, IRB6620_fmi3.fmu
     fmu.build(Robot.from_urdf("arm.urdf"), "arm.fmu")
 
 This module imports only the standard library at import time (CMake runs the
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .description import BINARY_NAME, write_fmu
+from .description3 import write_fmu3
 from .variables import GROUPS, MAX_DOF, VR_BLOCK, expand
 
 if TYPE_CHECKING:
@@ -29,6 +31,8 @@ __all__ = ["GROUPS", "MAX_DOF", "VR_BLOCK", "binary_path", "build", "default_fmu
            "spec_from_robot"]
 
 DEFAULT_FMU_NAME = "IRB6620.fmu"
+DEFAULT_FMU_NAMES = {2: DEFAULT_FMU_NAME, 3: "IRB6620_fmi3.fmu"}
+FMI_VERSIONS = (2, 3)
 
 
 def _package_dirs() -> list[Path]:
@@ -57,14 +61,22 @@ def _find(relative: str, what: str) -> Path:
     )
 
 
-def binary_path() -> Path:
-    """The generic FMU shared library installed with the package."""
+def _check_fmi(fmi: int) -> int:
+    if fmi not in FMI_VERSIONS:
+        raise ValueError(f"fmi must be one of {FMI_VERSIONS}, got {fmi!r}")
+    return fmi
+
+
+def binary_path(fmi: int = 2) -> Path:
+    """The generic FMU shared library (FMI 2.0 or 3.0 layer) installed with the package."""
+    if _check_fmi(fmi) == 3:
+        return _find(f"binaries3/x86_64-linux/{BINARY_NAME}", "the FMI 3.0 FMU binary")
     return _find(f"binaries/linux64/{BINARY_NAME}", "the FMU binary")
 
 
-def default_fmu() -> Path:
-    """The ABB IRB 6620 FMU built at install time."""
-    return _find(DEFAULT_FMU_NAME, "the IRB 6620 FMU")
+def default_fmu(fmi: int = 2) -> Path:
+    """The ABB IRB 6620 FMU (FMI 2.0, or 3.0 with fmi=3) built at install time."""
+    return _find(DEFAULT_FMU_NAMES[_check_fmi(fmi)], f"the IRB 6620 FMU (FMI {fmi}.0)")
 
 
 def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
@@ -88,7 +100,10 @@ def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
 
 
 def build(robot: Robot, path: str | os.PathLike[str], *, q0: Any = None, qd0: Any = None,
-          h_internal: float | None = None) -> Path:
-    """Write an FMU of `robot` to `path` (start values of q0, qd0, h_internal optional)."""
+          h_internal: float | None = None, fmi: int = 2) -> Path:
+    """Write an FMU of `robot` to `path` (start values of q0, qd0, h_internal optional),
+    FMI 2.0 or (fmi=3) FMI 3.0."""
     spec = spec_from_robot(robot, q0=q0, qd0=qd0, h_internal=h_internal)
+    if _check_fmi(fmi) == 3:
+        return write_fmu3(spec, {"x86_64-linux": binary_path(3)}, path)
     return write_fmu(spec, binary_path(), path)

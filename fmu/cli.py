@@ -2,6 +2,7 @@
 
     soacosim fmu build --robot irb6620 --out IRB6620.fmu
     soacosim fmu build --urdf arm.urdf --out arm.fmu
+    soacosim fmu build --fmi 2,3 --out IRB6620.fmu     # also IRB6620_fmi3.fmu (FMI 3.0)
     soacosim fmu info IRB6620.fmu
     soacosim fmu validate IRB6620.fmu
 
@@ -25,16 +26,34 @@ def _floats(text: str) -> list[float]:
         raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
 
 
+def fmi_versions(text: str) -> list[int]:
+    """--fmi: '2', '3' or '2,3' -> [2], [3], [2, 3]; ValueError naming the flag."""
+    words = [w.strip() for w in text.split(",")]
+    if not words or any(w not in ("2", "3") for w in words) or len(set(words)) != len(words):
+        raise ValueError(f"--fmi: expected 2, 3 or 2,3, got {text!r}")
+    return sorted(int(w) for w in words)
+
+
+def fmu_paths(out: Path, versions: list[int]) -> dict[int, Path]:
+    """The file of each version: --out itself for one version; with 2,3 the FMI 3.0 FMU
+    goes beside it as <stem>_fmi3.fmu."""
+    if len(versions) == 1:
+        return {versions[0]: out}
+    return {2: out, 3: out.with_name(out.stem + "_fmi3" + out.suffix)}
+
+
 def cmd_build(args: argparse.Namespace) -> int:
     from plant import Robot
 
     from . import build
 
+    versions = fmi_versions(args.fmi)
     robot = Robot.from_urdf(args.urdf) if args.urdf else Robot.irb6620()
     if args.q0 is not None and len(args.q0) != robot.dof:
         raise SystemExit(f"--q0 needs {robot.dof} values, got {len(args.q0)}")
-    path = build(robot, args.out, q0=args.q0, h_internal=args.h_internal)
-    print(f"wrote {path} ({robot.name}, {robot.dof} joints)")
+    for fmi, out in fmu_paths(args.out, versions).items():
+        path = build(robot, out, q0=args.q0, h_internal=args.h_internal, fmi=fmi)
+        print(f"wrote {path} ({robot.name}, {robot.dof} joints, FMI {fmi}.0)")
     return 0
 
 
@@ -87,13 +106,16 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="fmu_command", required=True, metavar="{build,info,validate}")
 
-    b = sub.add_parser("build", help="write a robot FMU (CS + ME, FMI 2.0)")
+    b = sub.add_parser("build", help="write a robot FMU (CS + ME, FMI 2.0 and/or 3.0)")
     src = b.add_mutually_exclusive_group()
     src.add_argument("--robot", choices=ROBOTS, default="irb6620", help="a built-in robot")
     src.add_argument("--urdf", type=Path, help="a serial-chain URDF file")
     b.add_argument("--out", type=Path, required=True, help="the .fmu to write")
     b.add_argument("--q0", type=_floats, help="start value of q0, e.g. '0,0.5,0,0,0,0'")
     b.add_argument("--h-internal", type=float, help="start value of h_internal [s]")
+    b.add_argument("--fmi", default="2", metavar="{2,3,2,3}",
+                   help="FMI version(s): 2 (default), 3, or 2,3 for both (the FMI 3.0 FMU "
+                        "then goes beside --out as <stem>_fmi3.fmu)")
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="print the variables (causality, unit, description)")

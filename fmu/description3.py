@@ -1,0 +1,317 @@
+"""The FMI 3.0 modelDescription.xml and .fmu, from the same robot spec and variable table
+as the FMI 2.0 one (fmu/description.py, fmu/variables.py).
+
+FMI 3.0 has array variables: a run of consecutive elements of one group becomes one
+variable whose value reference is the FMI 2.0 value reference of its first element
+(fmu/cpp/fmi3.cpp decodes it the same way):
+- a name template ending in ``[{k}]`` is one array over the joints: ``tau``, ``q``, ``q0``
+  (``[n]``);
+- one ending in ``[{j}]`` is one array per row: ``gravity`` [3], ``quat_tip`` [4],
+  ``link[2].com`` [3];
+- a split group (views of one unit each) is one array per view: ``moment_tip`` [3],
+  ``force_tip`` [3], ``omega_tip`` [3], ``velocity_tip`` [3] (the FMI 2.0 aliases
+  ``f_tip``/``v_tip`` mix units and have no FMI 3.0 counterpart: an FMI 3.0 alias has the
+  shape of its variable);
+- anything else stays a scalar: ``link[2].mass``, ``link[2].Ixx``, ``h_internal``.
+So every FMI 2.0 scalar name is either an FMI 3.0 variable or ``array[i]`` of one.
+`range_policy` is an Enumeration (type RangePolicy) with the values of the FMI 2.0
+Integer; the other Integer parameters are Int32.
+
+Standard library only (CMake packs the default FMU with it at install time).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from xml.sax.saxutils import quoteattr
+
+from . import description as d2
+from .variables import GROUP, GROUPS, UNITS, Group, Variable, expand
+
+try:  # added to the table with the description fixes of issue 11
+    from .variables import DISPLAY_UNITS, QUANTITIES
+except ImportError:  # pragma: no cover - older table
+    DISPLAY_UNITS, QUANTITIES = {}, {}
+
+FMI_VERSION = "3.0"
+# Value references outside the groups (fmu/cpp/fmi3.cpp: kTimeVr, kDofVr). FMI 3.0 value
+# references are unique over all types, so `dof` cannot keep the FMI 2.0 Integer's 0.
+TIME_VR = 1_000_000_000
+DOF_VR = 1_000_000_001
+# FMI 3.0 platform tuples (section 2.5.1.1) of the FMI 2.0 platform folders.
+PLATFORM_TUPLES = {"linux64": "x86_64-linux", "win64": "x86_64-windows",
+                   "darwin64": "x86_64-darwin", "aarch64-darwin": "aarch64-darwin"}
+LIBRARY_SUFFIXES = {"x86_64-linux": ".so", "x86_64-windows": ".dll",
+                    "x86_64-darwin": ".dylib", "aarch64-darwin": ".dylib"}
+# Enumeration types: group field -> (type name, item names for values 0, 1, ...).
+ENUMERATIONS: dict[str, tuple[str, tuple[tuple[str, str], ...]]] = {
+    "range_policy": ("RangePolicy", (
+        ("ignore", "Limit excursions are not checked"),
+        ("log", "Each excursion is logged once (category logLimits), status OK"),
+        ("warning", "Each excursion returns fmi3Warning once, with a message"),
+        ("error", "An excursion returns fmi3Error"),
+    )),
+}
+
+_INDEX = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+@dataclass
+class Variable3:
+    """One FMI 3.0 variable: `elements` are the FMI 2.0 scalars it holds, in order."""
+
+    name: str
+    group: Group
+    elements: list[Variable]
+    is_array: bool
+    view: int = -1          # index into group.views, or -1
+
+    @property
+    def vr(self) -> int:
+        return self.elements[0].vr
+
+    @property
+    def size(self) -> int:
+        return len(self.elements)
+
+    @property
+    def type(self) -> str:
+        if self.group.type != "Integer":
+            return "Float64"
+        return "Enumeration" if self.group.field in ENUMERATIONS else "Int32"
+
+    @property
+    def unit(self) -> str | None:
+        units = {e.unit for e in self.elements}
+        return units.pop() if len(units) == 1 and "" not in units else None
+
+
+def _is_array(g: Group) -> bool:
+    return bool(g.views) or g.name.endswith(("[{k}]", "[{j}]"))
+
+
+def variables3(joint_types: list[str], joint_names: list[str] | None = None,
+               link_names: list[str] | None = None) -> list[Variable3]:
+    """The FMI 3.0 variables of a robot (besides `time` and `dof`), in table order."""
+    out: list[Variable3] = []
+    for v in expand(joint_types, joint_names, link_names):
+        if v.alias:  # f_tip / v_tip: mixed units, no FMI 3.0 variable
+            continue
+        g = v.group
+        if not _is_array(g):
+            out.append(Variable3(v.name, g, [v], False))
+            continue
+        base = _INDEX.match(v.name).group(1)
+        view = next((i for i, (_n, off, w, _d) in enumerate(g.views)
+                     if off <= v.index < off + w), -1)
+        last = out[-1] if out else None
+        if last is not None and last.group is g and last.name == base and last.view == view:
+            last.elements.append(v)
+        else:
+            out.append(Variable3(base, g, [v], True, view))
+    return out
+
+
+def _description(v: Variable3, joint_names: list[str] | None) -> str:
+    g = v.group
+    if not v.is_array:
+        return v.elements[0].description
+    if v.view >= 0:
+        text = g.views[v.view][3].format(j="j")
+    elif g.name.endswith("[{k}]"):
+        text = g.description.format(k="k", j="j", c="")
+        if joint_names:
+            text += " (element k: joint " + ", ".join(f"'{n}'" for n in joint_names) + ")"
+    else:  # one row of a per-joint group, or a fixed-size group
+        e = v.elements[0]
+        k = e.index // g.width if g.per_joint else 0
+        text = g.description.format(k=k + 1, j="j", c="")
+        suffix = e.description[len(g.description.format(k=k + 1, j=1, c="")):]
+        text += suffix
+    units = [e.unit for e in v.elements]
+    if v.unit is None and any(units):
+        text += " [units per element: " + ", ".join(units) + "]"
+    return text
+
+
+def _num(x: float) -> str:
+    """xs:double text (INF, -INF; shortest round-trip repr otherwise)."""
+    if x == float("inf"):
+        return "INF"
+    if x == float("-inf"):
+        return "-INF"
+    return repr(float(x))
+
+
+def _int(x: float) -> str:
+    return str(int(x))
+
+
+def _model_name(spec: dict[str, Any]) -> str:
+    return str(spec.get("name", "robot")).replace("/", "_")
+
+
+def model_description3(spec: dict[str, Any], token: str) -> str:
+    """modelDescription.xml (FMI 3.0, co-simulation and model exchange)."""
+    n = len(spec["joint_types"])
+    joint_names = spec.get("joint_names")
+    vs = variables3(spec["joint_types"], joint_names, spec.get("link_names"))
+    starts = d2.parameter_starts(spec)
+    by_field: dict[str, list[Variable3]] = {}
+    for v in vs:
+        by_field.setdefault(v.group.field, []).append(v)
+
+    def vrs(*fields: str) -> list[int]:
+        return [v.vr for f in fields for v in by_field.get(f, [])]
+
+    used_units = sorted({v.unit for v in vs if v.unit})
+    common = ('canGetAndSetFMUState="true" canSerializeFMUState="true" '
+              'providesDirectionalDerivatives="true" providesAdjointDerivatives="true"')
+    name = _model_name(spec)
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="{FMI_VERSION}" modelName={quoteattr(name)}',
+        f'  instantiationToken="{token}"',
+        f'  description={quoteattr(f"{name}: SOA rigid-body dynamics, {n} joints")}',
+        '  generationTool="soacosim" variableNamingConvention="structured">',
+        f'  <ModelExchange modelIdentifier="{d2.MODEL_IDENTIFIER}" '
+        f'needsCompletedIntegratorStep="true" {common}/>',
+        f'  <CoSimulation modelIdentifier="{d2.MODEL_IDENTIFIER}" '
+        'canHandleVariableCommunicationStepSize="true" maxOutputDerivativeOrder="0" '
+        f'hasEventMode="false" {common}/>',
+        "  <UnitDefinitions>",
+    ]
+    for u in used_units:
+        exps = UNITS[u]
+        attrs = "".join(f' {a}="{e}"' for a, e in zip(("kg", "m", "s", "rad"), exps, strict=True)
+                        if e)
+        if u in DISPLAY_UNITS:
+            du, factor = DISPLAY_UNITS[u]
+            out.append(f"    <Unit name={quoteattr(u)}><BaseUnit{attrs}/>"
+                       f"<DisplayUnit name={quoteattr(du)} factor=\"{_num(factor)}\"/></Unit>")
+        else:
+            out.append(f"    <Unit name={quoteattr(u)}><BaseUnit{attrs}/></Unit>")
+    out += ["  </UnitDefinitions>", "  <TypeDefinitions>"]
+    for field, (tname, items) in ENUMERATIONS.items():
+        if field not in GROUP:
+            continue
+        out.append(f"    <EnumerationType name={quoteattr(tname)}>")
+        for value, (item, desc) in enumerate(items):
+            out.append(f"      <Item name={quoteattr(item)} value=\"{value}\" "
+                       f"description={quoteattr(desc)}/>")
+        out.append("    </EnumerationType>")
+    out += [
+        "  </TypeDefinitions>",
+        "  <LogCategories>",
+        '    <Category name="logStatusWarning" description="Warnings (range_policy = warning)"/>',
+        '    <Category name="logStatusDiscard" description="Discarded steps (divergence)"/>',
+        '    <Category name="logStatusError" description="Errors: bad input, call sequence"/>',
+        '    <Category name="logLimits" description="Limit excursions under range_policy = '
+        'log"/>',
+        '    <Category name="logAll" description="Everything else (debug logging)"/>',
+        "  </LogCategories>",
+        '  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.001" tolerance="1e-08"/>',
+        "  <ModelVariables>",
+        f'    <Float64 name="time" valueReference="{TIME_VR}" causality="independent" '
+        'variability="continuous" unit="s" description="Simulation time"/>',
+    ]
+    state_of = {"qd": "q", "qdd": "qd"}
+    for v in vs:
+        g = v.group
+        attrs = [f"name={quoteattr(v.name)}", f'valueReference="{v.vr}"',
+                 f'causality="{g.causality}"', f'variability="{g.variability}"']
+        if g.causality == "parameter":
+            attrs.append('initial="exact"')
+        elif g.causality == "output":
+            attrs.append('initial="calculated"')
+        if v.type == "Enumeration":
+            attrs.append(f'declaredType="{ENUMERATIONS[g.field][0]}"')
+        if v.type == "Float64" and v.unit:
+            attrs.append(f"unit={quoteattr(v.unit)}")
+            if v.unit in QUANTITIES:
+                attrs.append(f'quantity="{QUANTITIES[v.unit]}"')
+            if v.unit in DISPLAY_UNITS:
+                attrs.append(f'displayUnit="{DISPLAY_UNITS[v.unit][0]}"')
+        if g.minimum is not None:
+            attrs.append(f'min="{g.minimum}"')
+        if g.maximum is not None:
+            attrs.append(f'max="{g.maximum}"')
+        if g.field in state_of:
+            attrs.append(f'derivative="{by_field[state_of[g.field]][0].vr}"')
+        if g.causality == "input":
+            attrs.append('start="' + " ".join("0" for _ in v.elements) + '"')
+        elif g.causality == "parameter":
+            fmt = _num if v.type == "Float64" else _int
+            attrs.append('start="' + " ".join(fmt(starts[g.field][e.index])
+                                              for e in v.elements) + '"')
+        attrs.append(f"description={quoteattr(_description(v, joint_names))}")
+        head = f"    <{v.type} " + " ".join(attrs)
+        if v.is_array:
+            out.append(head + f'>\n      <Dimension start="{v.size}"/>\n    </{v.type}>')
+        else:
+            out.append(head + "/>")
+    out.append(f'    <Int32 name="dof" valueReference="{DOF_VR}" causality="local" '
+               f'variability="constant" start="{n}" description="Number of joints (fixed by '
+               'this description)"/>')
+    out += ["  </ModelVariables>", "  <ModelStructure>"]
+    # Direct dependencies (as the FMI 2.0 description): q and qd are the states; qdd
+    # depends on the states and every input, the flange outputs on the states only.
+    inputs = vrs("tau", "f_tip")
+    deps = {"q": vrs("q"), "qd": vrs("qd"), "qdd": vrs("q", "qd") + inputs,
+            "p_tip": vrs("q"), "quat_tip": vrs("q"), "v_tip": vrs("q", "qd")}
+
+    def unknown(tag: str, v: Variable3) -> str:
+        dep = " ".join(str(x) for x in deps[v.group.field])
+        return f'    <{tag} valueReference="{v.vr}" dependencies="{dep}"/>'
+
+    outputs = [v for v in vs if v.group.causality == "output"]
+    out += [unknown("Output", v) for v in outputs]
+    out += [unknown("ContinuousStateDerivative", v) for v in by_field["qd"] + by_field["qdd"]]
+    out += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in outputs]
+    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(out)
+
+
+def _writestr(z: zipfile.ZipFile, name: str, data: str | bytes) -> None:
+    info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = 0o644 << 16
+    z.writestr(info, data)
+
+
+def write_fmu3(spec: dict[str, Any], binaries: dict[str, str | os.PathLike[str]],
+               path: str | os.PathLike[str]) -> Path:
+    """Pack the FMI 3.0 modelDescription.xml, the FMI 3.0 binaries ({platform tuple:
+    library}) and resources/robot.txt into `path` (written to a temporary name, then
+    renamed)."""
+    for tup, lib in binaries.items():
+        if tup not in LIBRARY_SUFFIXES:
+            raise ValueError(f"unknown FMI 3.0 platform {tup!r} (known: "
+                             f"{', '.join(LIBRARY_SUFFIXES)})")
+        if not Path(lib).is_file():
+            raise FileNotFoundError(f"FMU binary not found: {lib}")
+    token, res = d2.resource_text(spec)
+    xml = model_description3(spec, token)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            _writestr(z, "modelDescription.xml", xml)
+            for tup, lib in sorted(binaries.items()):
+                _writestr(z, f"binaries/{tup}/{d2.MODEL_IDENTIFIER}{LIBRARY_SUFFIXES[tup]}",
+                          Path(lib).read_bytes())
+            _writestr(z, f"resources/{d2.RESOURCE_NAME}", res)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+__all__ = ["DOF_VR", "ENUMERATIONS", "GROUPS", "TIME_VR", "Variable3", "model_description3",
+           "variables3", "write_fmu3"]
