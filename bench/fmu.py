@@ -9,6 +9,10 @@ Rows (mean over --steps steps, best of --repeat runs):
 - fmpy FMU2Slave: the same calls through fmpy's wrappers with preallocated ctypes arrays;
 - bare fmpy loop: `FMU2Slave.doStep` alone, inputs constant (no set/get).
 The fmpy overhead is fmpy(set+step+get) - native(set+step+get).
+- FMI 3.0 against FMI 2.0: one C++ importer (tests/data/fmu3_driver.cpp) loads both
+  default FMUs' binaries and times fmi3DoStep against fmi2DoStep (and set + step + get)
+  in alternating rounds of the same process; the ratio is the median of the per-round
+  ratios (target <= 1.05).
 Also reports the energy drift of a 10 s free swing at h_internal = 1e-3 and 1e-4.
 """
 
@@ -50,6 +54,41 @@ def native(steps: int, tmp: Path) -> tuple[float, float]:
                          check=True, capture_output=True, text=True)
     step_ns, io_ns = map(float, res.stdout.split())
     return step_ns / 1e3, io_ns / 1e3
+
+
+def fmi3_against_fmi2(rounds: int, steps: int, tmp: Path) -> dict[str, float]:
+    """Median ns per step of fmi2DoStep and fmi3DoStep (alone and with set tau + get q),
+    measured in alternating rounds by one native importer, and the median ratios."""
+    import statistics
+
+    import fmpy
+
+    exe = tmp / "fmu3_driver"
+    subprocess.run(["g++", "-std=c++17", "-O2", f"-I{Path(fmpy.__file__).parent / 'c-code'}",
+                    str(ROOT / "tests" / "data" / "fmu3_driver.cpp"), "-o", str(exe), "-ldl"],
+                   check=True)
+    roots = {}
+    for fmi in (2, 3):
+        path = fmu.default_fmu(fmi=fmi)
+        roots[fmi] = (Path(extract(str(path), str(tmp / f"fmi{fmi}"))),
+                      read_model_description(str(path)).guid)
+    (r2, guid2), (r3, token3) = roots[2], roots[3]
+    res = subprocess.run([str(exe), "bench", str(r2 / "binaries/linux64/soacosim_robot.so"),
+                          (r2 / "resources").as_uri(), guid2,
+                          str(r3 / "binaries/x86_64-linux/soacosim_robot.so"),
+                          str(r3 / "resources") + "/", token3, str(rounds), str(steps), str(H)],
+                         check=True, capture_output=True, text=True)
+    rows = [[float(x) for x in line.split()] for line in res.stdout.splitlines()]
+    med = statistics.median
+    return {
+        "fmi2_doStep_us": med(r[0] for r in rows) / 1e3,
+        "fmi3_doStep_us": med(r[2] for r in rows) / 1e3,
+        "fmi2_set_step_get_us": med(r[1] for r in rows) / 1e3,
+        "fmi3_set_step_get_us": med(r[3] for r in rows) / 1e3,
+        "fmi3_over_fmi2_doStep": med(r[2] / r[0] for r in rows),
+        "fmi3_over_fmi2_set_step_get": med(r[3] / r[1] for r in rows),
+        "rounds": rounds, "steps_per_round": steps,
+    }
 
 
 def python_loops(steps: int) -> dict[str, float]:
@@ -100,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=200,
+                    help="alternating FMI 2.0 / 3.0 rounds of 200 steps each")
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "fmu.json")
     args = ap.parse_args(argv)
 
@@ -110,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         io_us = min(r[1] for r in nat)
         py = [python_loops(args.steps) for _ in range(args.repeat)]
         best = {k: min(r[k] for r in py) for k in py[0]}
+        v3 = fmi3_against_fmi2(args.rounds, 200, tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -125,7 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         **best,
         "fmpy_overhead_us": best["fmpy_set_step_get_us"] - io_us,
         "energy_drift_10s_relative": drift,
-        "targets": {"native_doStep_us": 10.0, "fmpy_overhead_us": 4.0},
+        "fmi3_against_fmi2": v3,
+        "targets": {"native_doStep_us": 10.0, "fmpy_overhead_us": 4.0,
+                    "fmi3_over_fmi2_doStep": 1.05},
     }
     rows = [
         ("native fmi2DoStep (C++ driver)", step_us),
@@ -138,7 +182,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"IRB 6620 FMU, 1 ms communication step, {args.steps} steps, best of {args.repeat}")
     for name, us in rows:
         print(f"  {name:<50s} {us:8.2f} us")
-    print("  targets: native doStep <= 10 us, fmpy overhead <= 4 us")
+    print(f"  FMI 3.0 against FMI 2.0, same process, {v3['rounds']} alternating rounds "
+          "(medians):")
+    print(f"    fmi2DoStep {v3['fmi2_doStep_us']:.2f} us, fmi3DoStep "
+          f"{v3['fmi3_doStep_us']:.2f} us, ratio {v3['fmi3_over_fmi2_doStep']:.3f}")
+    print(f"    set + step + get: FMI 2.0 {v3['fmi2_set_step_get_us']:.2f} us, FMI 3.0 "
+          f"{v3['fmi3_set_step_get_us']:.2f} us, ratio {v3['fmi3_over_fmi2_set_step_get']:.3f}")
+    print("  targets: native doStep <= 10 us, fmpy overhead <= 4 us, FMI 3.0 / 2.0 <= 1.05")
     print(f"  energy drift, 10 s free swing: h=1e-3 {drift['1e-3']:.2e}, "
           f"h=1e-4 {drift['1e-4']:.2e} (relative to the peak kinetic energy)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
