@@ -89,14 +89,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if problems:
         return 1
     print("fmpy.validate_fmu: no problems")
+    from fmpy import read_model_description
+
+    fmi3 = read_model_description(str(args.file)).fmiVersion.startswith("3.")
+    q1 = "q" if fmi3 else "q[1]"  # FMI 3.0: the array q
     for kind in ("CoSimulation", "ModelExchange"):
         res = simulate_fmu(str(args.file), fmi_type=kind, stop_time=args.stop_time,
-                           output_interval=args.step, output=["q[1]", "qdd[1]"])
-        if not np.all(np.isfinite(res["q[1]"])):
+                           output_interval=args.step,
+                           output=["q", "qdd"] if fmi3 else ["q[1]", "qdd[1]"])
+        q = np.asarray(res[q1]).reshape(len(res), -1)[:, 0]
+        if not np.all(np.isfinite(q)):
             print(f"{kind}: non-finite output")
             return 1
-        print(f"{kind}: {len(res)} samples to t = {res['time'][-1]:g} s, "
-              f"q[1] = {res['q[1]'][-1]:.6g}")
+        print(f"{kind}: {len(res)} samples to t = {res['time'][-1]:g} s, q[1] = {q[-1]:.6g}")
     return 0
 
 

@@ -525,6 +525,9 @@ def test_cli_builds_both_versions(tmp_path):
     out3 = tmp_path / "arm_fmi3.fmu"
     assert read_model_description(str(out3)).fmiVersion == "3.0"
     assert validate_fmu(str(out3)) == []
+    res = subprocess.run([exe, "fmu", "validate", str(out3)], capture_output=True, text=True,
+                         cwd=tmp_path)
+    assert res.returncode == 0 and "ModelExchange: 101 samples" in res.stdout, res.stdout
     res = subprocess.run([exe, "fmu", "build", "--fmi", "4", "--out", str(out)],
                          capture_output=True, text=True, cwd=tmp_path)
     assert res.returncode == 2 and "--fmi" in res.stderr and "Traceback" not in res.stderr
