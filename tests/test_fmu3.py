@@ -160,6 +160,13 @@ def test_fmi3_fmus_pass_validation_and_hold_the_table(tmp_path, irb):
     # A mixed revolute/prismatic array carries no single unit.
     mv = {x.name: x for x in read_model_description(str(built)).modelVariables}
     assert mv["q"].unit is None and "rad, m, rad, rad" in mv["q"].description
+    # The binary decodes every variable of the description with its declared size.
+    with Session3(built) as s:
+        s.initialize()
+        names = [x.name for x in s.md.modelVariables if x.type == "Float64"]
+        values = s.get(*names)
+        assert values.size == sum(s.size(x) for x in names) > 100
+        assert np.array_equal(s.get("q0"), s.get("q")) and s.size("q") == 4
 
 
 def test_every_fmi3_variable_reaches_its_own_slot(irb):
