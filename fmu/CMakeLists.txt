@@ -1,4 +1,6 @@
-# The generic FMU binary (one for every robot; the robot comes from resources/robot.txt)
+# The generic FMU binaries (one per platform for every robot; the robot comes from
+# resources/robot.txt and modelDescription.xml), cross-built by fmu/crossbuild.py with
+# zig's clang (the ziglang wheel, a build requirement), the source FMU's sources.zip,
 # and the prebuilt IRB 6620 FMU shipped with the package.
 execute_process(
   COMMAND "${Python_EXECUTABLE}" -c "import fmpy, os; print(os.path.dirname(fmpy.__file__))"
@@ -6,35 +8,20 @@ execute_process(
 if(NOT FMPY_RC EQUAL 0 OR NOT EXISTS "${FMPY_DIR}/c-code/fmi2Functions.h")
   message(FATAL_ERROR "FMI 2 headers not found: fmpy (a build requirement) must be importable")
 endif()
+get_target_property(EIGEN_INCLUDE Eigen3::Eigen INTERFACE_INCLUDE_DIRECTORIES)
+list(GET EIGEN_INCLUDE 0 EIGEN_INCLUDE)
 
-add_library(soacosim_robot SHARED cpp/fmi2.cpp cpp/model.cpp)
-set_target_properties(soacosim_robot PROPERTIES PREFIX "" OUTPUT_NAME "soacosim_robot"
-                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
-target_include_directories(soacosim_robot PRIVATE cpp "${FMPY_DIR}/c-code")
-target_link_libraries(soacosim_robot PRIVATE soa_core)
-target_compile_options(soacosim_robot PRIVATE -O3)
-# Loadable by any FMI tool: no libstdc++/libgcc of ours leaks, only fmi2* is exported.
-target_link_options(soacosim_robot PRIVATE -static-libstdc++ -static-libgcc
-                    "-Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map"
-                    -Wl,--no-undefined -Wl,--gc-sections "$<$<CONFIG:Release>:-s>")
-set_property(TARGET soacosim_robot APPEND PROPERTY LINK_DEPENDS
-             "${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map")
-install(TARGETS soacosim_robot LIBRARY DESTINATION fmu/binaries/linux64)
-
-# The FMI 3.0 binary: the same model and core behind the FMI 3.0 layer (cpp/fmi3.cpp).
-add_library(soacosim_robot3 SHARED cpp/fmi3.cpp cpp/model.cpp)
-set_target_properties(soacosim_robot3 PROPERTIES PREFIX "" OUTPUT_NAME "soacosim_robot"
-                      LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/fmi3"
-                      CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
-target_include_directories(soacosim_robot3 PRIVATE cpp "${FMPY_DIR}/c-code")
-target_link_libraries(soacosim_robot3 PRIVATE soa_core)
-target_compile_options(soacosim_robot3 PRIVATE -O3)
-target_link_options(soacosim_robot3 PRIVATE -static-libstdc++ -static-libgcc
-                    "-Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map"
-                    -Wl,--no-undefined -Wl,--gc-sections "$<$<CONFIG:Release>:-s>")
-set_property(TARGET soacosim_robot3 APPEND PROPERTY LINK_DEPENDS
-             "${CMAKE_CURRENT_SOURCE_DIR}/cpp/exports.map")
-install(TARGETS soacosim_robot3 LIBRARY DESTINATION fmu/binaries3/x86_64-linux)
+set(FMU_OUT "${CMAKE_CURRENT_BINARY_DIR}/fmu_out")
+set(FMU_STAMP "${FMU_OUT}/crossbuild.stamp")
+file(GLOB FMU_CPP CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/*")
+add_custom_command(
+  OUTPUT "${FMU_STAMP}"
+  COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/crossbuild.py"
+          --eigen "${EIGEN_INCLUDE}" --fmi-headers "${FMPY_DIR}/c-code" --out "${FMU_OUT}"
+  COMMAND "${CMAKE_COMMAND}" -E touch "${FMU_STAMP}"
+  DEPENDS crossbuild.py ${FMU_CPP} "${PROJECT_SOURCE_DIR}/plant/cpp/soa.cpp"
+          "${PROJECT_SOURCE_DIR}/plant/cpp/soa.hpp"
+  COMMENT "Cross-building the FMU binaries (zig c++)")
 
 # The IRB 6620 FMU, packed by the standard-library generator (the compiled `plant`
 # extension is not importable in an isolated build environment).
@@ -43,22 +30,22 @@ add_custom_command(
   OUTPUT "${IRB6620_FMU}"
   COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/generate.py"
           --json "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
-          --binary "$<TARGET_FILE:soacosim_robot>" --out "${IRB6620_FMU}"
-  DEPENDS soacosim_robot generate.py description.py variables.py
+          --binaries "${FMU_OUT}/binaries" --sources "${FMU_OUT}/sources.zip"
+          --out "${IRB6620_FMU}"
+  DEPENDS "${FMU_STAMP}" generate.py description.py variables.py crossbuild.py
           "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
   COMMENT "Packing IRB6620.fmu")
-add_custom_target(irb6620_fmu ALL DEPENDS "${IRB6620_FMU}")
-install(FILES "${IRB6620_FMU}" DESTINATION fmu)
-
-# Its FMI 3.0 twin (fmu.default_fmu(fmi=3)).
+# Its FMI 3.0 twin (fmu.default_fmu(fmi=3)), from the FMI 3.0 binaries (binaries3/).
 set(IRB6620_FMU3 "${CMAKE_CURRENT_BINARY_DIR}/IRB6620_fmi3.fmu")
 add_custom_command(
   OUTPUT "${IRB6620_FMU3}"
   COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/generate.py" --fmi 3
           --json "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
-          --binary "$<TARGET_FILE:soacosim_robot3>" --out "${IRB6620_FMU3}"
-  DEPENDS soacosim_robot3 generate.py description.py description3.py variables.py
-          "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
+          --binaries "${FMU_OUT}/binaries3" --sources "${FMU_OUT}/sources.zip"
+          --out "${IRB6620_FMU3}"
+  DEPENDS "${FMU_STAMP}" generate.py description.py description3.py variables.py
+          crossbuild.py "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
   COMMENT "Packing IRB6620_fmi3.fmu")
-add_custom_target(irb6620_fmu3 ALL DEPENDS "${IRB6620_FMU3}")
-install(FILES "${IRB6620_FMU3}" DESTINATION fmu)
+add_custom_target(fmu_binaries ALL DEPENDS "${FMU_STAMP}" "${IRB6620_FMU}" "${IRB6620_FMU3}")
+install(DIRECTORY "${FMU_OUT}/binaries" "${FMU_OUT}/binaries3" DESTINATION fmu)
+install(FILES "${FMU_OUT}/sources.zip" "${IRB6620_FMU}" "${IRB6620_FMU3}" DESTINATION fmu)

@@ -20,15 +20,27 @@ import sysconfig
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .description import BINARY_NAME, write_fmu
-from .description3 import write_fmu3
+from .description import (
+    MODEL_IDENTIFIER,
+    PLATFORM_SUFFIX,
+    fingerprint,
+    read_fingerprint,
+    write_fmu,
+)
+from .description3 import LIBRARY_SUFFIXES, PLATFORM_TUPLES, write_fmu3
 from .variables import GROUPS, MAX_DOF, VR_BLOCK, expand
 
 if TYPE_CHECKING:
     from plant import Robot
 
-__all__ = ["GROUPS", "MAX_DOF", "VR_BLOCK", "binary_path", "build", "default_fmu", "expand",
-           "spec_from_robot"]
+__all__ = ["GROUPS", "MAX_DOF", "PLATFORMS", "PLATFORMS3", "VR_BLOCK", "binary_path", "build",
+           "default_fmu", "expand", "fingerprint", "read_fingerprint", "robot_fingerprint",
+           "sources_path", "spec_from_robot"]
+
+# FMI 2.0 platforms every FMU carries by default (binaries cross-built at install time);
+# FMI 3.0 FMUs also carry aarch64-darwin.
+PLATFORMS = tuple(PLATFORM_SUFFIX)
+PLATFORMS3 = tuple(PLATFORM_TUPLES)
 
 DEFAULT_FMU_NAME = "IRB6620.fmu"
 DEFAULT_FMU_NAMES = {2: DEFAULT_FMU_NAME, 3: "IRB6620_fmi3.fmu"}
@@ -67,11 +79,24 @@ def _check_fmi(fmi: int) -> int:
     return fmi
 
 
-def binary_path(fmi: int = 2) -> Path:
-    """The generic FMU shared library (FMI 2.0 or 3.0 layer) installed with the package."""
-    if _check_fmi(fmi) == 3:
-        return _find(f"binaries3/x86_64-linux/{BINARY_NAME}", "the FMI 3.0 FMU binary")
-    return _find(f"binaries/linux64/{BINARY_NAME}", "the FMU binary")
+def binary_path(platform: str = "linux64", fmi: int = 2) -> Path:
+    """The generic FMU library for a platform (linux64, win64, darwin64; FMI 3.0 also
+    aarch64-darwin) and FMI version, installed with the package."""
+    known = PLATFORMS3 if _check_fmi(fmi) == 3 else PLATFORMS
+    if platform not in known:
+        raise ValueError(f"unknown platform {platform!r} for FMI {fmi}.0 "
+                         f"(known: {', '.join(known)})")
+    if fmi == 3:
+        tup = PLATFORM_TUPLES[platform]
+        return _find(f"binaries3/{tup}/{MODEL_IDENTIFIER}{LIBRARY_SUFFIXES[tup]}",
+                     f"the {platform} FMI 3.0 FMU binary")
+    return _find(f"binaries/{platform}/{MODEL_IDENTIFIER}{PLATFORM_SUFFIX[platform]}",
+                 f"the {platform} FMU binary")
+
+
+def sources_path() -> Path:
+    """sources.zip: the source FMU's sources/ (our C++, FMI headers, Eigen headers)."""
+    return _find("sources.zip", "the FMU sources")
 
 
 def default_fmu(fmi: int = 2) -> Path:
@@ -89,6 +114,9 @@ def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
         "link_names": robot.link_names,
         "description": robot.description(),
         "position_limits": robot.joint_limits.position.tolist(),
+        "velocity_limits": robot.joint_limits.velocity.tolist(),
+        "torque_limits": robot.joint_limits.torque.tolist(),
+        "provenance": dict(getattr(robot, "provenance", {}) or {}),
     }
     if q0 is not None:
         spec["q0"] = list(map(float, q0))
@@ -100,10 +128,30 @@ def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
 
 
 def build(robot: Robot, path: str | os.PathLike[str], *, q0: Any = None, qd0: Any = None,
-          h_internal: float | None = None, fmi: int = 2) -> Path:
+          h_internal: float | None = None, platforms: Any = None,
+          sources: bool = True, fmi: int = 2) -> Path:
     """Write an FMU of `robot` to `path` (start values of q0, qd0, h_internal optional),
-    FMI 2.0 or (fmi=3) FMI 3.0."""
+    FMI 2.0 or (fmi=3) FMI 3.0.
+
+    `platforms`: the binaries to pack (default all of `PLATFORMS`, FMI 3.0 all of
+    `PLATFORMS3`; an empty list gives a source-only FMU); `sources`: pack sources/ (a
+    source FMU)."""
+    known = PLATFORMS3 if _check_fmi(fmi) == 3 else PLATFORMS
+    chosen = list(known if platforms is None else platforms)
+    bad = [p for p in chosen if p not in known]
+    if bad:
+        raise ValueError(f"unknown platform(s) {', '.join(map(repr, bad))} for FMI {fmi}.0 "
+                         f"(known: {', '.join(known)})")
+    if not chosen and not sources:
+        raise ValueError("an FMU needs binaries (platforms) or sources")
     spec = spec_from_robot(robot, q0=q0, qd0=qd0, h_internal=h_internal)
-    if _check_fmi(fmi) == 3:
-        return write_fmu3(spec, {"x86_64-linux": binary_path(3)}, path)
-    return write_fmu(spec, binary_path(), path)
+    src = sources_path() if sources else None
+    if fmi == 3:
+        return write_fmu3(spec, {PLATFORM_TUPLES[p]: binary_path(p, 3) for p in chosen}, path,
+                          sources=src)
+    return write_fmu(spec, {p: binary_path(p) for p in chosen}, path, sources=src)
+
+
+def robot_fingerprint(robot: Robot) -> dict[str, Any]:
+    """The fingerprint an FMU built from `robot` carries (see fmu.description.fingerprint)."""
+    return fingerprint(spec_from_robot(robot))

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import re
+import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,12 +32,7 @@ from typing import Any
 from xml.sax.saxutils import quoteattr
 
 from . import description as d2
-from .variables import GROUP, GROUPS, UNITS, Group, Variable, expand
-
-try:  # added to the table with the description fixes of issue 11
-    from .variables import DISPLAY_UNITS, QUANTITIES
-except ImportError:  # pragma: no cover - older table
-    DISPLAY_UNITS, QUANTITIES = {}, {}
+from .variables import DISPLAY_UNITS, GROUP, GROUPS, QUANTITIES, UNITS, Group, Variable, expand
 
 FMI_VERSION = "3.0"
 # Value references outside the groups (fmu/cpp/fmi3.cpp: kTimeVr, kDofVr). FMI 3.0 value
@@ -152,13 +148,12 @@ def _int(x: float) -> str:
     return str(int(x))
 
 
-def _model_name(spec: dict[str, Any]) -> str:
-    return str(spec.get("name", "robot")).replace("/", "_")
-
-
 def model_description3(spec: dict[str, Any], token: str) -> str:
     """modelDescription.xml (FMI 3.0, co-simulation and model exchange)."""
     n = len(spec["joint_types"])
+    fp = d2.fingerprint(spec)
+    version = d2.package_version()
+    now = d2._now()
     joint_names = spec.get("joint_names")
     vs = variables3(spec["joint_types"], joint_names, spec.get("link_names"))
     starts = d2.parameter_starts(spec)
@@ -172,13 +167,17 @@ def model_description3(spec: dict[str, Any], token: str) -> str:
     used_units = sorted({v.unit for v in vs if v.unit})
     common = ('canGetAndSetFMUState="true" canSerializeFMUState="true" '
               'providesDirectionalDerivatives="true" providesAdjointDerivatives="true"')
-    name = _model_name(spec)
+    name = d2.model_name(spec)
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="{FMI_VERSION}" modelName={quoteattr(name)}',
         f'  instantiationToken="{token}"',
         f'  description={quoteattr(f"{name}: SOA rigid-body dynamics, {n} joints")}',
-        '  generationTool="soacosim" variableNamingConvention="structured">',
+        f'  author={quoteattr(d2.AUTHOR)} version={quoteattr(version)}',
+        f'  copyright={quoteattr(f"Copyright {now[:4]} {d2.AUTHOR}")} '
+        f'license={quoteattr(d2.LICENSE)}',
+        f'  generationTool={quoteattr(f"soacosim {version}")} generationDateAndTime="{now}"',
+        '  variableNamingConvention="structured">',
         f'  <ModelExchange modelIdentifier="{d2.MODEL_IDENTIFIER}" '
         f'needsCompletedIntegratorStep="true" {common}/>',
         f'  <CoSimulation modelIdentifier="{d2.MODEL_IDENTIFIER}" '
@@ -208,14 +207,13 @@ def model_description3(spec: dict[str, Any], token: str) -> str:
     out += [
         "  </TypeDefinitions>",
         "  <LogCategories>",
-        '    <Category name="logStatusWarning" description="Warnings (range_policy = warning)"/>',
-        '    <Category name="logStatusDiscard" description="Discarded steps (divergence)"/>',
-        '    <Category name="logStatusError" description="Errors: bad input, call sequence"/>',
-        '    <Category name="logLimits" description="Limit excursions under range_policy = '
-        'log"/>',
-        '    <Category name="logAll" description="Everything else (debug logging)"/>',
+    ]
+    out += [f'    <Category name="{cat}" description={quoteattr(desc)}/>'
+            for cat, desc in d2.LOG_CATEGORIES]
+    out += [
         "  </LogCategories>",
-        '  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.001" tolerance="1e-08"/>',
+        f'  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.001" '
+        f'tolerance="{d2.DEFAULT_TOLERANCE!r}"/>',
         "  <ModelVariables>",
         f'    <Float64 name="time" valueReference="{TIME_VR}" causality="independent" '
         'variability="continuous" unit="s" description="Simulation time"/>',
@@ -261,57 +259,110 @@ def model_description3(spec: dict[str, Any], token: str) -> str:
     out += ["  </ModelVariables>", "  <ModelStructure>"]
     # Direct dependencies (as the FMI 2.0 description): q and qd are the states; qdd
     # depends on the states and every input, the flange outputs on the states only.
+    # Initialization: the states come from q0 / qd0; qdd also from the inputs and every
+    # dynamics parameter (not the limits, policies or h_internal).
     inputs = vrs("tau", "f_tip")
+    dyn = vrs(*d2.PARAMETER_KEYS)
     deps = {"q": vrs("q"), "qd": vrs("qd"), "qdd": vrs("q", "qd") + inputs,
             "p_tip": vrs("q"), "quat_tip": vrs("q"), "v_tip": vrs("q", "qd")}
+    init = {"q": vrs("q0"), "qd": vrs("qd0"), "qdd": vrs("q0", "qd0") + inputs + dyn,
+            "p_tip": vrs("q0"), "quat_tip": vrs("q0"), "v_tip": vrs("q0", "qd0")}
 
-    def unknown(tag: str, v: Variable3) -> str:
-        dep = " ".join(str(x) for x in deps[v.group.field])
+    def unknown(tag: str, v: Variable3, table: dict[str, list[int]]) -> str:
+        dep = " ".join(str(x) for x in table[v.group.field])
         return f'    <{tag} valueReference="{v.vr}" dependencies="{dep}"/>'
 
     outputs = [v for v in vs if v.group.causality == "output"]
-    out += [unknown("Output", v) for v in outputs]
-    out += [unknown("ContinuousStateDerivative", v) for v in by_field["qd"] + by_field["qdd"]]
-    out += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in outputs]
-    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
+    out += [unknown("Output", v, deps) for v in outputs]
+    out += [unknown("ContinuousStateDerivative", v, deps)
+            for v in by_field["qd"] + by_field["qdd"]]
+    out += [unknown("InitialUnknown", v, init) for v in outputs]
+    out += [
+        "  </ModelStructure>",
+        "  <Annotations>",
+        '    <Annotation type="soacosim">',
+        '      <Tool name="soacosim">',
+        f'        <Robot name={quoteattr(fp["name"])} dof="{n}" fingerprint="{fp["robot"]}" '
+        f'geometry="{fp["geometry"]}" parameters="{fp["parameters"]}"/>',
+        "      </Tool>",
+        "    </Annotation>",
+        "  </Annotations>",
+        "</fmiModelDescription>", "",
+    ]
     return "\n".join(out)
 
 
-def _writestr(z: zipfile.ZipFile, name: str, data: str | bytes) -> None:
-    info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
-    info.compress_type = zipfile.ZIP_DEFLATED
-    info.external_attr = 0o644 << 16
-    z.writestr(info, data)
+# The translation units of the FMI 3.0 source FMU (sources/buildDescription.xml).
+COMPILED_SOURCES3 = ("fmi3.cpp", "model.cpp", "soa.cpp")
+
+
+def build_description() -> str:
+    """sources/buildDescription.xml: plain C++17, -Isources (what importers pass), no
+    defines."""
+    files = "".join(f'\n        <SourceFile name="{f}"/>' for f in COMPILED_SOURCES3)
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        f'<fmiBuildDescription fmiVersion="{FMI_VERSION}">\n'
+        f'  <BuildConfiguration modelIdentifier="{d2.MODEL_IDENTIFIER}" '
+        'description="The SOA robot FMU: FMI 3.0 layer, model and core; Eigen headers in '
+        'sources/Eigen">\n'
+        f'    <SourceFileSet language="C++17">{files}\n    </SourceFileSet>\n'
+        "  </BuildConfiguration>\n"
+        "</fmiBuildDescription>\n"
+    )
 
 
 def write_fmu3(spec: dict[str, Any], binaries: dict[str, str | os.PathLike[str]],
-               path: str | os.PathLike[str]) -> Path:
+               path: str | os.PathLike[str], *,
+               sources: str | os.PathLike[str] | None = None) -> Path:
     """Pack the FMI 3.0 modelDescription.xml, the FMI 3.0 binaries ({platform tuple:
-    library}) and resources/robot.txt into `path` (written to a temporary name, then
-    renamed)."""
+    library}), resources/robot.txt, terminalsAndIcons/icon.png, documentation/ and, given
+    `sources` (the sources.zip of fmu/crossbuild.py), sources/ with buildDescription.xml
+    into `path` (written to a temporary name beside it, then renamed)."""
     for tup, lib in binaries.items():
         if tup not in LIBRARY_SUFFIXES:
             raise ValueError(f"unknown FMI 3.0 platform {tup!r} (known: "
                              f"{', '.join(LIBRARY_SUFFIXES)})")
         if not Path(lib).is_file():
-            raise FileNotFoundError(f"FMU binary not found: {lib}")
+            raise FileNotFoundError(f"FMU binary for {tup} not found: {lib}")
+    if sources is not None and not Path(sources).is_file():
+        raise FileNotFoundError(f"FMU sources not found: {sources}")
+    if not binaries and sources is None:
+        raise ValueError("an FMU needs binaries or sources")
     token, res = d2.resource_text(spec)
     xml = model_description3(spec, token)
+    icon = d2.icon_png(spec)
+    doc = d2.documentation_html(spec, token, icon)
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory: give the .fmu file to write")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    fd, tmp_name = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp",
+                                    dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
     try:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-            _writestr(z, "modelDescription.xml", xml)
+            d2._zip_entry(z, "modelDescription.xml", xml.encode())
             for tup, lib in sorted(binaries.items()):
-                _writestr(z, f"binaries/{tup}/{d2.MODEL_IDENTIFIER}{LIBRARY_SUFFIXES[tup]}",
-                          Path(lib).read_bytes())
-            _writestr(z, f"resources/{d2.RESOURCE_NAME}", res)
+                d2._zip_entry(z, f"binaries/{tup}/{d2.MODEL_IDENTIFIER}"
+                                 f"{LIBRARY_SUFFIXES[tup]}", Path(lib).read_bytes())
+            d2._zip_entry(z, f"resources/{d2.RESOURCE_NAME}", res.encode())
+            d2._zip_entry(z, "terminalsAndIcons/icon.png", icon)
+            d2._zip_entry(z, "documentation/index.html", doc.encode())
+            if sources is not None:
+                with zipfile.ZipFile(sources) as src:
+                    for name in sorted(src.namelist()):
+                        if not name.endswith("/"):
+                            d2._zip_entry(z, "sources/" + name, src.read(name))
+                d2._zip_entry(z, "sources/buildDescription.xml", build_description().encode())
+        os.chmod(tmp, 0o644 & ~d2._umask())
         os.replace(tmp, path)
-    finally:
+    except BaseException:
         tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
-__all__ = ["DOF_VR", "ENUMERATIONS", "GROUPS", "TIME_VR", "Variable3", "model_description3",
-           "variables3", "write_fmu3"]
+__all__ = ["COMPILED_SOURCES3", "DOF_VR", "ENUMERATIONS", "GROUPS", "TIME_VR", "Variable3",
+           "build_description", "model_description3", "variables3", "write_fmu3"]
