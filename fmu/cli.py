@@ -17,6 +17,8 @@ import sys
 from pathlib import Path
 
 ROBOTS = ("irb6620",)
+PLATFORMS = ("linux64", "win64", "darwin64")  # fmu.PLATFORMS (not imported: startup time)
+PLATFORMS3 = (*PLATFORMS, "aarch64-darwin")   # fmu.PLATFORMS3 (FMI 3.0)
 
 
 def _floats(text: str) -> list[float]:
@@ -51,17 +53,48 @@ def cmd_build(args: argparse.Namespace) -> int:
     robot = Robot.from_urdf(args.urdf) if args.urdf else Robot.irb6620()
     if args.q0 is not None and len(args.q0) != robot.dof:
         raise SystemExit(f"--q0 needs {robot.dof} values, got {len(args.q0)}")
+    plats = args.platforms
+    if plats is not None and 2 in versions and 3 not in versions:
+        extra = [p for p in plats if p not in PLATFORMS]
+        if extra:
+            print(f"soacosim fmu build: --platforms: {', '.join(extra)} only with --fmi 3",
+                  file=sys.stderr)
+            return 2
     for fmi, out in fmu_paths(args.out, versions).items():
-        path = build(robot, out, q0=args.q0, h_internal=args.h_internal, fmi=fmi)
-        print(f"wrote {path} ({robot.name}, {robot.dof} joints, FMI {fmi}.0)")
+        chosen = None if plats is None else [p for p in plats if fmi == 3 or p in PLATFORMS]
+        try:
+            path = build(robot, out, q0=args.q0, h_internal=args.h_internal, fmi=fmi,
+                         platforms=chosen, sources=not args.no_sources)
+        except (OSError, ValueError) as exc:  # nothing is left behind (fmu.description)
+            print(f"soacosim fmu build: {exc}", file=sys.stderr)
+            return 2
+        what = ", ".join(chosen if chosen is not None else
+                         PLATFORMS3 if fmi == 3 else PLATFORMS)
+        print(f"wrote {path} ({robot.name}, {robot.dof} joints, FMI {fmi}.0; binaries: "
+              f"{what or 'none'}{'' if args.no_sources else '; sources'})")
     return 0
+
+
+def _platforms(text: str) -> list[str]:
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    bad = [p for p in names if p not in PLATFORMS3]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown platform(s) {', '.join(bad)} (known: {', '.join(PLATFORMS3)})")
+    return names
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     from fmpy import read_model_description
 
+    from .description import read_fingerprint
+
     md = read_model_description(str(args.file))
     print(f"{md.modelName}  (FMI {md.fmiVersion}, GUID {md.guid})")
+    fp = read_fingerprint(args.file)
+    if fp is not None:
+        print(f"robot: {fp['name']}, {fp['dof']} joints, fingerprint {fp['robot']} "
+              f"(geometry {fp['geometry']}, parameters {fp['parameters']})")
     kinds = [k for k, v in (("co-simulation", md.coSimulation),
                             ("model exchange", md.modelExchange)) if v is not None]
     print("interfaces: " + ", ".join(kinds))
@@ -121,6 +154,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     b.add_argument("--fmi", default="2", metavar="{2,3,2,3}",
                    help="FMI version(s): 2 (default), 3, or 2,3 for both (the FMI 3.0 FMU "
                         "then goes beside --out as <stem>_fmi3.fmu)")
+    b.add_argument("--platforms", type=_platforms,
+                   help=f"binaries to pack, comma-separated subset of {','.join(PLATFORMS3)} "
+                        "(default: all; aarch64-darwin: FMI 3.0 only)")
+    b.add_argument("--no-sources", action="store_true",
+                   help="leave out sources/ (the source FMU)")
     b.set_defaults(func=cmd_build)
 
     i = sub.add_parser("info", help="print the variables (causality, unit, description)")
