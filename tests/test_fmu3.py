@@ -539,3 +539,38 @@ def test_cli_builds_both_versions(tmp_path):
                          capture_output=True, text=True, cwd=tmp_path)
     assert res.returncode == 2 and "--fmi" in res.stderr and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_source_fmu_compiles_from_its_build_description(tmp_path):
+    """sources/ and sources/buildDescription.xml alone: the listed files compiled with the
+    system c++, -Isources, no defines, give the shipped binary's numbers."""
+    path = fmu.default_fmu(fmi=3)
+    unzip = tmp_path / "fmu"
+    extract(str(path), str(unzip))
+    md = read_model_description(str(unzip))
+    assert validate_fmu(str(path)) == []
+    files = md.buildConfigurations[0].sourceFileSets[0].sourceFiles
+    assert md.buildConfigurations[0].sourceFileSets[0].language == "C++17"
+    assert sorted(files) == ["fmi3.cpp", "model.cpp", "soa.cpp"]
+    assert (unzip / "sources" / "LICENSES.txt").is_file()
+    assert (unzip / "terminalsAndIcons" / "icon.png").read_bytes()[:4] == b"\x89PNG"
+    build = tmp_path / "empty"
+    build.mkdir()
+    shutil.copytree(unzip / "sources", build / "sources")
+    lib = build / "soacosim_robot.so"
+    res = subprocess.run(["c++", "-std=c++17", "-O2", "-shared", "-fPIC", "-Isources",
+                          *(f"sources/{f}" for f in files), "-o", str(lib)],
+                         cwd=build, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-3000:]
+    mine = tmp_path / "mine"
+    shutil.copytree(unzip, mine)
+    shutil.copy(lib, mine / "binaries" / "x86_64-linux" / "soacosim_robot.so")
+    runs = []
+    for folder in (unzip, mine):
+        with Session3(path, unzipdir=str(folder)) as s:
+            s.initialize({"q0": [0.1, 0.2, -0.3, 0.4, 0.5, 0.6]})
+            for k in range(1000):
+                s.set("tau", 100 * np.sin(3 * k * H + np.arange(6)))
+                assert s.step(k * H) <= 1
+            runs.append(s.get(*OUTPUTS))
+    assert np.abs(runs[0] - runs[1]).max() <= 1e-12
