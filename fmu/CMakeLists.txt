@@ -35,10 +35,17 @@ add_custom_command(
   DEPENDS "${FMU_STAMP}" generate.py description.py variables.py crossbuild.py
           "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
   COMMENT "Packing IRB6620.fmu")
-add_custom_target(fmu_binaries ALL DEPENDS "${FMU_STAMP}" "${IRB6620_FMU}")
-install(DIRECTORY "${FMU_OUT}/binaries" DESTINATION fmu)
-install(FILES "${FMU_OUT}/sources.zip" "${IRB6620_FMU}" DESTINATION fmu)
-# h5 (FMI 3.0): install(DIRECTORY "${FMU_OUT}/binaries3" DESTINATION fmu) when present.
-if(EXISTS "${FMU_OUT}/binaries3" OR EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/fmi3.cpp")
-  install(DIRECTORY "${FMU_OUT}/binaries3" DESTINATION fmu OPTIONAL)
-endif()
+# Its FMI 3.0 twin (fmu.default_fmu(fmi=3)), from the FMI 3.0 binaries (binaries3/).
+set(IRB6620_FMU3 "${CMAKE_CURRENT_BINARY_DIR}/IRB6620_fmi3.fmu")
+add_custom_command(
+  OUTPUT "${IRB6620_FMU3}"
+  COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/generate.py" --fmi 3
+          --json "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
+          --binaries "${FMU_OUT}/binaries3" --sources "${FMU_OUT}/sources.zip"
+          --out "${IRB6620_FMU3}"
+  DEPENDS "${FMU_STAMP}" generate.py description.py description3.py variables.py
+          crossbuild.py "${PROJECT_SOURCE_DIR}/plant/data/irb6620.json"
+  COMMENT "Packing IRB6620_fmi3.fmu")
+add_custom_target(fmu_binaries ALL DEPENDS "${FMU_STAMP}" "${IRB6620_FMU}" "${IRB6620_FMU3}")
+install(DIRECTORY "${FMU_OUT}/binaries" "${FMU_OUT}/binaries3" DESTINATION fmu)
+install(FILES "${FMU_OUT}/sources.zip" "${IRB6620_FMU}" "${IRB6620_FMU3}" DESTINATION fmu)

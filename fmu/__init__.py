@@ -1,4 +1,4 @@
-"""soacosim fmu: the SOA robot as an FMI 2.0 co-simulation and model-exchange FMU.
+"""soacosim fmu: the SOA robot as an FMI 2.0 and 3.0 co-simulation and model-exchange FMU.
 
 One generic binary (C++ SOA core + a thin FMI layer) serves every robot; `build`
 packs it with a modelDescription.xml and a resource file generated from a
@@ -6,6 +6,7 @@ packs it with a modelDescription.xml and a resource file generated from a
 
     import fmu
     path = fmu.default_fmu()                       # IRB6620.fmu shipped with the package
+    path3 = fmu.default_fmu(fmi=3)                 # its FMI 3.0 twin, IRB6620_fmi3.fmu
     fmu.build(Robot.from_urdf("arm.urdf"), "arm.fmu")
 
 This module imports only the standard library at import time (CMake runs the
@@ -26,20 +27,24 @@ from .description import (
     read_fingerprint,
     write_fmu,
 )
+from .description3 import LIBRARY_SUFFIXES, PLATFORM_TUPLES, write_fmu3
 from .variables import GROUPS, MAX_DOF, VR_BLOCK, expand
 
 if TYPE_CHECKING:
     from plant import Robot
 
-__all__ = ["GROUPS", "MAX_DOF", "PLATFORMS", "VR_BLOCK", "binary_path", "build", "default_fmu",
-           "expand", "fingerprint", "match_robot", "read_fingerprint", "robot_fingerprint",
-           "sources_path",
-           "spec_from_robot"]
+__all__ = ["GROUPS", "MAX_DOF", "PLATFORMS", "PLATFORMS3", "VR_BLOCK", "binary_path", "build",
+           "default_fmu", "expand", "fingerprint", "match_robot", "read_fingerprint",
+           "robot_fingerprint", "sources_path", "spec_from_robot"]
 
-# FMI 2.0 platforms every FMU carries by default (binaries cross-built at install time).
+# FMI 2.0 platforms every FMU carries by default (binaries cross-built at install time);
+# FMI 3.0 FMUs also carry aarch64-darwin.
 PLATFORMS = tuple(PLATFORM_SUFFIX)
+PLATFORMS3 = tuple(PLATFORM_TUPLES)
 
 DEFAULT_FMU_NAME = "IRB6620.fmu"
+DEFAULT_FMU_NAMES = {2: DEFAULT_FMU_NAME, 3: "IRB6620_fmi3.fmu"}
+FMI_VERSIONS = (2, 3)
 
 
 def _package_dirs() -> list[Path]:
@@ -68,11 +73,23 @@ def _find(relative: str, what: str) -> Path:
     )
 
 
-def binary_path(platform: str = "linux64") -> Path:
-    """The generic FMU library for an FMI 2.0 platform (linux64, win64, darwin64),
-    installed with the package."""
-    if platform not in PLATFORM_SUFFIX:
-        raise ValueError(f"unknown platform {platform!r} (known: {', '.join(PLATFORMS)})")
+def _check_fmi(fmi: int) -> int:
+    if fmi not in FMI_VERSIONS:
+        raise ValueError(f"fmi must be one of {FMI_VERSIONS}, got {fmi!r}")
+    return fmi
+
+
+def binary_path(platform: str = "linux64", fmi: int = 2) -> Path:
+    """The generic FMU library for a platform (linux64, win64, darwin64; FMI 3.0 also
+    aarch64-darwin) and FMI version, installed with the package."""
+    known = PLATFORMS3 if _check_fmi(fmi) == 3 else PLATFORMS
+    if platform not in known:
+        raise ValueError(f"unknown platform {platform!r} for FMI {fmi}.0 "
+                         f"(known: {', '.join(known)})")
+    if fmi == 3:
+        tup = PLATFORM_TUPLES[platform]
+        return _find(f"binaries3/{tup}/{MODEL_IDENTIFIER}{LIBRARY_SUFFIXES[tup]}",
+                     f"the {platform} FMI 3.0 FMU binary")
     return _find(f"binaries/{platform}/{MODEL_IDENTIFIER}{PLATFORM_SUFFIX[platform]}",
                  f"the {platform} FMU binary")
 
@@ -82,9 +99,9 @@ def sources_path() -> Path:
     return _find("sources.zip", "the FMU sources")
 
 
-def default_fmu() -> Path:
-    """The ABB IRB 6620 FMU built at install time."""
-    return _find(DEFAULT_FMU_NAME, "the IRB 6620 FMU")
+def default_fmu(fmi: int = 2) -> Path:
+    """The ABB IRB 6620 FMU (FMI 2.0, or 3.0 with fmi=3) built at install time."""
+    return _find(DEFAULT_FMU_NAMES[_check_fmi(fmi)], f"the IRB 6620 FMU (FMI {fmi}.0)")
 
 
 def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
@@ -114,21 +131,27 @@ def spec_from_robot(robot: Robot, *, q0: Any = None, qd0: Any = None,
 
 def build(robot: Robot, path: str | os.PathLike[str], *, q0: Any = None, qd0: Any = None,
           h_internal: float | None = None, platforms: Any = None,
-          sources: bool = True) -> Path:
-    """Write an FMU of `robot` to `path` (start values of q0, qd0, h_internal optional).
+          sources: bool = True, fmi: int = 2) -> Path:
+    """Write an FMU of `robot` to `path` (start values of q0, qd0, h_internal optional),
+    FMI 2.0 or (fmi=3) FMI 3.0.
 
-    `platforms`: the FMI 2.0 binaries to pack (default all of `PLATFORMS`; an empty list
-    gives a source-only FMU); `sources`: pack sources/ (a source FMU)."""
-    chosen = list(PLATFORMS if platforms is None else platforms)
-    bad = [p for p in chosen if p not in PLATFORM_SUFFIX]
+    `platforms`: the binaries to pack (default all of `PLATFORMS`, FMI 3.0 all of
+    `PLATFORMS3`; an empty list gives a source-only FMU); `sources`: pack sources/ (a
+    source FMU)."""
+    known = PLATFORMS3 if _check_fmi(fmi) == 3 else PLATFORMS
+    chosen = list(known if platforms is None else platforms)
+    bad = [p for p in chosen if p not in known]
     if bad:
-        raise ValueError(f"unknown platform(s) {', '.join(map(repr, bad))} "
-                         f"(known: {', '.join(PLATFORMS)})")
+        raise ValueError(f"unknown platform(s) {', '.join(map(repr, bad))} for FMI {fmi}.0 "
+                         f"(known: {', '.join(known)})")
     if not chosen and not sources:
         raise ValueError("an FMU needs binaries (platforms) or sources")
     spec = spec_from_robot(robot, q0=q0, qd0=qd0, h_internal=h_internal)
-    return write_fmu(spec, {p: binary_path(p) for p in chosen}, path,
-                     sources=sources_path() if sources else None)
+    src = sources_path() if sources else None
+    if fmi == 3:
+        return write_fmu3(spec, {PLATFORM_TUPLES[p]: binary_path(p, 3) for p in chosen}, path,
+                          sources=src)
+    return write_fmu(spec, {p: binary_path(p) for p in chosen}, path, sources=src)
 
 
 def match_robot(path: str | os.PathLike[str], robot: Robot) -> str:

@@ -2,6 +2,7 @@
 
     soacosim fmu build --robot irb6620 --out IRB6620.fmu
     soacosim fmu build --urdf arm.urdf --out arm.fmu
+    soacosim fmu build --fmi 2,3 --out IRB6620.fmu     # also IRB6620_fmi3.fmu (FMI 3.0)
     soacosim fmu info IRB6620.fmu
     soacosim fmu validate IRB6620.fmu
 
@@ -20,6 +21,7 @@ from typing import NoReturn
 
 ROBOTS = ("irb6620",)
 PLATFORMS = ("linux64", "win64", "darwin64")  # fmu.PLATFORMS (not imported: startup time)
+PLATFORMS3 = (*PLATFORMS, "aarch64-darwin")   # fmu.PLATFORMS3 (FMI 3.0)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -68,11 +70,28 @@ def readable_fmu(path: str | Path, what: str = "FMU") -> Path:
     return p
 
 
+def fmi_versions(text: str) -> list[int]:
+    """--fmi: '2', '3' or '2,3' -> [2], [3], [2, 3]; ValueError naming the flag."""
+    words = [w.strip() for w in text.split(",")]
+    if not words or any(w not in ("2", "3") for w in words) or len(set(words)) != len(words):
+        raise ValueError(f"--fmi: expected 2, 3 or 2,3, got {text!r}")
+    return sorted(int(w) for w in words)
+
+
+def fmu_paths(out: Path, versions: list[int]) -> dict[int, Path]:
+    """The file of each version: --out itself for one version; with 2,3 the FMI 3.0 FMU
+    goes beside it as <stem>_fmi3.fmu."""
+    if len(versions) == 1:
+        return {versions[0]: out}
+    return {2: out, 3: out.with_name(out.stem + "_fmi3" + out.suffix)}
+
+
 def cmd_build(args: argparse.Namespace) -> int:
     from plant import Robot
 
     from . import build
 
+    versions = fmi_versions(args.fmi)
     if args.out.is_dir():
         raise ValueError(f"--out {args.out}: is a directory; give the .fmu file to write")
     if (args.tip or args.lock or args.repair_inertia) and not args.urdf:
@@ -86,24 +105,34 @@ def cmd_build(args: argparse.Namespace) -> int:
         robot = Robot.irb6620()
     if args.q0 is not None and len(args.q0) != robot.dof:
         raise ValueError(f"--q0 needs {robot.dof} values (one per joint), got {len(args.q0)}")
-    try:
-        path = build(robot, args.out, q0=args.q0, h_internal=args.h_internal,
-                     platforms=args.platforms, sources=not args.no_sources)
-    except (OSError, ValueError) as exc:  # nothing is left behind (fmu.description)
-        print(f"soacosim fmu build: {exc}", file=sys.stderr)
-        return 2
-    what = ", ".join(args.platforms if args.platforms is not None else PLATFORMS)
-    print(f"wrote {path} ({robot.name}, {robot.dof} joints; binaries: {what or 'none'}"
-          f"{'' if args.no_sources else '; sources'})")
+    plats = args.platforms
+    if plats is not None and 2 in versions and 3 not in versions:
+        extra = [p for p in plats if p not in PLATFORMS]
+        if extra:
+            print(f"soacosim fmu build: --platforms: {', '.join(extra)} only with --fmi 3",
+                  file=sys.stderr)
+            return 2
+    for fmi, out in fmu_paths(args.out, versions).items():
+        chosen = None if plats is None else [p for p in plats if fmi == 3 or p in PLATFORMS]
+        try:
+            path = build(robot, out, q0=args.q0, h_internal=args.h_internal, fmi=fmi,
+                         platforms=chosen, sources=not args.no_sources)
+        except (OSError, ValueError) as exc:  # nothing is left behind (fmu.description)
+            print(f"soacosim fmu build: {exc}", file=sys.stderr)
+            return 2
+        what = ", ".join(chosen if chosen is not None else
+                         PLATFORMS3 if fmi == 3 else PLATFORMS)
+        print(f"wrote {path} ({robot.name}, {robot.dof} joints, FMI {fmi}.0; binaries: "
+              f"{what or 'none'}{'' if args.no_sources else '; sources'})")
     return 0
 
 
 def _platforms(text: str) -> list[str]:
     names = [p.strip() for p in text.split(",") if p.strip()]
-    bad = [p for p in names if p not in PLATFORMS]
+    bad = [p for p in names if p not in PLATFORMS3]
     if bad:
         raise argparse.ArgumentTypeError(
-            f"unknown platform(s) {', '.join(bad)} (known: {', '.join(PLATFORMS)})")
+            f"unknown platform(s) {', '.join(bad)} (known: {', '.join(PLATFORMS3)})")
     return names
 
 
@@ -166,14 +195,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if problems:
         return 1
     print("fmpy.validate_fmu: no problems")
+    from fmpy import read_model_description
+
+    fmi3 = read_model_description(str(args.file)).fmiVersion.startswith("3.")
+    q1 = "q" if fmi3 else "q[1]"  # FMI 3.0: the array q
     for kind in ("CoSimulation", "ModelExchange"):
         res = simulate_fmu(str(args.file), fmi_type=kind, stop_time=args.stop_time,
-                           output_interval=args.step, output=["q[1]", "qdd[1]"])
-        if not np.all(np.isfinite(res["q[1]"])):
+                           output_interval=args.step,
+                           output=["q", "qdd"] if fmi3 else ["q[1]", "qdd[1]"])
+        q = np.asarray(res[q1]).reshape(len(res), -1)[:, 0]
+        if not np.all(np.isfinite(q)):
             print(f"{kind}: non-finite output")
             return 1
-        print(f"{kind}: {len(res)} samples to t = {res['time'][-1]:g} s, "
-              f"q[1] = {res['q[1]'][-1]:.6g}")
+        print(f"{kind}: {len(res)} samples to t = {res['time'][-1]:g} s, q[1] = {q[-1]:.6g}")
     return 0
 
 
@@ -183,7 +217,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                               description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="fmu_command", required=True, metavar="{build,info,validate}")
 
-    b = sub.add_parser("build", help="write a robot FMU (CS + ME, FMI 2.0)")
+    b = sub.add_parser("build", help="write a robot FMU (CS + ME, FMI 2.0 and/or 3.0)")
     src = b.add_mutually_exclusive_group()
     src.add_argument("--robot", choices=ROBOTS, default="irb6620", help="a built-in robot")
     src.add_argument("--urdf", type=Path, help="a serial-chain URDF file")
@@ -195,9 +229,12 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     b.add_argument("--out", type=Path, required=True, help="the .fmu to write")
     b.add_argument("--q0", type=_floats, help="start value of q0, e.g. '0,0.5,0,0,0,0'")
     b.add_argument("--h-internal", type=_positive, help="start value of h_internal [s]")
+    b.add_argument("--fmi", default="2", metavar="{2,3,2,3}",
+                   help="FMI version(s): 2 (default), 3, or 2,3 for both (the FMI 3.0 FMU "
+                        "then goes beside --out as <stem>_fmi3.fmu)")
     b.add_argument("--platforms", type=_platforms,
-                   help=f"binaries to pack, comma-separated subset of {','.join(PLATFORMS)} "
-                        "(default: all)")
+                   help=f"binaries to pack, comma-separated subset of {','.join(PLATFORMS3)} "
+                        "(default: all; aarch64-darwin: FMI 3.0 only)")
     b.add_argument("--no-sources", action="store_true",
                    help="leave out sources/ (the source FMU)")
     b.set_defaults(func=cmd_build)

@@ -68,11 +68,11 @@ PLATFORMS: dict[str, Platform] = {
     )
 }
 
-# The FMI layers. The FMI 3.0 layer is one more entry:
-#   Binary(3, ("fmu/cpp/fmi3.cpp",), ("linux64", "win64", "darwin64", "aarch64-darwin"),
-#          "binaries3")
+# The FMI layers.
 BINARIES: list[Binary] = [
     Binary(2, ("fmu/cpp/fmi2.cpp",), ("linux64", "win64", "darwin64"), "binaries"),
+    Binary(3, ("fmu/cpp/fmi3.cpp",), ("linux64", "win64", "darwin64", "aarch64-darwin"),
+           "binaries3"),
 ]
 
 CORE_SOURCES = ("plant/cpp/soa.cpp", "fmu/cpp/model.cpp")
@@ -144,21 +144,25 @@ def build(eigen: Path, fmi_headers: Path, out: Path, platforms: list[str] | None
 
 
 # ---------------------------------------------------------------------- source FMU
-SOURCE_FILES = ("fmu/cpp/fmi2.cpp", "fmu/cpp/model.cpp", "fmu/cpp/model.hpp",
-                "fmu/cpp/variables.inc", "plant/cpp/soa.cpp", "plant/cpp/soa.hpp")
-FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+SOURCE_FILES = ("fmu/cpp/fmi2.cpp", "fmu/cpp/fmi3.cpp", "fmu/cpp/model.cpp",
+                "fmu/cpp/model.hpp", "fmu/cpp/variables.inc", "plant/cpp/soa.cpp",
+                "plant/cpp/soa.hpp")
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h",
+               "fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
 # The translation units of the FMI 2.0 source FMU (<SourceFiles>).
 COMPILED_SOURCES = ("fmi2.cpp", "model.cpp", "soa.cpp")
 
 LICENSES = """\
 Licenses of the files in sources/
 
-- fmi2.cpp, model.cpp, model.hpp, variables.inc, soa.cpp, soa.hpp: soacosim, BSD-3-Clause.
+- fmi2.cpp, fmi3.cpp, model.cpp, model.hpp, variables.inc, soa.cpp, soa.hpp: soacosim,
+  BSD-3-Clause.
 - Eigen/ (Eigen {eigen_version}, https://eigen.tuxfamily.org): Mozilla Public License 2.0
   (MPL-2.0, https://mozilla.org/MPL/2.0/); the files are unmodified. Some files carry other
   permissive licenses (BSD, MINPACK) stated in their headers.
-- fmi2Functions.h, fmi2FunctionTypes.h, fmi2TypesPlatform.h: FMI 2.0 standard headers,
-  Modelica Association Project "FMI", 2-Clause BSD License.
+- fmi2Functions.h, fmi2FunctionTypes.h, fmi2TypesPlatform.h (FMI 2.0) and fmi3Functions.h,
+  fmi3FunctionTypes.h, fmi3PlatformTypes.h (FMI 3.0): FMI standard headers, Modelica
+  Association Project "FMI", 2-Clause BSD License.
 """
 
 
