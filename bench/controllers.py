@@ -16,7 +16,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import _unshadow  # noqa: F401 - first: only the installed packages are measured
+try:
+    import _unshadow  # noqa: F401 - first: only the installed packages are measured
+except ModuleNotFoundError:  # a spawned worker (Dask, multiprocessing) re-running this file:
+    pass                     # its sys.path is the parent's, already without bench/
 import numpy as np
 
 from controllers import (

@@ -20,7 +20,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import _unshadow  # noqa: F401 - first: bench/cosim.py must not stand in for the cosim package
+try:
+    import _unshadow  # noqa: F401 - first: bench/cosim.py must not stand in for the cosim package
+except ModuleNotFoundError:  # a spawned worker (Dask, multiprocessing) re-running this file:
+    pass                     # its sys.path is the parent's, already without bench/
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 

@@ -29,7 +29,10 @@ import timeit
 from pathlib import Path
 from typing import Any
 
-import _unshadow  # noqa: F401 - first: only the installed packages are measured
+try:
+    import _unshadow  # noqa: F401 - first: only the installed packages are measured
+except ModuleNotFoundError:  # a spawned worker (Dask, multiprocessing) re-running this file:
+    pass                     # its sys.path is the parent's, already without bench/
 import numpy as np
 
 from plant import Robot

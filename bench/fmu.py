@@ -29,7 +29,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import _unshadow  # noqa: F401 - first: bench/fmu.py must not stand in for the fmu package
+try:
+    import _unshadow  # noqa: F401 - first: bench/fmu.py must not stand in for the fmu package
+except ModuleNotFoundError:  # a spawned worker (Dask, multiprocessing) re-running this file:
+    pass                     # its sys.path is the parent's, already without bench/
 from fmpy import extract, read_model_description
 
 import fmu

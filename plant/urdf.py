@@ -597,16 +597,25 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
         viscous.append(d)
         coulomb.append(f)
 
-    armature = meta.get("armature", [0.0] * n)
-    if not isinstance(armature, list) or not all(isinstance(a, int | float) for a in armature):
+    # Armature by joint name (a chain chosen with tip=/base= keeps its own joints' entries);
+    # a plain list (files written before) must match the chain joint for joint.
+    armature = meta.get("armature", {})
+    names = [j.name for j in chain]
+    if isinstance(armature, dict):
+        if not all(isinstance(a, int | float) for a in armature.values()):
+            raise _fail(path, f"soacosim comment: armature must map joint names to numbers, "
+                              f"got {armature!r}")
+        armature = [float(armature.get(name, 0.0)) for name in names]
+    elif not isinstance(armature, list) or not all(isinstance(a, int | float)
+                                                     for a in armature):
         raise _fail(path, f"soacosim comment: armature must be a list of {n} numbers, got "
                           f"{armature!r}")
+    elif len(armature) != n:
+        raise _fail(path, f"soacosim comment: armature has {len(armature)} entries, "
+                          f"expected {n}")
     gravity = meta.get("gravity", (0.0, 0.0, -9.81))
     if not isinstance(gravity, list | tuple) or len(gravity) != 3:
         raise _fail(path, f"soacosim comment: gravity must be 3 numbers, got {gravity!r}")
-    if len(armature) != n:
-        raise _fail(path, f"soacosim comment: armature has {len(armature)} entries, "
-                          f"expected {n}")
     provenance = meta.get("provenance")
     if provenance is None:
         provenance = {"source": f"URDF {path.name}"}
@@ -743,7 +752,8 @@ def write_urdf(robot: Robot, path: Path) -> Path:
     root = ET.Element("robot", name=robot.name)
     meta = {
         "gravity": [float(g) for g in robot.gravity],
-        "armature": [float(a) for a in robot.armature],
+        "armature": {name: float(a) for name, a in zip(robot.joint_names, robot.armature,
+                                                       strict=True)},
         "provenance": robot.provenance,
         "tip": tip_name,
         "locked": robot.locked,

@@ -8,6 +8,7 @@ import re
 import shutil
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 from cosim.animate import animation_html, frame_indices, load_run
@@ -102,8 +103,8 @@ def test_report_html_survives_a_run_it_cannot_animate(short_run, tmp_path):
         rec = json.loads((study / name / "summary.json").read_text()) | {"scenario": name}
         records.append(rec)
         (study / name / "animation.html").unlink()
-    csv = study / "empty" / "result.csv"
-    csv.write_text(csv.read_text().splitlines()[0] + "\n")  # a run stopped before its 1st step
+    log = study / "empty" / "result.parquet"  # a run stopped before its first sample
+    pq.write_table(pq.read_table(log).slice(0, 0), log)
     page = write_report_html(study, records, {"a check": False}).read_text()
     assert "No animation: ValueError: the run has no samples to animate" in page
     assert "data-src='good/animation.html'" in page and (study / "good/animation.html").is_file()

@@ -50,6 +50,32 @@ SHORT: dict[str, list[str]] = {
     "soacosim fmu build --urdf arm.urdf --out arm.fmu": [
         "python -I -c \"from plant import Robot; Robot.irb6620().to_urdf('arm.urdf')\" && "
         "soacosim fmu build --urdf arm.urdf --out arm.fmu"],
+    "python bench/logsize.py --hour": ["python bench/logsize.py --seconds 2"],
+    "python bench/sweep.py": ["python bench/sweep.py --runs 6 --seconds 0.2"],
+    # FILE / DIR stand for the user's sweep file and folder: a two-run sweep
+    "soacosim sweep FILE --out DIR": [
+        "printf 'base = \\\"joint_ctc_x1\\\"\\n[set]\\n\\\"master.duration\\\" = 0.05\\n"
+        "[grid]\\n\\\"controller.kp\\\" = [50.0, 100.0]\\n' > mini.toml && "
+        "soacosim sweep mini.toml --out results/mini --workers 1 --quiet --no-plots"],
+    # the shipped 144-run map takes minutes: the same command on its first grid values
+    "soacosim sweep stability_kp_kv --out results/stability": [
+        "soacosim sweep --list | grep -qx stability_kp_kv && printf 'base = "
+        "\\\"joint_ctc_x1\\\"\\n[set]\\n\\\"master.duration\\\" = 0.05\\n"
+        "\\\"master.delay\\\" = 1\\n[grid]\\n\\\"controller.kp\\\" = [50.0, 400.0]\\n"
+        "\\\"controller.kv\\\" = [10.0, 40.0]\\n' > map.toml && soacosim sweep map.toml "
+        "--out results/stability --workers 1 --quiet"],
+    # FILE, X, J=V stand for the user's URDF, tip link and lock: the IRB 6620's URDF with
+    # its flange on link 5 and joint 6 held
+    "soacosim robot info FILE --tip X --lock J=V": [
+        "python -c \"from plant import Robot; Robot.irb6620().to_urdf('arm.urdf')\" && "
+        "soacosim robot info arm.urdf --tip wrist_housing --lock joint_6=0.5"],
+    "soacosim animate RUN_DIR [--out FILE.html]": [
+        "printf '[master]\\nduration = 0.05\\n' > a.toml && soacosim run a.toml --out results/a "
+        "--quiet && soacosim animate results/a && soacosim animate results/a --out a.html"],
+    "soacosim animate A B": [
+        "printf '[master]\\nduration = 0.05\\n' > b.toml && soacosim run b.toml --out results/b "
+        "--quiet && soacosim run b.toml --out results/c --quiet && "
+        "soacosim animate results/b results/c"],
 }
 
 # command as the docs show it -> why this test does not run it
@@ -63,6 +89,10 @@ NOT_RUN: dict[str, str] = {
     "soacosim thesis --out DIR": "the ci:main command with DIR = results/thesis, run by .ci/run",
     "python -m pytest": "the README names it as the way not to run the tests",
     "pytest tests/test_fmu_sim.py": "part of this test suite",
+    "soacosim thesis --out results/thesis --jobs 2": "the ci:main command, run by .ci/run",
+    "soacosim thesis --animate": "names the flag in prose; the study is the ci:main command",
+    "soacosim analyze --delay": "names the flag in prose (docs/scenarios.md, [master] delay)",
+    "soacosim run --format": "names the flag in prose (docs/scenarios.md, [master] formats)",
 }
 
 

@@ -61,7 +61,21 @@ def test_bad_metadata_comment_is_a_clear_error(tmp_path):
     p = Robot.irb6620().to_urdf(tmp_path / "irb.urdf")
     text = p.read_text()
     start = text.index('"armature"')
-    end = text.index("]", start) + 1
+    end = text.index("}", start) + 1
     p.write_text(text[:start] + '"armature": 5' + text[end:])
     with pytest.raises(ValueError, match="armature must be a list of 6 numbers"):
         Robot.from_urdf(p)
+
+
+def test_written_urdf_reloads_with_a_shorter_chain_keeping_armature(tmp_path):
+    # armature is stored by joint name: a tip before the last joint keeps its joints' values
+    import numpy as np
+
+    from plant import Robot
+
+    robot = Robot.irb6620()._replace(armature=np.linspace(0.1, 0.6, 6))
+    path = tmp_path / "arm.urdf"
+    robot.to_urdf(path)
+    short = Robot.from_urdf(path, tip="wrist_housing", lock={"joint_6": 0.5})
+    assert short.joint_names == ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5"]
+    np.testing.assert_array_equal(short.armature, np.asarray(robot.armature)[:5])
