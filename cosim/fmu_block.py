@@ -306,54 +306,32 @@ class FMUBlock:
                            f"at t = {self._t:.6g} s")
 
     def reset(self, t0: float) -> None:
-        if self.fmi3:
-            self._reset3(t0)
-            return
         self._t = float(t0)
         self._failed = False
         if self._fmu is None:
-            self._unzipdir = extract(str(self.path), include=_needed_to_run)
-            self._fmu = FMU2Slave(
-                guid=self.md.guid,
-                unzipDirectory=self._unzipdir,
-                modelIdentifier=self.md.coSimulation.modelIdentifier,
-                instanceName=self.name,
-            )
-            self._fmu.instantiate()
-            fns = self._fmu._functions  # raw ctypes entry points: no per-call Python layer
-            self._c_get = fns["fmi2GetReal"]
-            self._c_set = fns["fmi2SetReal"]
-            self._c_step = fns["fmi2DoStep"]
+            self._instantiate()
         else:
             self._fmu.reset()
-        fmu = self._fmu
         try:
-            fmu.setupExperiment(startTime=t0)
-            fmu.enterInitializationMode()
-            if self._param_values:
-                vrs, vals = zip(*self._param_values, strict=True)
-                fmu.setReal(list(vrs), list(vals))
-            fmu.exitInitializationMode()
-        except Exception as exc:  # fmpy raises on fmi2Error; the FMU logged the variable
+            self._initialize(float(t0))
+        except Exception as exc:  # fmpy raises on fmi2Error/fmi3Error; the FMU logged why
             self._failed = True
             raise FMUError(f"block {self.name!r}: initialisation failed ({exc}); the FMU's "
                            "log above names the variable") from exc
         self._in_bound.clear()
         self._inputs_at = None
 
-    def _reset3(self, t0: float) -> None:
-        self._t = float(t0)
-        self._failed = False
-        if self._fmu is None:
-            self._unzipdir = extract(str(self.path), include=_needed_to_run)
-            self._fmu = FMU3Slave(
-                guid=self.md.guid,
-                unzipDirectory=self._unzipdir,
-                modelIdentifier=self.md.coSimulation.modelIdentifier,
-                instanceName=self.name,
-            )
-            self._fmu.instantiate()
-            fns = self._fmu._functions  # raw ctypes entry points: no per-call Python layer
+    def _instantiate(self) -> None:
+        """Unpack the FMU and instantiate it; keep its raw ctypes entry points (no per-call
+        Python layer on the hot path)."""
+        self._unzipdir = extract(str(self.path), include=_needed_to_run)
+        slave = FMU3Slave if self.fmi3 else FMU2Slave
+        self._fmu = slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
+                          modelIdentifier=self.md.coSimulation.modelIdentifier,
+                          instanceName=self.name)
+        self._fmu.instantiate()
+        fns = self._fmu._functions
+        if self.fmi3:
             self._c_get = fns["fmi3GetFloat64"]
             self._c_set = fns["fmi3SetFloat64"]
             self._c_step = fns["fmi3DoStep"]
@@ -363,18 +341,23 @@ class FMUBlock:
             self._step_out = (*(ctypes.pointer(f) for f in self._step_flags),
                               ctypes.pointer(self._last_time))
         else:
-            self._fmu.reset()
+            self._c_get = fns["fmi2GetReal"]
+            self._c_set = fns["fmi2SetReal"]
+            self._c_step = fns["fmi2DoStep"]
+
+    def _initialize(self, t0: float) -> None:
+        """Start time, parameters, initialisation mode (FMI 2.0 or 3.0 call sequence)."""
         fmu = self._fmu
-        try:
+        if self.fmi3:
             fmu.enterInitializationMode(startTime=t0)
             self._set_parameters3()
-            fmu.exitInitializationMode()
-        except Exception as exc:  # fmpy raises on fmi3Error; the FMU logged the variable
-            self._failed = True
-            raise FMUError(f"block {self.name!r}: initialisation failed ({exc}); the FMU's "
-                           "log above names the variable") from exc
-        self._in_bound.clear()
-        self._inputs_at = None
+        else:
+            fmu.setupExperiment(startTime=t0)
+            fmu.enterInitializationMode()
+            if self._param_values:
+                vrs, vals = zip(*self._param_values, strict=True)
+                fmu.setReal(list(vrs), list(vals))
+        fmu.exitInitializationMode()
 
     def close(self) -> None:
         if self._fmu is not None:
