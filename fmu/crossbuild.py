@@ -9,12 +9,21 @@ as a Mach-O dylib, so `pip install .` stays the only set-up step. Each FMI layer
 entry of `BINARIES`; the SOA core and the model are compiled once per platform and
 linked into every layer. Outputs: DIR/<install dir>/<platform dir>/soacosim_robot.<ext>.
 
+A rebuild with identical inputs is skipped: DIR/crossbuild.key holds a digest of everything
+the binaries are made from (this script, the sources, the Eigen and FMI headers, the zig
+version, the platforms), written only once every output is complete. pip builds in a fresh
+isolated environment each time, so the header paths (and hence the command CMake runs)
+change on every install, and zig's own cache, keyed by those paths, misses: without this
+check a second `pip install` of an unchanged tree repeated the whole cross-build (7 min of a
+10-min install on a 2-core machine).
+
 Standard library only (CMake runs it in the isolated build environment).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
 import shutil
 import subprocess
@@ -198,6 +207,35 @@ def pack_sources(eigen: Path, fmi_headers: Path, out: Path) -> Path:
     return out
 
 
+def inputs_digest(eigen: Path, fmi_headers: Path, platforms: list[str]) -> str:
+    """SHA-256 over every input of the cross-build, by content (paths relative to their root,
+    so the same headers in another isolated environment give the same digest)."""
+    h = hashlib.sha256()
+
+    def add(label: str, data: bytes) -> None:
+        h.update(f"{label}\0{len(data)}\0".encode())
+        h.update(data)
+
+    add("crossbuild.py", Path(__file__).read_bytes())
+    add("platforms", ",".join(sorted(platforms)).encode())
+    add("zig", subprocess.run([*zig_cxx()[:-1], "version"], capture_output=True,
+                              check=True).stdout)
+    for rel in sorted({*SOURCE_FILES, "fmu/cpp/exports.map"}):
+        add(rel, (ROOT / rel).read_bytes())
+    for name in FMI_HEADERS:
+        add("fmi/" + name, (fmi_headers / name).read_bytes())
+    for f in sorted((eigen / "Eigen").rglob("*")):
+        if f.is_file():
+            add("eigen/" + f.relative_to(eigen).as_posix(), f.read_bytes())
+    return h.hexdigest()
+
+
+def expected_outputs(out: Path, platforms: list[str]) -> list[Path]:
+    libs = [out / b.install_dir / PLATFORMS[p].dirs[b.fmi] / binary_name(p)
+            for b in BINARIES for p in b.platforms if p in platforms]
+    return [*libs, out / "sources.zip"]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--eigen", type=Path, required=True, help="folder holding Eigen/")
@@ -210,10 +248,25 @@ def main(argv: list[str] | None = None) -> int:
     bad = [p for p in platforms if p not in PLATFORMS]
     if bad:
         ap.error(f"--platforms: unknown {', '.join(bad)} (known: {', '.join(PLATFORMS)})")
+    key_file = args.out / "crossbuild.key"
+    digest = inputs_digest(args.eigen, args.fmi_headers, platforms)
+    outputs = expected_outputs(args.out, platforms)
+    if (key_file.is_file() and key_file.read_text().strip() == digest
+            and all(f.is_file() for f in outputs)):
+        print(f"FMU binaries up to date in {args.out} (inputs unchanged, {digest[:12]})")
+        return 0
+    # Inputs changed (or an earlier build was cut short): nothing of the old build is kept
+    # beside the new one.
+    key_file.unlink(missing_ok=True)
+    for b in BINARIES:
+        shutil.rmtree(args.out / b.install_dir, ignore_errors=True)
     for lib in build(args.eigen, args.fmi_headers, args.out, platforms):
         print(f"built {lib.relative_to(args.out)}")
     pack_sources(args.eigen, args.fmi_headers, args.out / "sources.zip")
     shutil.rmtree(args.out / "obj", ignore_errors=True)
+    tmp = key_file.with_suffix(".key.tmp")
+    tmp.write_text(digest + "\n")
+    os.replace(tmp, key_file)  # last: the key vouches for complete outputs only
     return 0
 
 
