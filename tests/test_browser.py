@@ -7,16 +7,14 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import re
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from browser_helpers import ARTIFACTS, console_errors, open_page, requests_made
 from PIL import Image
-from selenium import webdriver
-from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
 from selenium.webdriver.support.ui import Select
@@ -28,8 +26,6 @@ from cosim.study import run_study
 from plant import Robot
 
 CASES = ["joint_ctc_x1.5", "joint_actc_x1.5"]
-ARTIFACTS = Path(os.environ.get("SOACOSIM_TEST_ARTIFACTS", "results/test-artifacts/browser"))
-WIDTH, HEIGHT = 1100, 760
 
 
 @pytest.fixture(scope="module")
@@ -51,45 +47,6 @@ def study(tmp_path_factory):
     assert main(["animate", str(out / CASES[0]), str(out / CASES[1]),
                  "--out", str(out / "pair.html")]) == 0
     return out, res
-
-
-@pytest.fixture(scope="module")
-def browser():
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = "/usr/bin/chromium"
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
-                "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                f"--window-size={WIDTH},{HEIGHT}", "--force-device-scale-factor=1",
-                # No network: name lookups fail and the page is emulated offline.
-                "--host-resolver-rules=MAP * ~NOTFOUND", "--allow-file-access-from-files"):
-        opts.add_argument(arg)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
-    driver = webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=opts)
-    driver.execute_cdp_cmd("Network.enable", {})
-    driver.execute_cdp_cmd("Network.emulateNetworkConditions", {
-        "offline": True, "latency": 0, "downloadThroughput": -1, "uploadThroughput": -1})
-    yield driver
-    driver.quit()
-
-
-def _open(driver, path: Path) -> None:
-    driver.get_log("browser")  # drop the previous page's messages and requests
-    driver.get_log("performance")
-    driver.get(path.resolve().as_uri())
-
-
-def _requests(driver) -> list[str]:
-    """Every URL the page asked for since it was opened (DevTools Network events)."""
-    urls = []
-    for entry in driver.get_log("performance"):
-        msg = json.loads(entry["message"])["message"]
-        if msg["method"] == "Network.requestWillBeSent":
-            urls.append(msg["params"]["request"]["url"])
-    return urls
-
-
-def _console_errors(driver) -> list[str]:
-    return [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
 
 
 def _screenshot(driver, name: str, artifacts: Path) -> np.ndarray:
@@ -139,11 +96,11 @@ def test_animation_draws_the_arm_where_the_plant_puts_it_and_it_moves(study, bro
     out, _ = study
     run = load_run(out / CASES[0])
     robot = Robot.irb6620()
-    _open(browser, out / "alone.html")
+    open_page(browser, out / "alone.html")
     times = browser.execute_script("return window.soacosim.times")
     assert times[0] == 0.0 and times[-1] == pytest.approx(20.0)
     # Self-contained: the page fetched nothing besides itself.
-    assert _requests(browser) == [(out / "alone.html").resolve().as_uri()]
+    assert requests_made(browser) == [(out / "alone.html").resolve().as_uri()]
     img0 = _screenshot(browser, "animation_t0", artifacts)
     assert _is_link(img0).sum() > 2000  # the arm covers a good part of the view
     mids0 = _link_midpoints(robot, _q_at(run, times[0]))
@@ -181,37 +138,37 @@ def test_animation_draws_the_arm_where_the_plant_puts_it_and_it_moves(study, bro
     assert (_is_link(img0) != _is_link(img2)).sum() > 100
     time.sleep(0.3)
     assert browser.execute_script("return window.soacosim.time()") == t_paused
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_animation_flange_positions_are_the_plant_kinematics(study, browser):
     out, _ = study
     run = load_run(out / CASES[0])
     robot = Robot.irb6620()
-    _open(browser, out / "alone.html")
+    open_page(browser, out / "alone.html")
     times, tip = browser.execute_script(
         "return [window.soacosim.times, window.soacosim.tip]")
     assert len(tip) == len(times) and len(times) == 501  # 25 frames per simulated second
     for k in (0, 37, 250, 333, len(times) - 1):
         expect = robot.tip_pose(_q_at(run, times[k]))[:3, 3]
         assert np.max(np.abs(np.array(tip[k]) - expect)) <= 1e-9
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_two_runs_side_by_side(study, browser, artifacts):
     out, _ = study
-    _open(browser, out / "pair.html")
+    open_page(browser, out / "pair.html")
     names = browser.execute_script("return window.soacosim.runs.map(r => r.name)")
     assert names == CASES
     assert len(browser.find_elements(By.CSS_SELECTOR, "#views canvas")) == 2
     img = _screenshot(browser, "pair", artifacts)
     half = img.shape[1] // 2
     assert _is_link(img[:, :half]).sum() > 1000 and _is_link(img[:, half:]).sum() > 1000
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
     # Overlaid, into the default file beside the first run: one scene, both arms.
     assert main(["animate", str(out / CASES[0]), str(out / CASES[1]), "--overlay"]) == 0
-    _open(browser, out / f"{CASES[0]}_vs_{CASES[1]}.html")
+    open_page(browser, out / f"{CASES[0]}_vs_{CASES[1]}.html")
     assert browser.execute_script("return window.soacosim.runs.length") == 2
     assert len(browser.find_elements(By.CSS_SELECTOR, "#views canvas")) == 1
     browser.execute_script("window.soacosim.setTime(3.0)")
@@ -222,7 +179,7 @@ def test_two_runs_side_by_side(study, browser, artifacts):
         assert all(_drawn_at(browser, img, p, drawn=_is_colour)
                    for p in _link_midpoints(robot, q))
     assert not _drawn_at(browser, img, np.array([0.0, 0.0, 3.5]), drawn=_is_colour)
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_torque_bars_turn_red_at_the_limit(tmp_path, browser, artifacts):
@@ -233,7 +190,7 @@ def test_torque_bars_turn_red_at_the_limit(tmp_path, browser, artifacts):
     assert main(["run", str(sc), "--out", str(tmp_path / "w"), "--quiet", "--animate"]) == 0
     run = load_run(tmp_path / "w")
     limits = np.array([300.0, 800.0, 400.0, 100.0, 100.0, 50.0])
-    _open(browser, tmp_path / "w" / "animation.html")
+    open_page(browser, tmp_path / "w" / "animation.html")
     times = browser.execute_script("return window.soacosim.times")
     for t in (times[0], times[len(times) // 2], times[-1]):
         browser.execute_script("window.soacosim.setTime(arguments[0])", t)
@@ -244,7 +201,7 @@ def test_torque_bars_turn_red_at_the_limit(tmp_path, browser, artifacts):
         assert red == (np.abs(tau) >= 0.999 * limits).tolist()
     assert any(red)  # by the end joint 2 at least sits on its limit
     _screenshot(browser, "torque_bars_at_limit", artifacts)
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def _wait(driver, script: str, *args, timeout: float = 20.0) -> None:
@@ -273,7 +230,7 @@ def test_report_sorts_loads_runs_lazily_and_stays_inside_its_folder(study, brows
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("three*.js")) == [
         "three.min.js"]
     assert "<script src" not in page  # the report itself inlines no library
-    _open(browser, out / "report.html")
+    open_page(browser, out / "report.html")
     checks = browser.find_element(By.ID, "checks").text
     assert "PASS: joint x1.5: ACTC below CTC" in checks
     # Lazy: nothing of a run is loaded before it is opened.
@@ -305,7 +262,7 @@ def test_report_sorts_loads_runs_lazily_and_stays_inside_its_folder(study, brows
     for im in images:
         _wait(browser, "return arguments[0].complete", im)
         assert browser.execute_script("return arguments[0].naturalWidth", im) > 0
-    fetched = _requests(browser)
+    fetched = requests_made(browser)
     # Fetched: the report, the summary figure, and only the opened run's files (its
     # animation with the one shared three.js, its figures), all inside the folder.
     base = out.resolve().as_uri() + "/"
@@ -315,7 +272,7 @@ def test_report_sorts_loads_runs_lazily_and_stays_inside_its_folder(study, brows
         + [f"{CASES[1]}/{f}" for f in ("tracking.png", "errors.png", "torques.png",
                                        "masses.png")])
     _screenshot(browser, "report_run_open", artifacts)
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_report_and_animation_files(study):
@@ -333,6 +290,6 @@ def test_thesis_animate_pairs_ctc_with_actc(study, browser):
     write_report_html(out, res["records"], res["checks"], comparisons=True)
     page = (out / "report.html").read_text()
     assert "href='compare/joint_x1.5.html'" in page
-    _open(browser, out / "compare" / "joint_x1.5.html")
+    open_page(browser, out / "compare" / "joint_x1.5.html")
     assert browser.execute_script("return window.soacosim.runs.map(r => r.name)") == CASES
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []

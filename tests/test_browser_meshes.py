@@ -11,7 +11,6 @@ from __future__ import annotations
 import importlib.util
 import io
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -19,9 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from browser_helpers import ARTIFACTS, console_errors, open_page, requests_made
 from PIL import Image
-from selenium import webdriver
-from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import Select
 
@@ -35,8 +33,6 @@ _spec = importlib.util.spec_from_file_location(
 corpus = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(corpus)
 
-ARTIFACTS = Path(os.environ.get("SOACOSIM_TEST_ARTIFACTS", "results/test-artifacts/browser"))
-WIDTH, HEIGHT = 1100, 760
 UR5 = corpus.ROBOTS / corpus.CORPUS["ur5"][0]
 PANDA = corpus.ROBOTS / corpus.CORPUS["panda"][0]
 
@@ -85,44 +81,6 @@ def artifacts(request):
     capture = request.config.pluginmanager.get_plugin("capturemanager")
     with capture.global_and_fixture_disabled():  # shown even when output is captured
         print(f"\nbrowser screenshots: {ARTIFACTS.resolve()}/meshes_*.png")
-
-
-@pytest.fixture(scope="module")
-def browser():
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = "/usr/bin/chromium"
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
-                "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                f"--window-size={WIDTH},{HEIGHT}", "--force-device-scale-factor=1",
-                # No network: name lookups fail and the page is emulated offline.
-                "--host-resolver-rules=MAP * ~NOTFOUND", "--allow-file-access-from-files"):
-        opts.add_argument(arg)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
-    driver = webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=opts)
-    driver.execute_cdp_cmd("Network.enable", {})
-    driver.execute_cdp_cmd("Network.emulateNetworkConditions", {
-        "offline": True, "latency": 0, "downloadThroughput": -1, "uploadThroughput": -1})
-    yield driver
-    driver.quit()
-
-
-def _open(driver, path: Path) -> None:
-    driver.get_log("browser")  # drop the previous page's messages and requests
-    driver.get_log("performance")
-    driver.get(path.resolve().as_uri())
-
-
-def _requests(driver) -> list[str]:
-    urls = []
-    for entry in driver.get_log("performance"):
-        msg = json.loads(entry["message"])["message"]
-        if msg["method"] == "Network.requestWillBeSent":
-            urls.append(msg["params"]["request"]["url"])
-    return urls
-
-
-def _console_errors(driver) -> list[str]:
-    return [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
 
 
 def _screenshot(driver, name: str | None, artifacts: Path | None) -> np.ndarray:
@@ -182,8 +140,8 @@ def test_meshes_drawn_where_the_plant_puts_them_and_they_move(runs, browser, art
     page = runs["ur5"] / "animation.html"
     res = load_run(runs["ur5"])
     ur5 = corpus.load("ur5")
-    _open(browser, page)
-    assert _requests(browser) == [page.resolve().as_uri()]  # self-contained
+    open_page(browser, page)
+    assert requests_made(browser) == [page.resolve().as_uri()]  # self-contained
     times = browser.execute_script("return window.soacosim.times")
     assert len(times) == 501 and browser.execute_script("return window.soacosim.meshes") == 7
     img0, mask0 = _arm_mask(browser, "ur5_t0", artifacts)
@@ -213,7 +171,7 @@ def test_meshes_drawn_where_the_plant_puts_them_and_they_move(runs, browser, art
     assert browser.execute_script("return window.soacosim.time()") > 2.0
     _, mask2 = _arm_mask(browser, "ur5_after_play", artifacts)
     assert (mask0 != mask2).sum() > 300
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_a_body_whose_mesh_is_missing_is_drawn_as_lines(runs, browser, artifacts, capsys):
@@ -230,7 +188,7 @@ def test_a_body_whose_mesh_is_missing_is_drawn_as_lines(runs, browser, artifacts
     assert main(["animate", str(run), "--out", str(run / "gap.html")]) == 0
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "forearm.dae' not found" in err[0] and "'forearm_link'" in err[0]
-    _open(browser, run / "gap.html")
+    open_page(browser, run / "gap.html")
     assert browser.execute_script("return window.soacosim.meshes") == 6
     img, mask = _arm_mask(browser, "ur5_missing_forearm", artifacts)
     robot = Robot.from_urdf(urdf)
@@ -243,7 +201,7 @@ def test_a_body_whose_mesh_is_missing_is_drawn_as_lines(runs, browser, artifacts
     others = _centroids(robot, q)
     for link in ("upper_arm_link", "wrist_1_link"):  # the rest still meshes
         assert _at(browser, mask, others[link]), link
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 ARM = """<?xml version="1.0"?>
@@ -277,7 +235,7 @@ def test_boxes_cylinders_spheres_are_primitives_in_their_colours(runs, browser, 
     urdf.write_text(ARM.format(inertial=inertial))
     sc = _scenario(runs["tmp"], "blocks", f'urdf = "{urdf}"\ntip = "ball"', [0.3, -0.6], 1.0)
     run = _run(runs["tmp"], sc)
-    _open(browser, run / "animation.html")
+    open_page(browser, run / "animation.html")
     assert browser.execute_script("return window.soacosim.meshes") == 4
     img = _screenshot(browser, "primitives", artifacts)
     robot = Robot.from_urdf(urdf, tip="ball")
@@ -293,13 +251,13 @@ def test_boxes_cylinders_spheres_are_primitives_in_their_colours(runs, browser, 
     assert not _at(browser, blue, np.array([0.0, 0.0, 1.3]))  # above the arm: not drawn
     for p in (0.5 * (upper + lower), lower):  # no line drawing: every body has visuals
         assert not _at(browser, _is_link(img), p)
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_two_mesh_robots_side_by_side_and_overlaid(runs, browser, artifacts):
     pair = runs["tmp"] / "pair.html"
     assert main(["animate", str(runs["ur5"]), str(runs["panda"]), "--out", str(pair)]) == 0
-    _open(browser, pair)
+    open_page(browser, pair)
     assert browser.execute_script("return window.soacosim.runs.map(r => r.name)") == [
         "ur5", "panda"]
     assert len(browser.find_elements(By.CSS_SELECTOR, "#views canvas")) == 2
@@ -315,17 +273,17 @@ def test_two_mesh_robots_side_by_side_and_overlaid(runs, browser, artifacts):
         for link, p in _centroids(robot, q).items():
             if link not in ("panda_leftfinger", "panda_rightfinger"):  # a few pixels wide
                 assert _at(browser, mask, p, view=view), (name, link)
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
     overlay = runs["tmp"] / "overlay.html"
     assert main(["animate", str(runs["panda"]), str(runs["panda"]), "--overlay",
                  "--out", str(overlay)]) == 0
-    _open(browser, overlay)
+    open_page(browser, overlay)
     assert len(browser.find_elements(By.CSS_SELECTOR, "#views canvas")) == 1
     assert browser.execute_script("return window.soacosim.meshes") == 22
     _, mask = _arm_mask(browser, "overlay", artifacts)
     assert mask.sum() > 3000
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_report_run_page_has_the_meshes(runs, browser, artifacts):
@@ -336,14 +294,14 @@ def test_report_run_page_has_the_meshes(runs, browser, artifacts):
     write_report_html(study, [rec], {"a check": True})
     page = study / "ur5" / "animation.html"
     assert "<script src=\"../three.min.js\">" in page.read_text()
-    _open(browser, page)
+    open_page(browser, page)
     assert browser.execute_script("return window.soacosim.meshes") == 7
     base = study.resolve().as_uri() + "/"
-    assert sorted(u[len(base):] for u in _requests(browser)) == ["three.min.js",
+    assert sorted(u[len(base):] for u in requests_made(browser)) == ["three.min.js",
                                                                 "ur5/animation.html"]
     _, mask = _arm_mask(browser, "report_run", artifacts)
     assert mask.sum() > 3000
-    assert _console_errors(browser) == []
+    assert console_errors(browser) == []
 
 
 def test_a_20_s_mesh_run_page_stays_within_5_mb(runs):
