@@ -138,6 +138,29 @@ def payload_metrics(ctx: dict[str, Any], pi_hat: np.ndarray) -> dict[str, Any]:
     }
 
 
+def joint_limit_metrics(robot: Any, res: Result) -> dict[str, Any]:
+    """How close the plant came to its datasheet's joint limits (issue "Nothing lost, nothing
+    silent": a run that leaves the robot's speed or range is flagged, not averaged in).
+
+    `speed_ratio_per_joint`: max over the run of |q̇_i| / q̇_max,i (None for a joint without a
+    speed limit); `position_excess_rad`: how far q_i went outside [lower, upper] (0 inside)."""
+    limits = robot.joint_limits
+    qd = np.abs(np.asarray(res["plant.qd"], dtype=float))
+    q = np.asarray(res["plant.q"], dtype=float)
+    vmax = np.asarray(limits.velocity, dtype=float)
+    finite = np.isfinite(vmax) & (vmax > 0)
+    ratio = np.full(vmax.shape, np.nan)
+    ratio[finite] = np.nanmax(qd[:, finite], axis=0) / vmax[finite]
+    lower, upper = np.asarray(limits.position, dtype=float).T
+    excess = np.maximum(np.nanmax(q - upper, axis=0), np.nanmax(lower - q, axis=0)).clip(min=0.0)
+    return {
+        "speed_ratio_per_joint": [None if np.isnan(r) else float(r) for r in ratio],
+        "speed_limit_exceeded": bool(np.any(ratio[finite] > 1.0)),
+        "position_excess_rad": [float(x) for x in excess],
+        "position_limit_exceeded": bool(np.any(excess > 0.0)),
+    }
+
+
 def metrics(sc: Scenario, res: Result, ctx: dict[str, Any], *,
             settled_from: float | None = None) -> dict[str, Any]:
     """The summary record of a run (fields of summary.json, see docs/results.md).
@@ -200,4 +223,6 @@ def metrics(sc: Scenario, res: Result, ctx: dict[str, Any], *,
     margin = ctx.get("gain_margin")
     rec["stable_gain_margin"] = None if margin is None else float(margin)
     rec.update(divergence(times, err, est, lo, hi, settled_from))
+    if "plant.qd" in res:
+        rec.update(joint_limit_metrics(ctx["robot"], res))
     return rec

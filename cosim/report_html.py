@@ -28,7 +28,15 @@ _COLUMNS: list[tuple[str, Any, Any]] = [
     ("tip RMS [m]", lambda r: r.get("tip_rms_error_m"), lambda v: f"{v:.3e}"),
     ("saturation", lambda r: r.get("saturation_ratio"), lambda v: f"{v:.3f}"),
     ("final mass error", lambda r: r.get("final_mass_error"), lambda v: f"{v:.3f}"),
+    ("max speed / limit", lambda r: _max_speed_ratio(r), lambda v: f"{v:.2f}"),
 ]
+
+
+def _max_speed_ratio(r: dict[str, Any]) -> float | None:
+    """The largest joint speed over its limit (> 1: the run left the robot's speed range);
+    None for older records and robots without speed limits."""
+    ratios = [v for v in r.get("speed_ratio_per_joint") or [] if v is not None]
+    return max(ratios) if ratios else None
 
 
 def _controller(r: dict[str, Any]) -> str:

@@ -129,3 +129,34 @@ def test_payload_case_through_the_fmu():
                                atol=0.01)
     assert rec["payload_consistent"]
     assert res["actc.pi_hat"].shape == (res.time.size, 10)
+
+
+def test_joint_speed_and_range_against_the_datasheet_are_flagged():
+    """A run's summary says how close the plant came to the robot's speed and position
+    limits; the oracle is the trajectory's own closed-form velocity (an exact-model CTC run
+    tracks it to ~1e-4 rad/s) and the datasheet limits of the IRB 6620."""
+    from cosim.metrics import joint_limit_metrics
+    from plant import JointLimits
+
+    sc, res, rec, _ = _run("joint_ctc_x1", master={"duration": 1.0})
+    d, ctx = build_diagram(sc)
+    d.blocks["plant"].close()
+    limits = ctx["robot"].joint_limits
+    expected = np.max(np.abs(res["traj.qd_d"]), axis=0) / limits.velocity
+    np.testing.assert_allclose(rec["speed_ratio_per_joint"], expected, rtol=1e-3)
+    assert rec["speed_limit_exceeded"] is False and rec["position_limit_exceeded"] is False
+    assert rec["position_excess_rad"] == [0.0] * 6
+
+    class Slower:  # the same robot with half the speed of its fastest joint move, a range cut
+        @property
+        def joint_limits(self):
+            pos = limits.position.copy()
+            pos[2, 1] = float(np.min(res["plant.q"][:, 2]))
+            return JointLimits(pos, np.max(np.abs(res["plant.qd"]), axis=0) / 2, limits.torque)
+
+    out = joint_limit_metrics(Slower(), res)
+    np.testing.assert_allclose(out["speed_ratio_per_joint"], 2.0, rtol=1e-12)
+    assert out["speed_limit_exceeded"] and out["position_limit_exceeded"]
+    span = float(np.max(res["plant.q"][:, 2]) - np.min(res["plant.q"][:, 2]))
+    assert out["position_excess_rad"][2] == pytest.approx(span, rel=1e-12)
+    assert out["position_excess_rad"][:2] == [0.0, 0.0]
