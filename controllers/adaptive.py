@@ -292,6 +292,33 @@ class _MassEstimator(BlockBase):
         np.maximum(th, self._lo, out=th)
         np.minimum(th, self._hi, out=th)
 
+    def _init_least_squares(self, model: Robot, forgetting: float, ls_prior: float,
+                            torque_scale: Any, name: str) -> None:
+        """The least-squares prediction-error step of the composite law (see the class
+        docstring): torque weights R = diag(1 / tau_ref^2), initial gain
+        P0 = diag((ls_prior m_0)^2), bounded-gain forgetting rate `forgetting` [1/s]."""
+        n, r = self.dof, self._r
+        forgetting, ls_prior = float(forgetting), float(ls_prior)
+        if not (math.isfinite(forgetting) and forgetting >= 0.0):
+            raise ValueError(f"{name}: forgetting must be finite and >= 0 [1/s], got "
+                             f"{forgetting}")
+        if not (math.isfinite(ls_prior) and ls_prior > 0.0):
+            raise ValueError(f"{name}: ls_prior must be finite and > 0, got {ls_prior}")
+        if torque_scale is None:
+            lim = model.joint_limits.torque
+            torque_scale = lim if np.all(np.isfinite(lim)) else np.ones(n)
+        ref = as_vector(torque_scale, n, f"{name}: torque_scale")
+        if np.any(ref <= 0.0):
+            raise ValueError(f"{name}: torque_scale must be > 0, got {ref.tolist()}")
+        self._sqrt_r = 1.0 / ref
+        self._Pls0 = np.diag((ls_prior * self._theta0[:r]) ** 2)
+        self._Pls = self._Pls0.copy()
+        self._trace_max = float(np.trace(self._Pls0))
+        self._fdt = forgetting * self.sample_time
+        self._eps = np.empty(n)
+        self.parameters.update({"adaptation": "composite", "forgetting": forgetting,
+                                "ls_prior": ls_prior, "torque_scale": ref.copy()})
+
     _kernel: Any = None
 
     @property
@@ -526,33 +553,6 @@ class AdaptiveCTC(_MassEstimator):
                 np.linalg.LinAlgError) as exc:
             self._fail(inputs, exc)
 
-    def _init_least_squares(self, model: Robot, forgetting: float, ls_prior: float,
-                            torque_scale: Any, name: str) -> None:
-        """The least-squares prediction-error step of the composite law (see the class
-        docstring): torque weights R = diag(1 / tau_ref^2), initial gain
-        P0 = diag((ls_prior m_0)^2), bounded-gain forgetting rate `forgetting` [1/s]."""
-        n, r = self.dof, self._r
-        forgetting, ls_prior = float(forgetting), float(ls_prior)
-        if not (math.isfinite(forgetting) and forgetting >= 0.0):
-            raise ValueError(f"{name}: forgetting must be finite and >= 0 [1/s], got "
-                             f"{forgetting}")
-        if not (math.isfinite(ls_prior) and ls_prior > 0.0):
-            raise ValueError(f"{name}: ls_prior must be finite and > 0, got {ls_prior}")
-        if torque_scale is None:
-            lim = model.joint_limits.torque
-            torque_scale = lim if np.all(np.isfinite(lim)) else np.ones(n)
-        ref = as_vector(torque_scale, n, f"{name}: torque_scale")
-        if np.any(ref <= 0.0):
-            raise ValueError(f"{name}: torque_scale must be > 0, got {ref.tolist()}")
-        self._sqrt_r = 1.0 / ref
-        self._Pls0 = np.diag((ls_prior * self._theta0[:r]) ** 2)
-        self._Pls = self._Pls0.copy()
-        self._trace_max = float(np.trace(self._Pls0))
-        self._fdt = forgetting * self.sample_time
-        self._eps = np.empty(n)
-        self.parameters.update({"adaptation": "composite", "forgetting": forgetting,
-                                "ls_prior": ls_prior, "torque_scale": ref.copy()})
-
     def _least_squares_step(self, qd: np.ndarray, qdd: np.ndarray) -> None:
         """One recursive least-squares step on the torque prediction error of this
         instant (Slotine & Li 1989, bounded-gain forgetting), then the projection."""
@@ -684,25 +684,55 @@ class SlotineLi(_MassEstimator):
         Y = 2 W(q, (qd + qd_r) / (2 sqrt 2), qdd_r / 2) - W(q, (qd - qd_r) / 2, 0)
           = M qdd_r + 1/4 c(qd + qd_r) - 1/4 c(qd - qd_r) + g.
 
-    `estimate="inertial"` (controllers/inertial.py): the same Y from two calls of the full
-    regressor (each of its columns is a quadratic form in the velocity too), all ten
-    parameters of every link adapted by the natural adaptation law
-    pi_hat_dot = -gamma_i (grad^2 F)^-1 Y^T s (Lee, Kwon & Park 2018), whose Bregman-divergence
-    Lyapunov function V = 1/2 s^T M s + sum_i d_F(pi_i || pi_hat_i) / gamma_i has the same
-    dV/dt = -s^T K_D s, stepped along the geodesic that keeps every pseudo-inertia > 0;
-    gamma_i = 4 Gamma_i / m_i^2 (`natural_gains`). m_min, m_max None, sigma 0, no
-    adapt_payload. Numpy only.
+    `estimate="inertial"` (controllers/inertial.py): all ten parameters of every link,
+    pi_hat, every pseudo-inertia kept > 0 at every step; Y from two calls of the full
+    regressor (each of its columns is a quadratic form in the velocity too). Two laws:
+    - `adaptation="composite"` with gamma = 0 (the scenarios' setting): least squares on
+      the torque prediction error (Slotine & Li, "Composite adaptive control of robot
+      manipulators", Automatica 25(4), 1989; the tracking term left out as in ACTC's
+      default), in InertialEstimate's information form with forgetting and the projection
+      onto J_i >= eps_i (`forgetting`, `ls_prior`, `shape_prior`, `torque_scale` as in
+      AdaptiveCTC). Slotine-Li reads no acceleration, and needs none here: the torque
+      tau_k was held over the last sample, so with the mean acceleration over it,
+      (qd_k+1 - qd_k) / dt (exact), and the midpoint state, tau_k - known =
+      Y(q_mid, qd_mid, (qd_k+1 - qd_k) / dt) pi + O(dt^2) (the one-sample case of Slotine
+      & Li's filtered prediction error). The data set the gain, so the rate does not
+      depend on the model's own masses (docs/references.md §3).
+    - `adaptation="gradient"` (default): the natural adaptation law
+      pi_hat_dot = -gamma_i (grad^2 F)^-1 Y^T s (Lee, Kwon & Park 2018), whose
+      Bregman-divergence Lyapunov function V = 1/2 s^T M s + sum_i d_F(pi_i || pi_hat_i) /
+      gamma_i has the same dV/dt = -s^T K_D s, stepped along the geodesic that keeps every
+      pseudo-inertia > 0; gamma_i = 4 Gamma_i / m_i^2 (`natural_gains`). Its rate grows with
+      the square of the estimate: worse settled than masses-only at x1.5 and x2, diverged
+      at x0.5 (docs/references.md §3).
+    m_min, m_max None, sigma 0, no adapt_payload. Numpy only.
     """
 
     def __init__(self, model: Robot, Lambda: Any, K_D: Any, gamma: Any, m_min: Any, m_max: Any,
                  sigma: float = 0.0, adapt_payload: bool = False, *,
                  sample_time: float = 1e-3, estimate: str = "masses",
-                 name: str = "slotine") -> None:
+                 adaptation: str = "gradient", forgetting: float = COMPOSITE_FORGETTING,
+                 ls_prior: float = COMPOSITE_PRIOR, torque_scale: Any = None,
+                 shape_prior: Any = SHAPE_PRIOR, name: str = "slotine") -> None:
         n = model.dof if isinstance(model, Robot) else None
         self.Lambda, self.K_D = pd_gains(Lambda, K_D, n, name, ("Lambda", "K_D"))
         inertial = _check_estimate(estimate, name)
+        if adaptation not in ADAPTATIONS:
+            raise ValueError(f"{name}: adaptation = {adaptation!r}; allowed: "
+                             f"{', '.join(ADAPTATIONS)}")
+        composite = adaptation == "composite"
+        if composite and not inertial:
+            raise ValueError(f"{name}: adaptation='composite' needs estimate='inertial' "
+                             f"(the masses-only Slotine-Li is a gradient law)")
+        if composite and not (np.ndim(gamma) == 0 and float(gamma) == 0.0):
+            raise ValueError(
+                f"{name}: estimate='inertial' with adaptation='composite' needs gamma = 0 "
+                f"(least squares alone; got gamma = {gamma}): its information-form "
+                f"estimate would discard a gradient step")
+        self.adaptation = adaptation
         if inertial:
-            self._init_inertial(model, gamma, m_min, m_max, sigma, adapt_payload, name)
+            self._init_inertial(model, gamma, m_min, m_max, sigma, adapt_payload, name,
+                                allow_zero_gamma=composite)
         else:
             self._init_estimator(model, gamma, m_min, m_max, sigma, adapt_payload, name)
         self.estimate = estimate
@@ -719,6 +749,22 @@ class SlotineLi(_MassEstimator):
             self._pihat = self._out["inertial_hat"]
             self._inertial.configure_natural(self._gnat, self.sample_time)
             self.parameters.update({"estimate": "inertial", "gamma_natural": self._gnat.copy()})
+            if composite:
+                self._init_least_squares(model, forgetting, ls_prior, torque_scale, name)
+                shape = as_vector(shape_prior, n, f"{name}: shape_prior")
+                if np.any(shape <= 0.0):
+                    raise ValueError(f"{name}: shape_prior must be > 0, got {shape.tolist()}")
+                self._inertial.configure_least_squares(self._sqrt_r, float(forgetting),
+                                                       float(ls_prior), shape,
+                                                       self.sample_time)
+                self.parameters["shape_prior"] = shape.copy()
+                # the previous sample (q, qd, tau) and the interval's midpoint state
+                self._prev = np.empty((3, n))
+                self._mid = np.empty((3, n))
+                self._Yls = np.empty((n, NP * n))
+                self._inv_dt = 1.0 / self.sample_time
+        self._tracking = not (self._gdiag is not None and not np.any(self._gdiag))
+        self._have_prev = False
         self._tau, self._mhat = self._out["tau"], self._out["m_hat"]
         # psi = [q~; q~_dot]; one product G psi gives, stacked (see _regress):
         #   v2 = s / 2 = 1/2 (Lambda q~ + q~'),  z1 = k1 (q~' - Lambda q~),  z2 = -1/2 Lambda q~'
@@ -791,21 +837,58 @@ class SlotineLi(_MassEstimator):
         return self._out
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
+        if self.adaptation == "composite" and t != self._t_cache:
+            self.outputs(t, inputs)  # the torque of this instant is held over the next sample
         if t != self._t_cache:  # else outputs() at this t left Y and s in place
             try:
                 self._check_shapes(inputs)
                 self._regress(inputs)
             except (KeyError, AttributeError, TypeError, ValueError) as exc:
                 self._fail(inputs, exc)
-        np.dot(self._WTr, self._v2, out=self._g)         # Y^T s / 2
         if self._inertial is not None:
-            self._g *= -2.0                               # the natural law's g = -Y^T s
             try:
-                self._inertial.natural_step(self._g)
+                if self._tracking:
+                    np.dot(self._WTr, self._v2, out=self._g)   # Y^T s / 2
+                    self._g *= -2.0                           # the law's g = -Y^T s
+                    self._inertial.natural_step(self._g)
+                if self.adaptation == "composite":
+                    self._interval_least_squares(inputs)
             except np.linalg.LinAlgError as exc:
                 self._fail(inputs, exc)
             return
+        np.dot(self._WTr, self._v2, out=self._g)         # Y^T s / 2
         self._step_estimates(self._g)
+
+
+    def _interval_least_squares(self, inputs: Mapping[str, np.ndarray]) -> None:
+        """The composite law's prediction-error step without a measured acceleration: over
+        the last sample the torque tau_k was held, and (qd_k+1 - qd_k) / dt is the mean
+        acceleration over it exactly, so tau_k = Y(q_mid, qd_mid, (qd_k+1 - qd_k) / dt) pi
+        + known, to O(dt^2) at the interval's midpoint (q_mid, qd_mid) (docs/references.md
+        §3). One information-form least-squares step on it, then this sample kept."""
+        q, qd = inputs["q"], inputs["qd"]
+        prev, mid = self._prev, self._mid
+        if self._have_prev:
+            np.add(prev[0], q, out=mid[0])
+            mid[0] *= 0.5
+            np.add(prev[1], qd, out=mid[1])
+            mid[1] *= 0.5
+            np.subtract(qd, prev[1], out=mid[2])
+            mid[2] *= self._inv_dt
+            self._mreg(mid[0], mid[1], mid[2], self._Yls)
+            eps = self._eps                               # the rigid-body torque held
+            eps[:] = prev[2]
+            if self._known:
+                np.negative(eps, out=eps)
+                self._known_terms(eps, mid[1], mid[2])
+                np.negative(eps, out=eps)
+            self._inertial.least_squares_step(self._Yls, eps)
+        prev[0], prev[1], prev[2] = q, qd, self._tau
+        self._have_prev = True
+
+    def reset(self, t0: float) -> None:
+        super().reset(t0)
+        self._have_prev = False
 
 
 def sampled_update_radius(model: Robot, kp: Any, kv: Any, gamma: Any, q: Any, qd: Any,

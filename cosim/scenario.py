@@ -148,7 +148,8 @@ USED_BY: dict[str, tuple[str, dict[str, frozenset[str]]]] = {
                            "estimate", "forgetting", "ls_prior"}),
         "slotine": frozenset({"mass_factor", "lambda", "kd", "kd_inertia", "gamma",
                               "gamma_mode", "m_min_factor", "m_max_factor", "sigma",
-                              "sample_time", "estimate"}),
+                              "sample_time", "estimate", "adaptation", "forgetting",
+                              "ls_prior"}),
     }),
 }
 
@@ -317,6 +318,10 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     if c["estimate"] == "payload" and c["type"] != "actc":
         raise ScenarioError(f"{where}: [controller].estimate = 'payload' needs type = 'actc', "
                             f"got {c['type']!r}")
+    if c["type"] == "slotine" and c["adaptation"] == "composite" and c["estimate"] != "inertial":
+        raise ScenarioError(f"{where}: [controller].adaptation = 'composite' with type = "
+                            f"'slotine' needs estimate = 'inertial' (the masses-only "
+                            f"Slotine-Li is a gradient law)")
     if c["estimate"] == "inertial" and c["adaptation"] == "composite" and c["gamma"] != 0:
         raise ScenarioError(f"{where}: [controller].estimate = 'inertial' with adaptation = "
                             f"'composite' needs gamma = 0 (least squares alone), got "
@@ -714,13 +719,17 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
         # K_D = K_v = 20 is negligible on joints with M_ii of 300-470 kg m^2 (issue 12).
         kd = (_per_joint(c["kd"], n, "[controller].kd", where) if c["kd"] is not None
               else c["kd_inertia"] * np.diag(model.mass_matrix(q0)))
-        gamma = (ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
+        composite = c["adaptation"] == "composite"  # estimate = "inertial" only (checked)
+        gamma = (0.0 if composite else ctl.AdaptiveCTC.gamma_scaled(m_nom, gamma=c["gamma"])
                  if c["gamma_mode"] == "scaled" else c["gamma"])
         bounds = (None if c["estimate"] == "inertial" else
                   (c["m_min_factor"] * m_nom, c["m_max_factor"] * m_nom))
+        extra = ({"adaptation": "composite", "forgetting": c["forgetting"],
+                  "ls_prior": c["ls_prior"]} if composite else {})
         sl = ctl.SlotineLi(model, lam, kd, gamma, m_min=bounds and bounds[0],
                            m_max=bounds and bounds[1], sigma=c["sigma"],
-                           sample_time=sample_time, estimate=c["estimate"], name="slotine")
+                           sample_time=sample_time, estimate=c["estimate"], name="slotine",
+                           **extra)
         d.add(sl)
         for s in ("q_d", "qd_d", "qdd_d"):
             d.connect(f"traj.{s}", f"slotine.{s}")
