@@ -363,6 +363,13 @@ def test_refused_combinations(robot):
         AdaptiveCTC(model, 100.0, 20.0, np.eye(6), None, None, estimate="inertial")
     with pytest.raises(ValueError, match="estimate = 'full'; allowed: masses, inertial"):
         SlotineLi(model, 10.0, 100.0, 1.0, None, None, estimate="full")
+    with pytest.raises(ValueError, match="adaptation='composite' needs estimate='inertial'"):
+        SlotineLi(model, 10.0, 100.0, 0.0, 0.1 * m0, 10 * m0, adaptation="composite")
+    with pytest.raises(ValueError, match="composite' needs gamma = 0"):
+        SlotineLi(model, 10.0, 100.0, 1.0, None, None, adaptation="composite",
+                  estimate="inertial")
+    with pytest.raises(ValueError, match="adaptation = 'hybrid'; allowed"):
+        SlotineLi(model, 10.0, 100.0, 1.0, None, None, adaptation="hybrid")
     # masses stays the default, compiled, with the same ports
     a = AdaptiveCTC(model, 100.0, 20.0, 0.0, 0.1 * m0, 10 * m0, adaptation="composite")
     assert a.parameters["native"] in (True, False) and a.inertial_estimates is None
@@ -387,7 +394,79 @@ def test_scenario_field(tmp_path):
         check({"controller": {**base["controller"], "m_min_factor": 0.1}})
     with pytest.raises(ScenarioError, match="needs gamma = 0"):
         check({"controller": {**base["controller"], "gamma": 5.0}})
+    sl_ls = {"controller": {"type": "slotine", "estimate": "inertial",
+                            "adaptation": "composite", "gamma": 0.0}}
+    assert check(sl_ls)["controller"]["adaptation"] == "composite"
+    with pytest.raises(ScenarioError, match=r"adaptation = 'composite' with type = "
+                                            r"'slotine' needs estimate = 'inertial'"):
+        check({"controller": {"type": "slotine", "adaptation": "composite", "gamma": 0.0}})
+    with pytest.raises(ScenarioError, match="needs gamma = 0"):
+        check({"controller": {**sl_ls["controller"], "gamma": 1.0}})
     with pytest.raises(ScenarioError, match="estimate = 'payload' needs type = 'actc'"):
         check({"controller": {"type": "slotine", "estimate": "payload"}})
     with pytest.raises(ScenarioError, match="allowed|one of|must be"):
         check({"controller": {"type": "actc", "estimate": "full"}})
+
+
+def test_interval_prediction_error_is_second_order(robot, traj):
+    """Slotine-Li's composite law needs no measured acceleration: a torque held over one
+    sample equals Y(q_mid, qd_mid, (qd+ - qd) / dt) pi + known to O(dt^2). Oracle: the
+    plant integrated over the sample by fine RK4; the residual falls 4x per halved dt
+    and, at the 1 ms sample, is below 1e-6 of the torque (measured 1.4e-7), the relative
+    accuracy it leaves the least-squares estimate."""
+    pi = robot.inertial_parameters
+    q, qd, qdd = traj.evaluate(0.37)
+    tau = robot.inverse_dynamics(q, qd, qdd) + 50.0  # any held torque
+
+    def residual(dt):
+        x, v, h = q.copy(), qd.copy(), dt / 20
+        for _ in range(20):  # classical RK4 on (q, qd), as _closed_loop
+            a1 = robot.forward_dynamics(x, v, tau)
+            v2 = v + h / 2 * a1
+            a2 = robot.forward_dynamics(x + h / 2 * v, v2, tau)
+            v3 = v + h / 2 * a2
+            a3 = robot.forward_dynamics(x + h / 2 * v2, v3, tau)
+            v4 = v + h * a3
+            a4 = robot.forward_dynamics(x + h * v3, v4, tau)
+            x, v = (x + h / 6 * (v + 2 * v2 + 2 * v3 + v4),
+                    v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
+        Y = robot.regressor((q + x) / 2, (qd + v) / 2, (v - qd) / dt)
+        return np.linalg.norm(tau - Y @ pi)
+
+    r1, r2 = residual(1e-3), residual(5e-4)
+    assert 3.0 < r1 / r2 < 5.0, (r1, r2)
+    assert r1 < 1e-6 * np.linalg.norm(tau), (r1, np.linalg.norm(tau))
+
+
+# Slotine-Li inertial (composite, the scenarios' setting) against masses-only Slotine-Li
+# (gradient, Gamma_i = (f m_i)^2, its scenarios' setting) in the same case through the FMU.
+# 2 s keeps the test quick (settled window 1-2 s): the least-squares estimate is at the
+# truth within ~0.1 s, the masses-only law is still adapting, so the 20 s comparison
+# (README, 10-40x in favour of inertial) is the same one. Margin: none; inertial must not
+# be worse at all (measured 2 s ratios: docs/references.md §3).
+SL_SECONDS = 2.0
+SL_NO_WORSE = 1.0
+
+
+@pytest.mark.parametrize("factor", [0.5, 1.5, 2.0])
+def test_slotine_li_inertial_no_worse_than_masses(factor):
+    def run(name):
+        sc = load(name).with_changes(controller={"mass_factor": factor},
+                                     master={"duration": SL_SECONDS})
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            return run_scenario(sc, None, progress=False)
+
+    res_i, inertial = run("joint_slotine-li-inertial_x1.5")
+    _, masses = run("joint_slotine-li_x1.5")
+    assert inertial["controller"] == "slotine-li-inertial"
+    assert masses["controller"] == "slotine-li"
+    for key in ("rms_error_rad", "rms_error_settled_rad"):
+        assert inertial[key] <= SL_NO_WORSE * masses[key], (key, inertial[key], masses[key])
+    assert not inertial["diverged"] and inertial["saturation_ratio"] == 0.0
+    # every logged estimate (one a step) physically consistent, by two checkers
+    pis = res_i["slotine.inertial_hat"]
+    assert len(pis) == int(round(SL_SECONDS / DT)) + 1
+    assert inertial["inertial_consistent"] and inertial["inertial_min_eigenvalue"] > 0
+    assert all(consistency_problem(p) is None for p in pis[::50])
+    np.testing.assert_allclose(inertial["estimate_ratio"], 1.0, atol=2e-3)
