@@ -36,7 +36,14 @@ EXCITATION_FACTORS = ("1.5", "2", "0.5")
 EXCITATION_CASES = [f"excitation_{c}_x{f}" for f in EXCITATION_FACTORS
                     for c in ("ctc", "actc-recommended")] + [
     f"excitation_actc-scaled_x{f}" for f in ("1.5", "2")]
-ADAPTIVE = ("actc", "actc-recommended", "slotine-li")
+# Full inertial adaptation (issue 12, item 6) beside its masses-only peer in the mismatched
+# cases. Not in the default study: numpy only, ~25 s of wall time a 20 s run (README);
+# run_study(out, cases=INERTIAL_CASES + the peers and CTC) measures the claim, and
+# `acceptance` checks it whenever the rows are present.
+INERTIAL_PEERS = {"actc-inertial": "actc-recommended", "slotine-li-inertial": "slotine-li"}
+INERTIAL_CASES = [f"joint_{c}_x{f}" for c in INERTIAL_PEERS for f in ("1.5", "2", "0.5")] + [
+    f"ellipse_{c}_x{f}" for c in INERTIAL_PEERS for f in ("1.5", "2")]
+ADAPTIVE = ("actc", "actc-recommended", "slotine-li", *INERTIAL_PEERS)
 
 # Acceptance (issue 12): against CTC in the same mismatched case.
 WHOLE_GAIN = 10.0          # actc-recommended: whole-run RMS at least 10x below CTC's
@@ -92,6 +99,18 @@ def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
                     SLOTINE_SETTLED_GAIN * sl["rms_error_settled_rad"]
                     <= ctc["rms_error_settled_rad"])
                 out[f"{case}: slotine-li never saturates"] = sl["saturation_ratio"] == 0.0
+            for ctrl, peer in INERTIAL_PEERS.items():
+                r, p = by.get(ctrl), by.get(peer)
+                if r is None:
+                    continue
+                out[f"{case}: {ctrl} physically consistent at every logged step"] = bool(
+                    r.get("inertial_consistent"))
+                out[f"{case}: {ctrl} never saturates"] = r["saturation_ratio"] == 0.0
+                if p is not None:  # issue 12: no worse than masses-only
+                    for key, what in (("rms_error_rad", "whole"),
+                                      ("rms_error_settled_rad", "settled")):
+                        out[f"{case}: {ctrl} no worse than {peer} ({what} RMS)"] = (
+                            r[key] <= p[key])
     rows = [r for r in records if r["study"] == "excitation"]
     for f in sorted({r["mass_factor"] for r in rows}):
         by = {r["controller"]: r for r in rows if r["mass_factor"] == f}

@@ -470,3 +470,34 @@ def test_slotine_li_inertial_no_worse_than_masses(factor):
     assert inertial["inertial_consistent"] and inertial["inertial_min_eigenvalue"] > 0
     assert all(consistency_problem(p) is None for p in pis[::50])
     np.testing.assert_allclose(inertial["estimate_ratio"], 1.0, atol=2e-3)
+
+
+def test_study_checks_inertial_against_masses_only():
+    """cosim.thesis.acceptance: an inertial row present beside its masses-only peer is
+    checked no worse on both RMS, consistent and unsaturated; every case name exists."""
+    from cosim.thesis import INERTIAL_CASES, acceptance
+
+    for name in INERTIAL_CASES:
+        load(name)
+
+    def rec(ctrl, whole, settled, **kw):
+        return {"study": "joint", "mass_factor": 1.5, "controller": ctrl,
+                "rms_error_rad": whole, "rms_error_settled_rad": settled,
+                "saturation_ratio": 0.0, "diverged": False, "estimate_ratio": [1.0] * 6} | kw
+
+    recs = [rec("ctc", 1.3e-2, 1.3e-2), rec("slotine-li", 7.6e-4, 2.7e-4),
+            rec("slotine-li-inertial", 3.8e-5, 3.4e-5, inertial_consistent=True)]
+    checks = acceptance(recs)
+    names = [f"joint x1.5: slotine-li-inertial no worse than slotine-li ({w} RMS)"
+             for w in ("whole", "settled")]
+    assert all(checks[n] for n in names)
+    assert checks["joint x1.5: slotine-li-inertial physically consistent at every logged step"]
+    assert checks["joint x1.5: slotine-li-inertial did not diverge"]
+    # the natural law's measured x1.5 row (docs/references.md §3): worse settled, fails
+    recs[2].update(rms_error_rad=5.6e-4, rms_error_settled_rad=6.0e-4, diverged=True,
+                   inertial_consistent=False)
+    checks = acceptance(recs)
+    assert checks[names[0]] and not checks[names[1]]
+    assert not checks["joint x1.5: slotine-li-inertial physically consistent at every "
+                      "logged step"]
+    assert not checks["joint x1.5: slotine-li-inertial did not diverge"]
