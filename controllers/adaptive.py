@@ -859,7 +859,6 @@ class SlotineLi(_MassEstimator):
         np.dot(self._WTr, self._v2, out=self._g)         # Y^T s / 2
         self._step_estimates(self._g)
 
-
     def _interval_least_squares(self, inputs: Mapping[str, np.ndarray]) -> None:
         """The composite law's prediction-error step without a measured acceleration: over
         the last sample the torque tau_k was held, and (qd_k+1 - qd_k) / dt is the mean

@@ -43,6 +43,10 @@ EXCITATION_CASES = [f"excitation_{c}_x{f}" for f in EXCITATION_FACTORS
 INERTIAL_PEERS = {"actc-inertial": "actc-recommended", "slotine-li-inertial": "slotine-li"}
 INERTIAL_CASES = [f"joint_{c}_x{f}" for c in INERTIAL_PEERS for f in ("1.5", "2", "0.5")] + [
     f"ellipse_{c}_x{f}" for c in INERTIAL_PEERS for f in ("1.5", "2")]
+# "No worse": within 1 % of the peer's RMS. Where both sit at the exact-model floor (ACTC
+# composite, 8.7e-5 rad joint) changes of the estimate by 1e-4 move the RMS by a few per
+# mille (tests/test_controllers_inertial.py NO_WORSE, the same margin).
+INERTIAL_NO_WORSE = 1.01
 ADAPTIVE = ("actc", "actc-recommended", "slotine-li", *INERTIAL_PEERS)
 
 # Acceptance (issue 12): against CTC in the same mismatched case.
@@ -110,7 +114,7 @@ def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
                     for key, what in (("rms_error_rad", "whole"),
                                       ("rms_error_settled_rad", "settled")):
                         out[f"{case}: {ctrl} no worse than {peer} ({what} RMS)"] = (
-                            r[key] <= p[key])
+                            r[key] <= INERTIAL_NO_WORSE * p[key])
     rows = [r for r in records if r["study"] == "excitation"]
     for f in sorted({r["mass_factor"] for r in rows}):
         by = {r["controller"]: r for r in rows if r["mass_factor"] == f}
