@@ -6,7 +6,8 @@ signal), built from the block's own parameters and precomputed arrays so that th
 floating-point operations run in the same order (controllers/cpp/kernels.cpp). It returns
 None for anything it does not reproduce exactly: another class (a subclass too), a method
 replaced on the instance, an option the kernel does not implement (AdaptiveCTC with
-native=False or an estimate other than the link masses, PayloadAdaptiveCTC); the engine then
+native=False or an estimate other than the link masses, PayloadAdaptiveCTC: its numpy.linalg
+solve and eigen-decomposition, docs/native-kernels.md); the engine then
 calls that block back in Python (a "mixed" run). `sync_back(block, kernel)` leaves the block's
 observable state (estimates, gain, delay state) where the Python master would have.
 
@@ -71,6 +72,15 @@ def _ellipse(blk: Any, eng: Any) -> Any:
         return None
     return eng.ellipse(_c(blk._C).reshape(-1), _c(blk._C1).reshape(-1),
                        _c(blk._C2).reshape(-1), N, n, float(blk._period), float(blk._h),
+                       blk.name)
+
+
+def _fourier(blk: Any, eng: Any) -> Any:
+    n = int(blk.dof)
+    m = int(blk._freq2.shape[0])
+    if blk._C.shape != (3 * n, m) or blk._phase2.shape != (m,):
+        return None
+    return eng.fourier(_c(blk._C).reshape(-1), _c(blk._freq2), _c(blk._phase2), _c(blk._q0),
                        blk.name)
 
 
@@ -160,6 +170,7 @@ def _makers() -> dict[type, Callable[[Any, Any], Any]]:
         ctl.JointSines: _joint_sines,
         ctl.QuinticWaypoints: _quintic,
         ctl.EllipseTrajectory: _ellipse,
+        ctl.FourierTrajectory: _fourier,
         ctl.PDOuterLoop: _pd_outer,
         ctl.InverseDynamicsInnerLoop: _inverse_dynamics,
         ctl.TorqueLimit: _torque_limit,

@@ -380,6 +380,46 @@ class EllipseK final : public Base {
   double period_, h_;
 };
 
+// controllers.FourierTrajectory (Swevers et al. 1997, the block's docstring): one sin over
+// [l w t; l w t + pi/2] (the cosines as shifted sines), then [q - q0; qd; qdd] = C sc with
+// numpy's row dot product (dot_row), then q += q0 -- FourierTrajectory._fill operation for
+// operation. Only the rows of the requested ports are computed (each row is independent).
+// Bit for bit for 2L < 8 terms; from 2L = 8 on, the last 3n % 4 rows (the 6-DOF robot's
+// last two qdd_d rows), which OpenBLAS's dgemv_t takes in another kernel than the groups of
+// four, can differ in the last bits (measured: <= 2.5e-13 relative, within the 1e-12 bound
+// tests/test_native_kernels.py checks); that kernel's summation order is not reproduced yet.
+class FourierK final : public Base {
+ public:
+  FourierK(Vec C, Vec freq2, Vec phase2, Vec q0)
+      : n_(static_cast<int>(q0.size())), m_(static_cast<int>(freq2.size())),
+        C_(std::move(C)), freq2_(std::move(freq2)), phase2_(std::move(phase2)),
+        q0_(std::move(q0)), sc_(m_) {
+    out_widths = {n_, n_, n_};
+  }
+
+  bool outputs(double t, const double* const*, double* const* out, uint64_t ports) override {
+    if (!(ports & 7)) return true;
+    for (int i = 0; i < m_; ++i) {
+      double a = freq2_[i] * t;  // np.multiply(freq2, t), then += phase2: two roundings
+      a += phase2_[i];
+      sc_[i] = std::sin(a);
+    }
+    for (int j = 0; j < 3; ++j) {
+      if (!(ports >> j & 1)) continue;
+      const double* rows = C_.data() + size_t(j) * n_ * m_;
+      for (int i = 0; i < n_; ++i) out[j][i] = dot_row(rows + size_t(i) * m_, sc_.data(), m_);
+    }
+    if (ports & 1)
+      for (int i = 0; i < n_; ++i) out[0][i] += q0_[i];
+    return true;
+  }
+
+ private:
+  int n_, m_;
+  Vec C_, freq2_, phase2_, q0_;
+  Vec sc_;
+};
+
 // ------------------------------------------------------------------ computed torque
 // controllers.PDOuterLoop: u = qdd_d + K_v (qd_d - qd) + K_p (q_d - q) (eq. 4.13).
 class PDOuterK final : public Base {
@@ -758,10 +798,23 @@ class ConstantK final : public Base {
 // ------------------------------------------------------------------ Python face
 Kernel* named(std::unique_ptr<Base> b, const std::string& name, const char* kind) {
   b->name = name;
-  return wrap(std::move(b), kind);
+  Kernel* k = wrap(std::move(b), kind);
+  k->block = name;
+  return k;
 }
 
 soa::Model model_of(nb::dict description) { return soa_nb::model_from_description(description); }
+
+// Why `h` cannot be written in place (construction / error path only): a read-only array
+// is named as such, with what writes there, rather than as a wrong type.
+std::string not_writable(nb::handle h, const char* writer) {
+  const soa_nb::NumpyHead* ro = soa_nb::fast_array(h.ptr(), false);
+  if (ro != nullptr && ro->nd == 1)
+    return std::string("is a read-only numpy array (its flags.writeable is False) and ") +
+           writer + " in place: pass a writable array (e.g. a copy)";
+  return "must be a writable C-contiguous 1-D float64 numpy array, got " +
+         std::string(nb::type_name(h.type()).c_str());
+}
 
 // Pointers to the float64 C-contiguous numpy arrays of `arrays`; outputs must be writable
 // exact ndarrays (the kernel writes into them in place).
@@ -783,8 +836,8 @@ void pointers(const Kernel& self, nb::handle arrays, bool writable, std::vector<
     if (writable) {
       const soa_nb::NumpyHead* a = soa_nb::fast_array(h.ptr(), true);
       if (!a || a->nd != 1)
-        throw nb::value_error((std::string(what) + "[" + std::to_string(j) +
-                               "] must be a writable C-contiguous 1-D float64 numpy array")
+        throw nb::value_error((std::string(what) + "[" + std::to_string(j) + "] " +
+                               not_writable(h, "the kernel writes its values there"))
                                   .c_str());
       out[j] = reinterpret_cast<double*>(a->data);
       size = static_cast<size_t>(a->dimensions[0]);
@@ -811,9 +864,8 @@ void check_self(const Kernel& self) {
     throw nb::value_error(("kernel '" + self.kind + "' is not usable (no C interface)").c_str());
 }
 
-[[noreturn]] void raise_failure(const Kernel& self, const char* what) {
-  const char* msg = self.k.last_error ? self.k.last_error(self.k.self) : nullptr;
-  throw std::runtime_error(std::string(msg && *msg ? msg : what));
+[[noreturn]] void raise_failure(const Kernel& self, const char* call) {
+  throw std::runtime_error(failure_message(self, call));
 }
 
 nb::list state_of(const Kernel& self) {
@@ -832,7 +884,7 @@ nb::list state_of(const Kernel& self) {
 // dlopen, the create function, its soacosim_kernel checked; the library stays loaded as long
 // as the Kernel (its destroy runs first, in ~Kernel, then `keep` closes the library).
 Kernel* load_user_kernel(const std::string& path, const std::string& symbol,
-                         const std::vector<double>& params) {
+                         const std::vector<double>& params, const std::string& block) {
   dlerror();
   void* lib = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL);
   if (!lib) {
@@ -878,6 +930,7 @@ Kernel* load_user_kernel(const std::string& path, const std::string& symbol,
   const size_t slash = path.find_last_of('/');
   owner->kind = "user:" + (slash == std::string::npos ? path : path.substr(slash + 1));
   owner->keep = std::move(closer);
+  owner->block = block;
   return owner;
 }
 
@@ -893,7 +946,7 @@ void register_kernels(nb::module_& m) {
       .def("reset",
            [](Kernel& self, double t0) {
              check_self(self);
-             if (self.k.reset(self.k.self, t0) != 0) raise_failure(self, "reset failed");
+             if (self.k.reset(self.k.self, t0) != 0) raise_failure(self, "reset");
            },
            "t0"_a, "Back to the initial state (RuntimeError with the kernel's message).")
       .def("outputs",
@@ -905,7 +958,7 @@ void register_kernels(nb::module_& m) {
              pointers(self, inputs, false, in, keep, "inputs");
              pointers(self, outputs, true, out, keep, "outputs");
              if (self.k.outputs(self.k.self, t, in.data(), out.data(), ports) != 0)
-               raise_failure(self, "outputs failed");
+               raise_failure(self, "outputs");
            },
            "t"_a, "inputs"_a, "outputs"_a, "ports"_a = ~uint64_t(0),
            "Compute the output ports whose bit is set in `ports` into the `outputs` arrays "
@@ -918,7 +971,7 @@ void register_kernels(nb::module_& m) {
              std::vector<std::unique_ptr<soa_nb::Arg>> keep;
              pointers(self, inputs, false, in, keep, "inputs");
              if (self.k.update(self.k.self, t, in.data()) != 0)
-               raise_failure(self, "update failed");
+               raise_failure(self, "update");
            },
            "t"_a, "inputs"_a, "Advance the discrete state from t (no-op without state).")
       .def_prop_ro("has_update", [](const Kernel& self) { return self.k.update != nullptr; })
@@ -976,6 +1029,20 @@ void register_kernels(nb::module_& m) {
         },
         "C"_a, "C1"_a, "C2"_a, "N"_a, "dof"_a, "period"_a, "h"_a, "name"_a, own,
         "Kernel of controllers.EllipseTrajectory (its Hermite coefficients).");
+  m.def("fourier",
+        [](nb::handle C, nb::handle freq2, nb::handle phase2, nb::handle q0,
+           const std::string& name) {
+          Vec f = vec_of(freq2, size_t(-1), "freq2");
+          Vec z = vec_of(q0, size_t(-1), "q0");
+          const size_t m = f.size(), n = z.size();
+          if (m < 2 || n < 1) throw nb::value_error("fourier: need >= 1 harmonic and joint");
+          return named(std::make_unique<FourierK>(vec_of(C, 3 * n * m, "C"), std::move(f),
+                                                  vec_of(phase2, m, "phase2"), std::move(z)),
+                       name, "fourier");
+        },
+        "C"_a, "freq2"_a, "phase2"_a, "q0"_a, "name"_a = "traj", own,
+        "Kernel of controllers.FourierTrajectory (its (3n, 2L) matrix C, frequencies and "
+        "phases of the 2L sines, q0).");
   m.def("pd_outer",
         [](nb::handle kp, nb::handle kv, const std::string& name) {
           Vec p = vec_of(kp, size_t(-1), "kp");
@@ -1074,7 +1141,7 @@ void register_kernels(nb::module_& m) {
         },
         "initial"_a, "name"_a = "delay", own, "Kernel of cosim.UnitDelay.");
   m.def("load_kernel", &load_user_kernel, "path"_a, "symbol"_a = "soacosim_kernel_create",
-        "params"_a = std::vector<double>(), own,
+        "params"_a = std::vector<double>(), "block"_a = "", own,
         "A user's kernel from a shared library through the C ABI (soacosim_kernel.h).");
   m.def("constant",
         [](nb::handle value, const std::string& name) {
