@@ -32,10 +32,14 @@ target_link_libraries(_soa PRIVATE soa_core)
 target_compile_options(_soa PRIVATE -O3)
 install(TARGETS _soa LIBRARY DESTINATION plant)
 
-# The compiled step of controllers.AdaptiveCTC, on the same core.
+# The compiled step of controllers.AdaptiveCTC, on the same core. ActcCore
+# (controllers/cpp/actc_core.hpp) is compiled here for the Python block and again in _engine
+# for its native kernel: both without contraction into fused multiply-adds, so the two copies
+# round alike on every CPU (aarch64 and -march builds contract by default), as the 1e-12
+# bound between the engines needs.
 nanobind_add_module(_adaptive_native NB_STATIC controllers/cpp/adaptive_native.cpp)
 target_link_libraries(_adaptive_native PRIVATE soa_core)
-target_compile_options(_adaptive_native PRIVATE -O3)
+target_compile_options(_adaptive_native PRIVATE -O3 -ffp-contract=off)
 install(TARGETS _adaptive_native LIBRARY DESTINATION controllers)
 
 # The native engine of cosim.Master and the controllers' native kernels (issue 13): one
@@ -43,8 +47,11 @@ install(TARGETS _adaptive_native LIBRARY DESTINATION controllers)
 nanobind_add_module(_engine NB_STATIC cosim/cpp/engine.cpp controllers/cpp/kernels.cpp)
 target_include_directories(_engine PRIVATE controllers/cpp cosim/cpp)
 target_link_libraries(_engine PRIVATE soa_core ${CMAKE_DL_LIBS})
-# No fused multiply-add: the engine's instants t0 + k H (and the kernels' arithmetic) round
-# as the Python master's do, so both engines agree bit for bit.
+# No fused multiply-add, for the whole module (engine.cpp and kernels.cpp): the engine's
+# instants t0 + k H and the kernels' arithmetic round as the Python master's numpy does (the
+# kernels' deliberate fused steps, which repeat OpenBLAS's, are explicit std::fma), so both
+# engines agree bit for bit here and within 1e-12 on other CPUs. soa_core needs no flag: both
+# engines call the same compiled core.
 target_compile_options(_engine PRIVATE -O3 -ffp-contract=off)
 install(TARGETS _engine LIBRARY DESTINATION cosim)
 install(FILES controllers/cpp/soacosim_kernel.h DESTINATION cosim/include)  # user kernels' ABI

@@ -117,18 +117,6 @@ class _PortsCall:
         return self.fn(t, inputs, self.ports)
 
 
-def _name_bad(row: np.ndarray, log_ports: list[tuple[str, str]],
-              offsets: dict[tuple[str, str], tuple[int, int]], t: float) -> str:
-    """The first non-finite signal of a log row, worded as the Python master does."""
-    for key in log_ports:
-        lo, hi = offsets[key]
-        bad = np.flatnonzero(~np.isfinite(row[lo:hi]))
-        if bad.size:
-            return (f"signal {key[0]}.{key[1]}[{bad[0] + 1}] = {row[lo + bad[0]]} is not "
-                    f"finite at t = {t:.6g} s (output of block {key[0]!r})")
-    return f"non-finite signal at t = {t:.6g} s"
-
-
 def _check_span(master: Master, t_end: float, t0: float) -> int:
     H = master.step
     n_steps = int(round((t_end - t0) / H))
@@ -165,21 +153,6 @@ class _NativeRun:
         self.on_step, self.sink, self.stop = on_step, sink, stop
 
     # ------------------------------------------------------------------ compile
-    def _reset_blocks(self) -> None:
-        from .master import SimulationError
-
-        m, t0 = self.master, self.t0
-        for name, blk in m.diagram.blocks.items():
-            bind = getattr(blk, "bind_step", None)
-            if bind is not None:
-                bind(m.period[name] * m.step)
-            try:
-                blk.reset(t0)
-            except Exception as exc:
-                raise SimulationError(
-                    f"block {name!r} failed to reset at t0 = {t0:.6g} s: "
-                    f"{type(exc).__name__}: {exc}", Result(np.empty(0), {})) from exc
-
     def _kernels(self) -> dict[str, Any]:
         """Per block: an FMU kernel, a native kernel, or None (called back)."""
         m = self.master
@@ -215,8 +188,7 @@ class _NativeRun:
         m, mod = self.master, self.mod
         blocks = m.diagram.blocks
         H = m.step
-        bind_until = 2 * max(m.period.values())
-        eng = mod.Engine(self.t0, H, self.n_steps, m.log_every, bind_until)
+        eng = mod.Engine(self.t0, H, self.n_steps, m.log_every)
         # Signal buffers: an FMU's ports are views of its output buffer, the others slices
         # of one zeroed arena (a consumer reads zeros before its driver's first hit, as
         # the Python master's initial inputs).
@@ -236,7 +208,7 @@ class _NativeRun:
                     arr = arena[at:at + p.width]
                     at += p.width
                 signals[(name, p.name)] = arr
-                sig_index[(name, p.name)] = eng.add_signal(arr, arr)
+                sig_index[(name, p.name)] = eng.add_signal(arr, arr, f"{name}.{p.name}")
         drivers = m.drivers
         self.engine_kind = "native"
         block_index: dict[str, int] = {}
@@ -285,10 +257,10 @@ class _NativeRun:
 
     # ------------------------------------------------------------------ run
     def run(self) -> Result:
-        from .master import SimulationError, SimulationInterrupted, _Progress
+        from .master import SimulationError, SimulationInterrupted, _Progress, reset_error
 
         m = self.master
-        self._reset_blocks()
+        m._reset_blocks(self.t0)  # the Python master's: bind_step and reset, its message
         kernels = self._kernels()
         try:
             self._compile(kernels)
@@ -300,9 +272,7 @@ class _NativeRun:
                 msg = self.eng.reset_kernel(self.block_index[name], self.t0)
                 if msg is not None:
                     exc = _kernel_error(kernels[name], msg)
-                    raise SimulationError(
-                        f"block {name!r} failed to reset at t0 = {self.t0:.6g} s: "
-                        f"{type(exc).__name__}: {exc}", Result(np.empty(0), {})) from exc
+                    raise reset_error(name, self.t0, exc) from exc
             self._ran = True  # from here the FMU kernels hold the FMUs' state
             return self._loop(SimulationError, SimulationInterrupted, _Progress)
         finally:
@@ -325,6 +295,8 @@ class _NativeRun:
 
     def _loop(self, SimulationError: type, SimulationInterrupted: type,
               Progress: type) -> Result:
+        from .master import interrupted_message, name_bad, stopped_message
+
         m, sink, stop, eng = self.master, self.sink, self.stop, self.eng
         H, t0, n_steps = m.step, self.t0, self.n_steps
         log_ports, offsets, total = m.log_ports, m.offsets, m.log_width
@@ -384,7 +356,7 @@ class _NativeRun:
                 if status == mod.NONFINITE:
                     if step % every:
                         times[n_logged - 1] = t
-                    msg = _name_bad(log[n_logged - 1], log_ports, offsets, t)
+                    msg = name_bad(log[n_logged - 1], log_ports, offsets, t)
                     cause = None
                 else:
                     if isinstance(exc, KeyboardInterrupt):
@@ -395,8 +367,7 @@ class _NativeRun:
                         raise exc
                     if exc is None:
                         exc = _kernel_error(self.kernels[self._block_name(blk_i)], message)
-                    msg = (f"run stopped at t = {t:.6g} s (step {step}): "
-                           f"{type(exc).__name__}: {exc}")
+                    msg = stopped_message(t, step, exc)
                     cause = exc
                     # A block failed mid-instant: log what the signals hold now (the Python
                     # master's rule: not before the first instant is complete, and not twice
@@ -407,7 +378,7 @@ class _NativeRun:
                         times[n_logged] = t
                         eng.n_logged = n_logged + 1
                         if not np.isfinite(log[n_logged].sum()):
-                            msg = f"{_name_bad(log[n_logged], log_ports, offsets, t)}; {msg}"
+                            msg = f"{name_bad(log[n_logged], log_ports, offsets, t)}; {msg}"
                 result = self._finish(times, log, eng.n_logged, flush)
                 result.error = msg
                 if bar is not None:
@@ -423,9 +394,8 @@ class _NativeRun:
             k = eng.k
         result = self._finish(times, log, eng.n_logged, flush)
         if interrupted:
-            name = signal.Signals(stop.signum).name
             done = result.time[-1] if result.time.size else t0
-            msg = f"interrupted by {name} at t = {done:.6g} s (step {k} of {n_steps})"
+            msg = interrupted_message(stop.signum, done, k, n_steps)
             result.error = msg
             if bar is not None:
                 sys.stderr.write("\n")

@@ -79,6 +79,37 @@ class LogSink(Protocol):
     def abort(self) -> None: ...
 
 
+# The run's failure and interrupt messages, shared by the Python master and the native engine
+# (cosim/engine.py) so both word them identically.
+def stopped_message(t: float, k: int, exc: BaseException) -> str:
+    """A block raised (or a native kernel failed) at instant t, step k."""
+    return f"run stopped at t = {t:.6g} s (step {k}): {type(exc).__name__}: {exc}"
+
+
+def interrupted_message(signum: int, done: float, k: int, n_steps: int) -> str:
+    """SIGINT/SIGTERM stopped the run at step k; `done` is the last logged instant."""
+    return (f"interrupted by {signal.Signals(signum).name} at t = {done:.6g} s "
+            f"(step {k} of {n_steps})")
+
+
+def reset_error(name: str, t0: float, exc: BaseException) -> SimulationError:
+    """Block `name` failed to reset at t0 (no log yet)."""
+    return SimulationError(f"block {name!r} failed to reset at t0 = {t0:.6g} s: "
+                           f"{type(exc).__name__}: {exc}", Result(np.empty(0), {}))
+
+
+def name_bad(row: np.ndarray, log_ports: list[tuple[str, str]],
+             offsets: dict[tuple[str, str], tuple[int, int]], t: float) -> str:
+    """The first non-finite signal of a log row, named."""
+    for key in log_ports:
+        lo, hi = offsets[key]
+        bad = np.flatnonzero(~np.isfinite(row[lo:hi]))
+        if bad.size:
+            return (f"signal {key[0]}.{key[1]}[{bad[0] + 1}] = {row[lo + bad[0]]} is not "
+                    f"finite at t = {t:.6g} s (output of block {key[0]!r})")
+    return f"non-finite signal at t = {t:.6g} s"
+
+
 def _real(name: str, value: Any) -> float:
     """A finite real number, or a TypeError/ValueError naming the argument."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -322,7 +353,7 @@ class Master:
             if isinstance(exc, _NonFinite):
                 msg = str(exc)
             else:
-                msg = f"run stopped at t = {t:.6g} s (step {k}): {type(exc).__name__}: {exc}"
+                msg = stopped_message(t, k, exc)
                 bad = log.keep_failing_instant(k, t)
                 if bad:
                     msg = f"{bad}; {msg}"
@@ -333,9 +364,8 @@ class Master:
             raise SimulationError(msg, result) from (None if isinstance(exc, _NonFinite) else exc)
         result = log.finish()
         if interrupted:
-            name = signal.Signals(stop.signum).name
             done = result.time[-1] if result.time.size else t0
-            msg = f"interrupted by {name} at t = {done:.6g} s (step {k} of {n_steps})"
+            msg = interrupted_message(stop.signum, done, k, n_steps)
             result.error = msg
             if bar is not None:
                 sys.stderr.write("\n")
@@ -351,9 +381,7 @@ class Master:
             try:
                 blk.reset(t0)
             except Exception as exc:
-                raise SimulationError(
-                    f"block {name!r} failed to reset at t0 = {t0:.6g} s: "
-                    f"{type(exc).__name__}: {exc}", Result(np.empty(0), {})) from exc
+                raise reset_error(name, t0, exc) from exc
 
     def _calls(self) -> tuple[list[_Call], list[tuple[Callable[..., Any], dict[str, Any], int]]]:
         """The schedule as `_Call`s, and the (update, inputs, period) of every block whose
@@ -388,16 +416,7 @@ class Master:
             sink.abort()
             raise
 
-    @staticmethod
-    def _name_bad(row: np.ndarray, log_ports: list[tuple[str, str]],
-                  offsets: dict[tuple[str, str], tuple[int, int]], t: float) -> str:
-        for key in log_ports:
-            lo, hi = offsets[key]
-            bad = np.flatnonzero(~np.isfinite(row[lo:hi]))
-            if bad.size:
-                return (f"signal {key[0]}.{key[1]}[{bad[0] + 1}] = {row[lo + bad[0]]} is not "
-                        f"finite at t = {t:.6g} s (output of block {key[0]!r})")
-        return f"non-finite signal at t = {t:.6g} s"
+    _name_bad = staticmethod(name_bad)
 
     @staticmethod
     def _result(times: np.ndarray, log: np.ndarray, log_ports: list[tuple[str, str]],

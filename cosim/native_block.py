@@ -96,7 +96,8 @@ class NativeBlock:
         from . import _engine  # the Kernel type and the loader
 
         try:
-            self.kernel = _engine.load_kernel(self.library, self.symbol, values.tolist())
+            self.kernel = _engine.load_kernel(self.library, self.symbol, values.tolist(),
+                                              block=name)
         except ValueError as exc:
             raise ValueError(f"block {name!r}: {exc}") from None
         self._out = {p.name: np.zeros(p.width) for p in self.output_ports}

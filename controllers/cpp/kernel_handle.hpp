@@ -15,6 +15,7 @@ namespace soacosim __attribute__((visibility("hidden"))) {
 struct Kernel {
   soacosim_kernel k{};   // the C interface the engine calls
   std::string kind;      // e.g. "pd_outer", "fmu2", "python", "user:libfoo.so"
+  std::string block;     // the block's name, for a failure without a message ("" unknown)
   nanobind::object keep; // Python objects the kernel refers to (kept alive with it)
 
   Kernel() = default;
@@ -24,6 +25,20 @@ struct Kernel {
     if (k.destroy && k.self) k.destroy(k.self);
   }
 };
+
+// The message of a failed call (`call`: "reset", "outputs", "update"): the kernel's
+// last_error, or -- when it gives none or an empty text, which must never reach the user as
+// an empty message -- one naming the block, the kernel and the call. Both engines use it
+// (Kernel.outputs & co. under the Python master, the native engine's failure report), so
+// the two word it the same.
+inline std::string failure_message(const Kernel& kr, const char* call) {
+  const char* m = kr.k.last_error ? kr.k.last_error(kr.k.self) : nullptr;
+  if (m != nullptr && *m != '\0') return m;
+  return (kr.block.empty() ? std::string() : "block '" + kr.block + "': ") + "kernel '" +
+         kr.kind + "' failed in " + call + "() and gave no message (" +
+         (m == nullptr ? "last_error returned NULL" : "last_error returned an empty text") +
+         ")";
+}
 
 // Registers the Kernel type and the built-in controller kernels' factories on the module
 // (kernels.cpp); the engine module calls it first.

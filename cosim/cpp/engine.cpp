@@ -225,6 +225,26 @@ nb::tuple fmu_state(Kernel& kernel) {
   return nb::make_tuple(f->t, at, f->failed);
 }
 
+// An array the engine writes into (a signal buffer, the log, its scratch row), checked with
+// a message that says what is wrong: a read-only array by name (nanobind's own refusal only
+// lists the accepted signatures). Construction only.
+template <typename Array, int Dims>
+Array writable(nb::handle h, const std::string& what) {
+  const bool ndarray = nb::hasattr(h, "flags") && nb::hasattr(h, "dtype");
+  if (ndarray && !nb::cast<bool>(h.attr("flags").attr("writeable")))
+    throw nb::value_error((what + " is a read-only numpy array (flags.writeable is False); "
+                           "the engine writes into it in place: pass a writable array")
+                              .c_str());
+  try {
+    return nb::cast<Array>(h, false);  // no conversion: a copy would not be written back
+  } catch (const nb::cast_error&) {
+    throw nb::value_error((what + " must be a C-contiguous float64 numpy array of " +
+                           std::to_string(Dims) + " dimension(s), got " +
+                           nb::type_name(h.type()).c_str())
+                              .c_str());
+  }
+}
+
 // ------------------------------------------------------------------------------ the engine
 enum Status : int { CHUNK = 0, FULL = 1, DONE = 2, NONFINITE = 3, FAILED = 4, STOPPED = 5 };
 enum Phase : int { PH_SIGNAL = -1, PH_OUTPUTS = 0, PH_ON_STEP = 1, PH_UPDATE = 2 };
@@ -251,6 +271,7 @@ struct PyBlock {  // a block with no native kernel, called back (cosim/engine.py
 
 struct KBlock {  // a native kernel with its input and output pointer tables
   soacosim_kernel* k = nullptr;
+  const Kernel* kernel = nullptr;  // its owner (kind and block name for messages)
   nb::object owner;  // the Kernel object
   std::vector<const double*> in;
   std::vector<double*> out;
@@ -262,7 +283,6 @@ struct CallRec {
   uint64_t mask = 0;     // native: the ports to compute
   nb::object fn;         // python: the evaluate(t, inputs) callable
   std::vector<int> ports;  // python: the output ports this call settles
-  bool copy = false;     // python: the block returns fresh arrays (copied each call)
 };
 
 struct UpdateRec {
@@ -272,13 +292,14 @@ struct UpdateRec {
 
 class Engine {
  public:
-  Engine(double t0, double step, int64_t n_steps, int64_t log_every, int64_t bind_until)
-      : t0_(t0), h_(step), n_steps_(n_steps), every_(log_every), bind_until_(bind_until) {
+  Engine(double t0, double step, int64_t n_steps, int64_t log_every)
+      : t0_(t0), h_(step), n_steps_(n_steps), every_(log_every) {
     if (!(step > 0.0)) throw nb::value_error("Engine: step must be > 0");
     if (n_steps < 1 || log_every < 1) throw nb::value_error("Engine: n_steps, log_every >= 1");
   }
 
-  int add_signal(Vec arr, nb::object owner) {
+  int add_signal(nb::handle array, nb::object owner, const std::string& name) {
+    Vec arr = writable<Vec, 1>(array, "signal " + (name.empty() ? std::string("buffer") : name));
     sig_.push_back(arr.data());
     sig_width_.push_back(arr.shape(0));
     keep_.push_back(std::move(owner));
@@ -293,6 +314,7 @@ class Engine {
     if (kr.k.outputs == nullptr) throw nb::value_error("kernel without outputs()");
     KBlock b;
     b.k = &kr.k;
+    b.kernel = &kr;
     b.owner = kernel;
     for (int s : inputs) b.in.push_back(sig_.at(size_t(s)));
     for (int s : outputs) b.out.push_back(sig_.at(size_t(s)));
@@ -330,7 +352,7 @@ class Engine {
                 const std::vector<int>& ports) {
     check_block(block);
     if (period < 1) throw nb::value_error("add_call: period must be >= 1");
-    CallRec c{block, period, mask, fn, ports, false};
+    CallRec c{block, period, mask, fn, ports};
     calls_.push_back(std::move(c));
   }
 
@@ -342,7 +364,11 @@ class Engine {
     updates_.push_back({block, period});
   }
 
-  void set_log(Mat log, Vec scratch, const std::vector<int>& logged) {
+  void set_log(nb::handle log_array, nb::handle scratch_array, const std::vector<int>& logged) {
+    Mat log = writable<Mat, 2>(log_array, "the log buffer");
+    Vec scratch = writable<Vec, 1>(scratch_array, "the log's scratch row");
+    keep_.push_back(nb::borrow(log_array));
+    keep_.push_back(nb::borrow(scratch_array));
     log_ = log.data();
     log_rows_ = int64_t(log.shape(0));
     width_ = log.shape(1);
@@ -365,7 +391,12 @@ class Engine {
   }
 
   void set_sink_rows(int64_t full) { full_ = full; }
-  void set_stop(nb::object stop) { stop_ = stop; }
+  void set_stop(nb::object stop) {
+    stop_ = stop;
+    // The attribute name once per run, interned (the stop flag is read before every step
+    // of a mixed run, as the Python master reads stop.signum).
+    if (!signum_name_.is_valid()) signum_name_ = nb::steal(PyUnicode_InternFromString("signum"));
+  }
   void set_on_step(nb::object fn) {
     on_step_ = fn;
     has_python_ = true;
@@ -375,9 +406,9 @@ class Engine {
   nb::object reset_kernel(int block, double t0) {
     check_block(block);
     if (kinds_[size_t(block)] != 0) return nb::none();
-    soacosim_kernel* k = kblocks_[size_t(index_[size_t(block)])].k;
-    if (k->reset == nullptr || k->reset(k->self, t0) == 0) return nb::none();
-    return nb::str(k->last_error ? k->last_error(k->self) : "reset failed");
+    const KBlock& b = kblocks_[size_t(index_[size_t(block)])];
+    if (b.k->reset == nullptr || b.k->reset(b.k->self, t0) == 0) return nb::none();
+    return nb::str(failure_message(*b.kernel, "reset").c_str());
   }
 
   int run(int64_t max_steps) {
@@ -438,12 +469,11 @@ class Engine {
     }
   }
 
-  int fail_native(int64_t k, int phase, int block, soacosim_kernel* kern) {
+  int fail_native(int64_t k, int phase, int block, const KBlock& b) {
     fail_k_ = k;
     fail_phase_ = phase;
     fail_block_ = block;
-    const char* m = kern->last_error ? kern->last_error(kern->self) : nullptr;
-    fail_msg_ = m ? m : "kernel failed";
+    fail_msg_ = failure_message(*b.kernel, phase == PH_UPDATE ? "update" : "outputs");
     fail_exc_ = nb::object();
     return FAILED;
   }
@@ -457,10 +487,12 @@ class Engine {
     return FAILED;
   }
 
-  // One Python outputs call, with the Python master's binding rules (Master._bind): the
-  // first hits bind the returned arrays; a block found returning fresh arrays has them
-  // copied into the bound ones at every call from then on.
-  bool py_call(CallRec& c, PyBlock& b, double t, int64_t k) {
+  // One Python outputs call, with the Python master's binding rules (cosim/master.py,
+  // _Call.evaluate): a port's first call binds the returned array (the signal consumers
+  // read); at every later call an array that is not the bound one is copied into it. The
+  // identity is checked at every call, as the Python master does, so a block that switches
+  // to fresh arrays at any time (not only in its first hits) is followed.
+  bool py_call(CallRec& c, PyBlock& b, double t) {
     PyObject* args[2] = {nullptr, b.inputs.ptr()};
     PyObject* tt = PyFloat_FromDouble(t);
     if (tt == nullptr) return false;
@@ -469,46 +501,32 @@ class Engine {
     Py_DECREF(tt);
     if (outs == nullptr) return false;
     bool ok = true;
-    const bool binding = k < bind_until_;
-    if (binding && !c.copy) {
-      bool copy = false;
-      for (int p : c.ports) {
-        PyObject* arr = PyObject_GetItem(outs, b.port_names[size_t(p)].ptr());
-        if (arr == nullptr) { ok = false; break; }
-        if (b.ref_ptr[size_t(p)] == nullptr) {
-          PyObject* bargs[4] = {b.name.ptr(), b.port_names[size_t(p)].ptr(), arr, nullptr};
-          PyObject* w = PyLong_FromSize_t(b.widths[size_t(p)]);
-          bargs[3] = w;
-          PyObject* bound = w ? PyObject_Vectorcall(b.as_output.ptr(), bargs, 4, nullptr)
-                              : nullptr;
-          Py_XDECREF(w);
-          Py_DECREF(arr);
-          if (bound == nullptr) { ok = false; break; }
-          nb::object ref = nb::steal(bound);
-          Vec v;
-          try {
-            v = nb::cast<Vec>(ref);
-          } catch (const std::exception&) {
-            PyErr_SetString(PyExc_TypeError, "engine: output array is not float64");
-            ok = false;
-            break;
-          }
-          b.ref_ptr[size_t(p)] = v.data();
-          b.ref[size_t(p)] = ref;
-        } else {
-          if (arr != b.ref[size_t(p)].ptr()) {
-            if (!copyto(b.ref[size_t(p)].ptr(), arr)) { Py_DECREF(arr); ok = false; break; }
-            copy = true;
-          }
-          Py_DECREF(arr);
+    for (int p : c.ports) {
+      PyObject* arr = PyObject_GetItem(outs, b.port_names[size_t(p)].ptr());
+      if (arr == nullptr) { ok = false; break; }
+      if (b.ref_ptr[size_t(p)] == nullptr) {
+        PyObject* bargs[4] = {b.name.ptr(), b.port_names[size_t(p)].ptr(), arr, nullptr};
+        PyObject* w = PyLong_FromSize_t(b.widths[size_t(p)]);
+        bargs[3] = w;
+        PyObject* bound = w ? PyObject_Vectorcall(b.as_output.ptr(), bargs, 4, nullptr)
+                            : nullptr;
+        Py_XDECREF(w);
+        Py_DECREF(arr);
+        if (bound == nullptr) { ok = false; break; }
+        nb::object ref = nb::steal(bound);
+        Vec v;
+        try {
+          v = nb::cast<Vec>(ref, false);
+        } catch (const std::exception&) {
+          PyErr_SetString(PyExc_TypeError, "engine: output array is not float64");
+          ok = false;
+          break;
         }
-      }
-      if (ok) c.copy = copy;
-    } else if (c.copy) {
-      for (int p : c.ports) {
-        PyObject* arr = PyObject_GetItem(outs, b.port_names[size_t(p)].ptr());
-        if (arr == nullptr) { ok = false; break; }
-        bool done = copyto(b.ref[size_t(p)].ptr(), arr);
+        b.ref_ptr[size_t(p)] = v.data();
+        b.ref[size_t(p)] = ref;
+      } else {
+        const bool same = arr == b.ref[size_t(p)].ptr();
+        const bool done = same || copyto(b.ref[size_t(p)].ptr(), arr);
         Py_DECREF(arr);
         if (!done) { ok = false; break; }
       }
@@ -556,8 +574,8 @@ class Engine {
         if (kinds_[bi] == 0) {
           KBlock& b = kblocks_[size_t(index_[bi])];
           if (b.k->outputs(b.k->self, t, b.in.data(), b.out.data(), c.mask) != 0)
-            return fail_native(k, PH_OUTPUTS, c.block, b.k);
-        } else if (!py_call(c, pyblocks_[size_t(index_[bi])], t, k)) {
+            return fail_native(k, PH_OUTPUTS, c.block, b);
+        } else if (!py_call(c, pyblocks_[size_t(index_[bi])], t)) {
           return fail_python(k, PH_OUTPUTS, c.block);
         }
       }
@@ -597,7 +615,7 @@ class Engine {
         if (kinds_[bi] == 0) {
           KBlock& b = kblocks_[size_t(index_[bi])];
           if (b.k->update(b.k->self, t, b.in.data()) != 0)
-            return fail_native(k, PH_UPDATE, u.block, b.k);
+            return fail_native(k, PH_UPDATE, u.block, b);
         } else if (!py_update(pyblocks_[size_t(index_[bi])], t)) {
           return fail_python(k, PH_UPDATE, u.block);
         }
@@ -609,7 +627,7 @@ class Engine {
   }
 
   long stop_signum() {
-    PyObject* v = PyObject_GetAttrString(stop_.ptr(), "signum");
+    PyObject* v = PyObject_GetAttr(stop_.ptr(), signum_name_.ptr());
     if (v == nullptr) {
       PyErr_Clear();
       return 0;
@@ -621,7 +639,7 @@ class Engine {
   }
 
   double t0_, h_;
-  int64_t n_steps_, every_, bind_until_;
+  int64_t n_steps_, every_;
   std::vector<double*> sig_;
   std::vector<size_t> sig_width_;
   std::vector<nb::object> keep_;
@@ -638,7 +656,7 @@ class Engine {
   size_t width_ = 0;
   int64_t full_ = 0;
   bool has_python_ = false;
-  nb::object stop_, on_step_, copyto_;
+  nb::object stop_, on_step_, copyto_, signum_name_;
   int64_t k_ = 0, n_logged_ = 0;
   int64_t fail_k_ = -1, fail_row_ = -1;
   int fail_phase_ = 0, fail_block_ = -1;
@@ -670,10 +688,12 @@ NB_MODULE(_engine, m) {
         "A Kernel calling an instantiated FMU's fmi2/fmi3 entry points (FMUBlock.native_plan).");
   m.def("fmu_state", &fmu_state, "(t, inputs_at or None, failed) of an FMU kernel.");
   nb::class_<Engine>(m, "Engine")
-      .def(nb::init<double, double, int64_t, int64_t, int64_t>(), nb::arg("t0"),
-           nb::arg("step"), nb::arg("n_steps"), nb::arg("log_every"), nb::arg("bind_until"))
-      // noconvert: a converted copy would leave the engine pointing at a temporary
-      .def("add_signal", &Engine::add_signal, nb::arg("array").noconvert(), nb::arg("owner"))
+      .def(nb::init<double, double, int64_t, int64_t>(), nb::arg("t0"), nb::arg("step"),
+           nb::arg("n_steps"), nb::arg("log_every"))
+      // arrays are taken as they are (writable, no conversion): a converted copy would leave
+      // the engine pointing at a temporary
+      .def("add_signal", &Engine::add_signal, nb::arg("array"), nb::arg("owner"),
+           nb::arg("name") = "")
       .def("add_kernel_block", &Engine::add_kernel_block)
       .def("add_python_block", &Engine::add_python_block, nb::arg("name"), nb::arg("inputs"),
            nb::arg("update").none(), nb::arg("as_output"), nb::arg("port_names"),
@@ -681,8 +701,7 @@ NB_MODULE(_engine, m) {
       .def("add_call", &Engine::add_call, nb::arg("block"), nb::arg("period"),
            nb::arg("mask"), nb::arg("fn").none(), nb::arg("ports"))
       .def("add_update", &Engine::add_update)
-      .def("set_log", &Engine::set_log, nb::arg("log").noconvert(),
-           nb::arg("scratch").noconvert(), nb::arg("logged"))
+      .def("set_log", &Engine::set_log, nb::arg("log"), nb::arg("scratch"), nb::arg("logged"))
       .def("set_sink_rows", &Engine::set_sink_rows)
       .def("set_stop", &Engine::set_stop)
       .def("set_on_step", &Engine::set_on_step)
