@@ -100,7 +100,8 @@ def _cmd_thesis(args: argparse.Namespace) -> int:
         out = run_study(args.out, jobs=args.jobs, plot=not args.no_plots,
                         recommended=not args.thesis_only, overwrite=args.overwrite,
                         resume=args.resume, dashboard_address=args.dashboard_address,
-                        duration=args.duration, scheduler=args.scheduler)
+                        duration=args.duration, scheduler=args.scheduler,
+                        engine=args.engine)
     except StudyInterrupted as stop:
         o = stop.outcome
         print(f"\nsoacosim thesis: {stop}; {len(o['records'])} runs complete, "
@@ -221,7 +222,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         out = run_sweep(sw, args.out, workers=args.workers, scheduler=args.scheduler,
                         overwrite=args.overwrite, resume=args.resume, keep_logs=args.keep_logs,
                         plot=not args.no_plots, progress=not args.quiet,
-                        dashboard_address=args.dashboard_address)
+                        dashboard_address=args.dashboard_address, engine=args.engine)
     except StudyInterrupted as stop:
         o = stop.outcome
         c = o["counts"]
@@ -301,6 +302,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="simulated time of every run (default: the scenarios' 20 s; "
                         "shorter for a quick check, the report's checks may then fail)")
+    p.add_argument("--engine", choices=("auto", "native", "python"), default=None,
+                   help="the master's engine of every run: auto runs natively what it can "
+                        "(a block without a native kernel is called back in Python), "
+                        "native fails a run it cannot run natively, python is the "
+                        "reference loop; the logs agree to 1e-12 (docs/engine.md) [auto, or "
+                        "a scenario's own [master] engine where it sets one]")
     p.add_argument("--animate", action="store_true",
                    help="also write compare/<study>_x<factor>.html: CTC beside ACTC in 3D "
                         "(report.html links them; each run's own animation is there anyway)")
@@ -324,6 +331,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the shipped sweeps")
+    p.add_argument("--engine", choices=("auto", "native", "python"), default=None,
+                   help="the master's engine of every run: auto runs natively what it can "
+                        "(a block without a native kernel is called back in Python), "
+                        "native fails a run it cannot run natively, python is the "
+                        "reference loop; the logs agree to 1e-12 (docs/engine.md) [auto, or "
+                        "a scenario's own [master] engine where it sets one]")
     _add_study_output_flags(p)
     p.set_defaults(func=_cmd_sweep)
 

@@ -410,11 +410,13 @@ def remove_stale_temporaries(out: Path) -> None:
 # ------------------------------------------------------------------ the thesis study
 
 
-def _run_into(sc: Any, target: Path, plot: bool) -> dict[str, Any]:
-    """One scenario into its own run folder (owned and atomic, cosim/outputs.py)."""
+def _run_into(sc: Any, target: Path, plot: bool, engine: str | None = None) -> dict[str, Any]:
+    """One scenario into its own run folder (owned and atomic, cosim/outputs.py); `engine`
+    (None: the scenario's) as run_scenario's."""
     from .runner import run_scenario
 
-    _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False)
+    _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False,
+                          engine=engine)
     return rec
 
 
@@ -426,8 +428,8 @@ def study_scenario(name: str, duration: float | None = None) -> Any:
     return sc
 
 
-def study_task(name: str, out: str, plot: bool, duration: float | None = None
-               ) -> dict[str, Any]:
+def study_task(name: str, out: str, plot: bool, duration: float | None = None,
+               engine: str | None = None) -> dict[str, Any]:
     """One run of a study, on a worker: a result dict with `status` and the run's record."""
     from .master import SimulationError
 
@@ -436,7 +438,7 @@ def study_task(name: str, out: str, plot: bool, duration: float | None = None
     ident = worker_identity()
     try:
         sc = study_scenario(name, duration)
-        rec = _run_into(sc, Path(out) / name, plot)
+        rec = _run_into(sc, Path(out) / name, plot, engine)
     except SimulationError as exc:
         return {"status": "failed", "error": str(exc), **ident,
                 "wall_time_s": time.perf_counter() - t0}
@@ -473,11 +475,14 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
               recommended: bool = True, cases: list[str] | None = None,
               echo: Any = print, overwrite: bool = False, resume: bool = False,
               scheduler: str | None = None, dashboard_address: str = ":8787",
-              progress: bool = False, duration: float | None = None) -> dict[str, Any]:
+              progress: bool = False, duration: float | None = None,
+              engine: str | None = None) -> dict[str, Any]:
     """Run the study into `out`; writes summary.json, summary.png, report.md, manifest.json
     and one folder per run. A non-empty `out` is refused unless `overwrite` (replaced whole)
     or `resume` (only runs that are not complete, or whose scenario changed, are computed).
-    `duration` replaces every scenario's simulated time (quick checks).
+    `duration` replaces every scenario's simulated time (quick checks); `engine` ("auto",
+    "native", "python"; None: each scenario's `[master] engine`) is every run's master engine
+    (not part of a run's hash: the engines agree to 1e-12, so a resume reuses either's).
     SIGINT/SIGTERM: what finished is written and listed, then StudyInterrupted is raised."""
     out = Path(out)
     if jobs < 1:
@@ -538,7 +543,8 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
         checkpoint()
 
     tasks = [Task(n, ("soacosim-study", i), study_task,
-                  (n, str(out.resolve()), plot, duration)) for i, n in enumerate(todo)]
+                  (n, str(out.resolve()), plot, duration, engine))
+             for i, n in enumerate(todo)]
     ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
                  echo=echo, progress=progress, label="runs", on_result=on_result)
     remove_stale_temporaries(out)

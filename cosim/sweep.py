@@ -410,7 +410,7 @@ def _metric_names(sw: Sweep) -> list[str]:
 
 
 def sweep_task(data: dict[str, Any], base_path: str | None, keep: str | None,
-               metrics: list[str] | None) -> dict[str, Any]:
+               metrics: list[str] | None, engine: str | None = None) -> dict[str, Any]:
     """Run one scenario of a sweep; a failing run gives a `failed` row with its message."""
     from .master import SimulationError
     from .runner import run_scenario
@@ -425,11 +425,11 @@ def sweep_task(data: dict[str, Any], base_path: str | None, keep: str | None,
         sc = Scenario(data, Path(base_path) if base_path else None)
         with contextlib.redirect_stdout(chatter):
             if keep is None:
-                _, rec = run_scenario(sc, progress=False)
+                _, rec = run_scenario(sc, progress=False, engine=engine)
             else:
                 from .study import _run_into
 
-                rec = _run_into(sc, Path(keep), plot=False)
+                rec = _run_into(sc, Path(keep), plot=False, engine=engine)
         rec = {k: v for k, v in rec.items() if k != "wall_time_s"}
         if metrics is not None:
             rec = {k: rec.get(k) for k in metrics}
@@ -513,12 +513,14 @@ def _read_journal(out: Path) -> list[dict[str, Any]]:
 def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, overwrite: bool = False, resume: bool = False,
               keep_logs: bool = False, plot: bool = True, progress: bool = False,
-              dashboard_address: str = ":8787", echo: Any = print) -> dict[str, Any]:
+              dashboard_address: str = ":8787", echo: Any = print,
+              engine: str | None = None) -> dict[str, Any]:
     """Run a sweep into `out`: results.parquet, manifest.json, sweep.toml, report.md and
     figures (and runs/<name>/ per run with `keep_logs`). A non-empty `out` is refused unless
     `overwrite` (replaced whole) or `resume` (only runs without a complete row, or whose
-    scenario changed, are computed). SIGINT/SIGTERM: the finished rows are written, then
-    StudyInterrupted is raised."""
+    scenario changed, are computed). `engine` ("auto", "native", "python"; None: the
+    scenario's `[master] engine`) is every run's master engine (not part of a run's hash).
+    SIGINT/SIGTERM: the finished rows are written, then StudyInterrupted is raised."""
     sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep)
     out = Path(out)
     old = prepare_target(out, overwrite=overwrite, resume=resume)
@@ -582,7 +584,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
                   (run.data, str(run.path.resolve()) if run.path else None,
                    str((runs_dir / run.name).resolve()) if keep_logs else None, sw.metrics,
-                   run.index))
+                   engine, run.index))
              for run in todo]
     try:
         ex = execute(tasks, workers=workers, scheduler=scheduler,
@@ -616,9 +618,9 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
 
 
 def _task_entry(data: dict[str, Any], base_path: str | None, keep: str | None,
-                metrics: list[str] | None, index: int) -> dict[str, Any]:
+                metrics: list[str] | None, engine: str | None, index: int) -> dict[str, Any]:
     """The Dask task of one run (its index travels along so the client can place it)."""
-    return sweep_task(data, base_path, keep, metrics)
+    return sweep_task(data, base_path, keep, metrics, engine)
 
 
 # ------------------------------------------------------------------ figures and report
