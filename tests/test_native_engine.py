@@ -24,7 +24,7 @@ import pytest
 
 import controllers as ctl
 import fmu as fmu_pkg
-from cosim import Diagram, Master, SimulationError, SimulationInterrupted
+from cosim import Diagram, Master, SimulationError, SimulationInterrupted, _engine
 from cosim.block import Port
 from cosim.engine import available
 from cosim.fmu_block import FMUBlock
@@ -94,6 +94,8 @@ def test_every_shipped_scenario_gives_the_python_masters_log(path):
     build = scenario_builder(sc)
     nat, ref = both(build, 0.5, log_every=sc["master"]["log_every"])
     assert nat.engine in ("native", "mixed") and ref.engine == "python"
+    if path.stem.startswith("excitation_"):  # FourierTrajectory has its kernel
+        assert nat.engine == "native"
     assert nat.time.size == 501
     assert_same_log(nat, ref)
 
@@ -225,6 +227,67 @@ def test_fresh_arrays_and_in_place_changes_are_seen_as_by_the_python_master():
     assert nat.engine == "mixed"
     assert ref["fresh.n"][-1, 0] == 20 and ref["slow.n"][-1, 0] == 7
     assert_same_log(nat, ref, exact=True)
+
+
+class LateFresh:
+    """Returns its own array for the first `switch` calls (bound by both masters), then a
+    fresh one each call; the own array keeps changing in place meanwhile. The Python master
+    checks the identity at every call, so the engine must too (not only in the first hits)."""
+
+    def __init__(self, switch=10, name="late"):
+        self.name, self.switch = name, switch
+        self.input_ports = ()
+        self.output_ports = (Port("y", 2),)
+        self.sample_time, self.parameters = 0.0, {}
+        self._own = np.zeros(2)
+        self._calls = 0
+
+    def reset(self, t0):
+        self._own[:] = 0.0
+        self._calls = 0
+
+    def outputs(self, t, inputs):
+        self._calls += 1
+        if self._calls <= self.switch:
+            self._own[:] = (t, -t)
+            return {"y": self._own}
+        return {"y": np.array([t, 10.0 * t])}  # the bound array: copied into it
+
+    def update(self, t, inputs):
+        pass
+
+
+def test_block_switching_to_fresh_arrays_after_its_first_hits_is_followed():
+    def build():
+        # switches at step 10 and at step 9 (its 4th hit): after the first two hits
+        d = Diagram().add(LateFresh(), LateFresh(switch=4, name="later"))
+        d.blocks["later"].sample_time = 0.3
+        return d
+    nat, ref = both(build, 2.0, step=0.1)
+    assert nat.engine == "mixed"
+    np.testing.assert_allclose(ref["late.y"][-1], [2.0, 20.0])  # the fresh arrays were seen
+    np.testing.assert_allclose(ref["late.y"][3], [0.3, -0.3])
+    np.testing.assert_allclose(ref["later.y"][-1], [1.8, 18.0])
+    assert_same_log(nat, ref, exact=True)
+
+
+def test_engine_names_a_read_only_buffer():
+    """An array the engine would write into, read-only: the message says so and names it."""
+    eng = _engine.Engine(0.0, 0.1, 10, 1)
+    ro = np.zeros(3)
+    ro.flags.writeable = False
+    with pytest.raises(ValueError, match=r"signal blk\.y is a read-only numpy array .*"
+                                         r"writes into it in place"):
+        eng.add_signal(ro, ro, "blk.y")
+    with pytest.raises(ValueError, match=r"signal blk\.y must be a C-contiguous float64 "
+                                         r"numpy array of 1 dimension\(s\), got list"):
+        eng.add_signal([0.0, 1.0], [], "blk.y")
+    ok = np.zeros(3)
+    i = eng.add_signal(ok, ok, "blk.y")
+    log = np.zeros((4, 3))
+    log.flags.writeable = False
+    with pytest.raises(ValueError, match="the log buffer is a read-only numpy array"):
+        eng.set_log(log, np.zeros(3), [i])
 
 
 @pytest.fixture(scope="module")
@@ -545,3 +608,53 @@ def test_scenario_field_and_cli_flag_choose_the_engine(tmp_path):
                           capture_output=True, text=True, cwd="/")
     assert proc.returncode == 0, proc.stderr
     assert json.loads((tmp_path / "cli" / "metadata.json").read_text())["engine"] == "python"
+
+
+def test_thesis_and_sweep_take_the_engine_flag(capsys):
+    from cosim.cli import build_parser
+
+    parser = build_parser()
+    for cmd in (["thesis", "--out", "x"], ["sweep", "s.toml", "--out", "x"]):
+        assert parser.parse_args(cmd).engine is None  # auto, or the scenario's own choice
+        for engine in ("auto", "native", "python"):
+            assert parser.parse_args([*cmd, "--engine", engine]).engine == engine
+        with pytest.raises(SystemExit):
+            parser.parse_args([*cmd, "--engine", "fast"])
+        assert "invalid choice: 'fast'" in capsys.readouterr().err
+        with pytest.raises(SystemExit):
+            parser.parse_args([cmd[0], "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        assert "--engine {auto,native,python}" in text and "python is the reference loop" in text
+
+
+def test_study_task_runs_with_the_engine(tmp_path):
+    """The study's run task (what `soacosim thesis --engine` hands each run, through run_study)
+    runs its scenario with that engine: metadata.json says so. In process: the Dask path is
+    covered by the sweep test below (CI time)."""
+    from cosim.study import study_task
+
+    for engine, expect in (("python", "python"), (None, "native")):
+        res = study_task("joint_ctc_x1", str(tmp_path / str(engine)), False, 0.02, engine)
+        assert res["status"] == "complete", res
+        meta = json.loads((tmp_path / str(engine) / "joint_ctc_x1" / "metadata.json")
+                          .read_text())
+        assert meta["engine"] == expect
+
+
+def test_sweep_cli_engine_reaches_every_run(tmp_path):
+    """`soacosim sweep --engine python` on a real local Dask cluster: each kept run folder's
+    metadata.json names the engine that ran (python, where the default runs native)."""
+    (tmp_path / "e.toml").write_text('base = "joint_ctc_x1"\nname = "e"\n[set]\n'
+                                     '"master.duration" = 0.02\n[grid]\n'
+                                     '"controller.kp" = [100.0]\n')
+    root = Path(__file__).parents[1]
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "cosim", "sweep", str(tmp_path / "e.toml"),
+                           "--out", str(out), "--workers", "1", "--engine", "python",
+                           "--keep-logs", "--no-plots", "--quiet", "--dashboard-address", ":0"],
+                          capture_output=True, text=True, cwd=root, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    runs = sorted((out / "runs").iterdir())
+    assert len(runs) == 1
+    for run in runs:
+        assert json.loads((run / "metadata.json").read_text())["engine"] == "python", run

@@ -129,6 +129,13 @@ def _payload_model() -> Robot:
 
 NO_INPUTS: Callable[[int], list[np.ndarray]] = lambda s: []  # noqa: E731
 
+
+def _fourier(harmonics: int, seed: int) -> ctl.FourierTrajectory:
+    """Random coefficients (velocity amplitudes up to 0.5 rad/s per harmonic), q0 != 0."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.uniform(-0.5, 0.5, (2, N, harmonics))
+    return ctl.FourierTrajectory(a, b, 2.0 * math.pi / 2.7, np.linspace(-0.4, 0.6, N))
+
 CASES: dict[str, tuple[Callable[[], object], Callable[[int], list[np.ndarray]], float]] = {
     # name: (block factory, inputs per step, period)
     "sines": (ctl.JointSines.irb6620_default, NO_INPUTS, 1e-3),
@@ -141,6 +148,13 @@ CASES: dict[str, tuple[Callable[[], object], Callable[[int], list[np.ndarray]], 
                                               np.linspace(-1, 1, N)]),
                 NO_INPUTS, 1.1e-3),
     "ellipse": (lambda: ctl.EllipseTrajectory.irb6620_default(ROBOT), NO_INPUTS, 13.7e-3),
+    # 2L = 2, 6, 10 and 14 terms per row: numpy's row dot product with and without its
+    # scalar tail (dot_row)
+    "fourier_one": (lambda: ctl.FourierTrajectory(np.linspace(0.1, 0.6, N), np.zeros(N), 3.0),
+                    NO_INPUTS, 1e-3),
+    "fourier": (lambda: _fourier(5, 40), NO_INPUTS, 9.1e-3),
+    "fourier_3": (lambda: _fourier(3, 41), NO_INPUTS, 1e-3),
+    "fourier_7": (lambda: _fourier(7, 42), NO_INPUTS, 4.3e-3),
     "pd_outer": (lambda: ctl.PDOuterLoop(np.linspace(50, 400, N), np.linspace(10, 40, N)),
                  _tracking(1, 5), 1e-3),
     "inverse_dynamics": (lambda: ctl.InverseDynamicsInnerLoop(MODEL),
@@ -301,6 +315,12 @@ def test_kernel_methods_check_counts_and_widths():
         k.outputs(0.0, good[:4] + [np.zeros(5)], [np.zeros(N)])
     with pytest.raises(ValueError, match="writable C-contiguous"):
         k.outputs(0.0, good, [np.zeros(2 * N)[::2]])
+    ro = np.zeros(N)
+    ro.flags.writeable = False
+    with pytest.raises(ValueError, match=r"outputs\[0\] is a read-only numpy array .* the "
+                                         r"kernel writes its values there in place"):
+        k.outputs(0.0, good, [ro])
+    k.outputs(0.0, [ro] * 5, [np.zeros(N)])  # read-only inputs are fine: only read
     k.outputs(0.0, good, [np.zeros(N)])
 
 
@@ -352,10 +372,10 @@ def test_every_shipped_controller_block_has_a_kernel(path):
     d, _ = build_diagram(load(path))
     for name, blk in d.blocks.items():
         k = kernel_for(blk, 1e-3)
-        if (name == "plant" or isinstance(blk, (ctl.PayloadAdaptiveCTC, ctl.FourierTrajectory))
+        if (name == "plant" or isinstance(blk, ctl.PayloadAdaptiveCTC)
                 or getattr(blk, "estimate", "masses") == "inertial"):
-            # the FMU is the engine's; the payload and full-inertial laws (numpy) and the
-            # excitation trajectory have no kernel yet: those runs are mixed
+            # the FMU is the engine's; the payload and full-inertial laws (numpy.linalg) have
+            # no kernel (docs/native-kernels.md): those runs are mixed
             assert k is None, name
         else:
             assert k is not None, f"{path.stem}: block {name!r} ({type(blk).__name__})"
@@ -545,6 +565,58 @@ def test_user_kernel_failure_stops_the_run_with_its_message(pd_library):
                        match="joint 3: measured state is not finite at t = 0.005 s") as err:
         Master(d, 1e-3).run(0.01)
     assert err.value.result.time[-1] == pytest.approx(0.005)
+
+
+SILENT_KERNEL = r"""
+#include "soacosim_kernel.h"
+#include <stdlib.h>
+/* y = u until t >= 3 ms, then a failure whose last_error is an empty text */
+static int reset(void* s, double t0) { (void)s; (void)t0; return 0; }
+static int outputs(void* s, double t, const double* const* in, double* const* out,
+                   uint64_t ports) {
+  (void)s; (void)ports;
+  if (t >= 0.003) return 1;
+  out[0][0] = in[0][0];
+  return 0;
+}
+static const char* last_error(void* s) { (void)s; return ""; }
+static void destroy(void* s) { free(s); }
+int soacosim_kernel_create(const double* p, size_t n, soacosim_kernel* k, char* e, size_t m) {
+  (void)p; (void)n; (void)e; (void)m;
+  k->abi = SOACOSIM_KERNEL_ABI;
+  k->self = malloc(1);
+  k->reset = reset;
+  k->outputs = outputs;
+  k->update = NULL;
+  k->last_error = last_error;
+  k->destroy = destroy;
+  return 0;
+}
+"""
+
+
+def test_a_failure_without_a_message_names_block_and_kernel(tmp_path):
+    """A kernel whose last_error is empty: both engines name the block, the kernel and the
+    call instead of showing an empty message."""
+    src = tmp_path / "silent.c"
+    src.write_text(SILENT_KERNEL)
+    lib = tmp_path / "silent.so"
+    subprocess.run(["cc", "-O1", "-shared", "-fPIC", f"-I{include_dir()}", str(src), "-o",
+                    str(lib)], check=True, timeout=120)
+    expect = ("run stopped at t = 0.003 s (step 3): RuntimeError: block 'quiet': kernel "
+              "'user:silent.so' failed in outputs() and gave no message (last_error "
+              "returned an empty text)")
+    messages = {}
+    for engine in ("native", "python"):
+        d = Diagram()
+        d.add(Constant([1.0], name="ref"),
+              NativeBlock("quiet", lib, inputs=[("u", 1)], outputs=[("y", 1)]))
+        d.connect("ref.y", "quiet.u")
+        with pytest.raises(cosim.SimulationError) as err:
+            Master(d, 1e-3, engine=engine).run(0.01)
+        messages[engine] = (str(err.value), err.value.result.time.tolist())
+    assert messages["native"] == messages["python"]
+    assert messages["native"][0] == expect
 
 
 def test_native_block_refuses_bad_libraries_and_params(pd_library, tmp_path):
