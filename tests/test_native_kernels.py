@@ -152,6 +152,7 @@ CASES: dict[str, tuple[Callable[[], object], Callable[[int], list[np.ndarray]], 
     # scalar tail (dot_row)
     "fourier_one": (lambda: ctl.FourierTrajectory(np.linspace(0.1, 0.6, N), np.zeros(N), 3.0),
                     NO_INPUTS, 1e-3),
+    # from 4 harmonics on, rows 16 and 17 are not bit-identical (docs/native-kernels.md)
     "fourier": (lambda: _fourier(5, 40), NO_INPUTS, 9.1e-3),
     "fourier_3": (lambda: _fourier(3, 41), NO_INPUTS, 1e-3),
     "fourier_7": (lambda: _fourier(7, 42), NO_INPUTS, 4.3e-3),
