@@ -250,6 +250,13 @@ def _add_study_output_flags(p: argparse.ArgumentParser) -> None:
                         "port)")
 
 
+_ENGINE_HELP = ("the master's engine of every run: auto runs natively what it can (a block "
+                "without a native kernel is called back in Python), native fails a run it "
+                "cannot run natively, python is the reference loop; the logs agree to 1e-12 "
+                "(docs/engine.md) [auto, or a scenario's own [master] engine where it sets "
+                "one]")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .argtypes import Parser
 
@@ -303,11 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated time of every run (default: the scenarios' 20 s; "
                         "shorter for a quick check, the report's checks may then fail)")
     p.add_argument("--engine", choices=("auto", "native", "python"), default=None,
-                   help="the master's engine of every run: auto runs natively what it can "
-                        "(a block without a native kernel is called back in Python), "
-                        "native fails a run it cannot run natively, python is the "
-                        "reference loop; the logs agree to 1e-12 (docs/engine.md) [auto, or "
-                        "a scenario's own [master] engine where it sets one]")
+                   help=_ENGINE_HELP)
     p.add_argument("--animate", action="store_true",
                    help="also write compare/<study>_x<factor>.html: CTC beside ACTC in 3D "
                         "(report.html links them; each run's own animation is there anyway)")
@@ -332,11 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the shipped sweeps")
     p.add_argument("--engine", choices=("auto", "native", "python"), default=None,
-                   help="the master's engine of every run: auto runs natively what it can "
-                        "(a block without a native kernel is called back in Python), "
-                        "native fails a run it cannot run natively, python is the "
-                        "reference loop; the logs agree to 1e-12 (docs/engine.md) [auto, or "
-                        "a scenario's own [master] engine where it sets one]")
+                   help=_ENGINE_HELP)
     _add_study_output_flags(p)
     p.set_defaults(func=_cmd_sweep)
 
