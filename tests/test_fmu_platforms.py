@@ -24,7 +24,7 @@ import fmu
 from fmu.runner import Session
 
 ROOT = Path(__file__).resolve().parent.parent
-HARNESS = ROOT / "tests" / "data" / "fmu_harness.cpp"
+HARNESS = ROOT / "tests" / "data" / "fmu_harness.c"
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
 WINE = "/usr/lib/wine/wine64"
 # The 44 functions of the FMI 2.0 API (fmi2Functions.h).
@@ -97,13 +97,15 @@ def test_darwin64_exports(unzipped: Path) -> None:
 
 
 def _harness(exe: Path, target: str | None) -> Path:
+    # The harness is C: zig then needs only its C runtime for the target, not the libc++
+    # it built at install time (a fresh build here: zig's cache is keyed by the path of the
+    # install's isolated build environment, long gone).
+    flags = ["-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", f"-I{FMI_HEADERS}"]
     if target is None:
-        cmd = ["c++", "-std=c++17", "-O2", f"-I{FMI_HEADERS}", str(HARNESS), "-o", str(exe),
-               "-ldl"]
-    else:  # the flags of fmu/crossbuild.py: zig reuses the libc++ it built at install time
-        from fmu.crossbuild import COMPILE_FLAGS, zig_cxx
-        cmd = [*zig_cxx(), "-target", target, *COMPILE_FLAGS, f"-I{FMI_HEADERS}",
-               str(HARNESS), "-o", str(exe)]
+        cmd = ["cc", *flags, str(HARNESS), "-o", str(exe), "-ldl"]
+    else:
+        cmd = [sys.executable, "-m", "ziglang", "cc", "-target", target, *flags, str(HARNESS),
+               "-o", str(exe)]
     subprocess.run(cmd, check=True, capture_output=True)
     return exe
 
