@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import copy
 import difflib
+import hashlib
+import json
 import logging
 import sys
 from dataclasses import dataclass
@@ -530,6 +532,36 @@ def plant_robot(sc: Scenario, robot: Robot) -> Robot:
     return plant
 
 
+# Per process, what building a diagram repeats across the runs of a study or sweep on one
+# worker and costs most: the preset ellipse of a robot (its 401 inverse-kinematics nodes,
+# ~0.5 s) and the stability guard of an adaptive run (~0.1 s). Keyed by every number they
+# depend on (floats by their exact repr), so a hit gives the same floats as computing again.
+_ELLIPSE_PRESETS: dict[str, Any] = {}
+_GUARDS: dict[str, float] = {}
+
+
+def _robot_key(robot: Robot) -> str:
+    """A digest of everything that defines `robot` (geometry, inertial parameters, friction,
+    payload, gravity, limits, names): the generator's input for its FMU."""
+    import fmu as fmu_pkg
+
+    text = json.dumps(fmu_pkg.spec_from_robot(robot), sort_keys=True,
+                      default=lambda o: np.asarray(o).tolist())
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _ellipse_preset(robot: Robot) -> Any:
+    """`EllipseTrajectory.irb6620_default(robot)`, solved once per process and robot; each
+    call gets its own copy (a block's output arrays are its own) sharing only `robot`."""
+    import controllers as ctl
+
+    key = _robot_key(robot)
+    base = _ELLIPSE_PRESETS.get(key)
+    if base is None:
+        base = _ELLIPSE_PRESETS[key] = ctl.EllipseTrajectory.irb6620_default(robot)
+    return copy.deepcopy(base, {id(base._robot): robot})
+
+
 def make_trajectory(sc: Scenario, robot: Robot) -> Any:
     import controllers as ctl
 
@@ -556,7 +588,7 @@ def make_trajectory(sc: Scenario, robot: Robot) -> Any:
                                     "preset = 'none'")
             return ctl.EllipseTrajectory(robot, t["centre"], t["semi_axes"], t["period"],
                                          normal=t["normal"], name="traj")
-        base = ctl.EllipseTrajectory.irb6620_default(robot)
+        base = _ellipse_preset(robot)
         if all(t[k] is None for k in fields + ("normal",)):
             return base
         # Fields not given come from the preset, with its IK seed and tool orientation.
@@ -777,8 +809,16 @@ def _gain_guard(sc: Scenario, plant: Robot, kp: np.ndarray, kv: np.ndarray, gamm
     import controllers as ctl
 
     times = np.linspace(0.0, sc["master"]["duration"], GUARD_SAMPLES)
-    states = zip(*traj.sample(times), strict=True)
-    margin = ctl.sampled_gain_limit(plant, kp, kv, gamma, states, sc["master"]["step"])
+    sampled = traj.sample(times)
+    step = sc["master"]["step"]
+    key = hashlib.sha256("|".join(
+        [_robot_key(plant), repr(step)] + [np.asarray(a, dtype=float).tobytes().hex()
+                                           for a in (kp, kv, gamma, *sampled)]).encode()
+    ).hexdigest()
+    margin = _GUARDS.get(key)
+    if margin is None:
+        margin = _GUARDS[key] = ctl.sampled_gain_limit(
+            plant, kp, kv, gamma, zip(*sampled, strict=True), step)
     if margin < 1.0:
         warnings.warn(f"{where}: [controller].gamma is {1.0 / margin:.2g}x above the stable "
                       f"gain of the sampled adaptive update at [master].step = "
