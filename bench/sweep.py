@@ -32,6 +32,7 @@ import time  # noqa: E402
 from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 
 from cosim.scenario import load  # noqa: E402
+from cosim.study import LOCAL_CLUSTER_CONFIG, _worker_env  # noqa: E402
 from cosim.sweep import sweep_task  # noqa: E402
 
 
@@ -63,10 +64,11 @@ def run_dask(datas: list[dict], workers: int) -> float:
     import dask
     from distributed import Client, LocalCluster, as_completed
 
-    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}), \
+    # the engine's cluster (cosim.study.execute): its scheduler settings and worker env
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), \
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR,
-                         env={"OMP_NUM_THREADS": "1"}) as cluster, Client(cluster) as client:
+                         env=_worker_env()) as cluster, Client(cluster) as client:
         addrs = list(client.scheduler_info()["workers"])
         warm = [client.submit(_task, datas[0], key=("warm", i), workers=[a], pure=False)
                 for i, a in enumerate(addrs)]

@@ -185,6 +185,25 @@ def scheduler_address(scheduler: str | None) -> str | None:
     return addr
 
 
+# The scheduler settings of a local cluster. allowed-failures 1: a run whose worker dies is
+# retried once, then reported lost (KilledWorker). worker-saturation 1.0: a worker holds
+# only the run it is running, so a death names exactly that run. No MALLOC_TRIM_THRESHOLD_
+# (Dask's default sets 65536 before spawning a worker): it also freezes glibc's mmap
+# threshold at 128 KiB, so every log-sized numpy array of a run is mmap'd and page-faulted
+# anew; measured (bench/sweep.py's run, one process): 0.21 s of CPU a run with it, 0.13 s
+# without. The runs' memory is small and returned when their process ends. No statistical
+# profiler (a 10-ms sampling thread) and an event-loop health check every 1 s, not 20 ms:
+# each takes the GIL from the run's thread; at load average 13, 24 runs took 10.4-10.6 s
+# with them quieted, 11.6-12.7 s without (the dashboard keeps its task stream).
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.scheduler.allowed-failures": 1,
+    "distributed.scheduler.worker-saturation": 1.0,
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+}
+
+
 def _worker_env() -> dict[str, str]:
     # One BLAS/OpenMP thread per worker process: the workers are the parallelism.
     return {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
@@ -220,11 +239,7 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
     with _signals_raise(), _quiet_distributed():
         try:
             if address is None:
-                # allowed-failures 1: a run whose worker dies is retried once, then
-                # reported lost (KilledWorker). worker-saturation 1.0: a worker holds only
-                # the run it is running, so a death names exactly that run.
-                with dask.config.set({"distributed.scheduler.allowed-failures": 1,
-                                      "distributed.scheduler.worker-saturation": 1.0}):
+                with dask.config.set(LOCAL_CLUSTER_CONFIG):
                     # Ctrl-C in a terminal signals the whole process group: the local
                     # workers ignore SIGINT (inherited while they start, and set by
                     # IgnoreSigint in those the nanny restarts); this process stops them.
