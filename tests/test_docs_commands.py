@@ -98,7 +98,7 @@ NOT_RUN: dict[str, str] = {
     "soacosim thesis --out DIR": "the ci:main command with DIR = results/thesis, run by .ci/run",
     "python -m pytest": "the README names it as the way not to run the tests",
     "pytest tests/test_fmu_sim.py": "part of this test suite",
-    "pytest -p no:xdist": "this test suite, in one process",
+    "pytest -n 0": "this test suite, in one process",
     "soacosim thesis --out results/thesis --jobs 2": "the ci:main command, run by .ci/run",
     "soacosim thesis --animate": "names the flag in prose; the study is the ci:main command",
     "soacosim analyze --delay": "names the flag in prose (docs/scenarios.md, [master] delay)",
