@@ -161,8 +161,8 @@ def table(records: list[dict[str, Any]]) -> list[str]:
     controller, with the factor below CTC in the same case."""
     lines = ["| study | mass factor | controller | RMS 0-20 s [rad] | settled RMS [rad] | "
              "vs CTC (whole / settled) | max error [rad] | tip RMS [m] | saturation | "
-             "diverged | final mass error |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "diverged | final mass error | max speed / limit |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     studies = ("joint", "operational", "excitation", "payload")
     rows = sorted(records, key=lambda r: (studies.index(r["study"])
                                           if r["study"] in studies else 9, r["study"],
@@ -180,8 +180,21 @@ def table(records: list[dict[str, Any]]) -> list[str]:
         lines.append(f"| {r['study']} | x{r['mass_factor']:g} | {r['controller']} | "
                      f"{r['rms_error_rad']:.3e} | {settled:.3e} | {vs} | "
                      f"{r['max_error_rad']:.3e} | {tip} | {r['saturation_ratio']:.3f} | "
-                     f"{'yes' if r.get('diverged') else 'no'} | {r['final_mass_error']:.3f} |")
+                     f"{'yes' if r.get('diverged') else 'no'} | {r['final_mass_error']:.3f} | "
+                     f"{_speed(r)} |")
     return lines
+
+
+def _speed(r: dict[str, Any]) -> str:
+    """The largest joint speed over its datasheet limit, marked when above 1 (the plant left
+    the robot's speed range; the run is kept in the table, flagged, not averaged away)."""
+    ratios = {j: v for j, v in enumerate(r.get("speed_ratio_per_joint") or [], start=1)
+              if v is not None}
+    if not ratios:
+        return "-"
+    joint = max(ratios, key=ratios.__getitem__)
+    worst = ratios[joint]
+    return f"**{worst:.2f} (joint {joint} over its limit)**" if worst > 1.0 else f"{worst:.2f}"
 
 
 def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],

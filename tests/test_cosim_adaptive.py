@@ -160,3 +160,15 @@ def test_joint_speed_and_range_against_the_datasheet_are_flagged():
     span = float(np.max(res["plant.q"][:, 2]) - np.min(res["plant.q"][:, 2]))
     assert out["position_excess_rad"][2] == pytest.approx(span, rel=1e-12)
     assert out["position_excess_rad"][:2] == [0.0, 0.0]
+
+
+def test_study_table_marks_a_run_over_its_speed_limit():
+    from cosim.thesis import table
+
+    base = {"study": "joint", "mass_factor": 0.5, "rms_error_rad": 1e-2, "max_error_rad": 2e-2,
+            "tip_rms_error_m": None, "saturation_ratio": 0.0, "final_mass_error": 0.5}
+    rows = table([base | {"controller": "ctc", "speed_ratio_per_joint": [0.5, None, 1.25]},
+                  base | {"controller": "actc", "speed_ratio_per_joint": [0.5, None, 0.75]}])
+    assert rows[0].endswith("| max speed / limit |")
+    assert rows[2].endswith("| **1.25 (joint 3 over its limit)** |") and "| ctc |" in rows[2]
+    assert rows[3].endswith("| 0.75 |")
