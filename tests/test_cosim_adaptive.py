@@ -166,6 +166,7 @@ def test_study_table_marks_a_run_over_its_speed_limit():
     from cosim.thesis import table
 
     base = {"study": "joint", "mass_factor": 0.5, "rms_error_rad": 1e-2, "max_error_rad": 2e-2,
+            "rms_error_settled_rad": 1e-2,
             "tip_rms_error_m": None, "saturation_ratio": 0.0, "final_mass_error": 0.5}
     rows = table([base | {"controller": "ctc", "speed_ratio_per_joint": [0.5, None, 1.25]},
                   base | {"controller": "actc", "speed_ratio_per_joint": [0.5, None, 0.75]}])
