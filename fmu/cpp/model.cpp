@@ -669,22 +669,29 @@ Status Robot::check_limits() {
   std::string found;
   const int n = desc_->n;
   for (int k = 0; k < n; ++k) {
-    const std::string j = std::to_string(k + 1);
+    // The joint's number as text only for a message (this runs after every step).
+    auto jn = [k] { return std::to_string(k + 1); };
     const bool out = s.q[k] < s.q_min[k] || s.q[k] > s.q_max[k];
-    if (out && !s.outside[k])
+    if (out && !s.outside[k]) {
+      const std::string j = jn();
       found += "q[" + j + "] = " + fmt(s.q[k]) + " left the joint range [q_min[" + j +
                "], q_max[" + j + "]] = [" + fmt(s.q_min[k]) + ", " + fmt(s.q_max[k]) +
                "] at t = " + fmt(s.time) + "\n";
+    }
     s.outside[k] = out ? 1 : 0;
     const bool fast = std::abs(s.qd[k]) > s.qd_max[k];
-    if (fast && !s.too_fast[k])
+    if (fast && !s.too_fast[k]) {
+      const std::string j = jn();
       found += "qd[" + j + "] = " + fmt(s.qd[k]) + " exceeds the speed limit qd_max[" + j +
                "] = " + fmt(s.qd_max[k]) + " at t = " + fmt(s.time) + "\n";
+    }
     s.too_fast[k] = fast ? 1 : 0;
     const bool over = std::abs(s.tau[k]) > s.tau_max[k];
-    if (over && !s.over_torque[k])
+    if (over && !s.over_torque[k]) {
+      const std::string j = jn();
       found += "tau[" + j + "] = " + fmt(s.tau[k]) + " exceeds the torque limit tau_max[" + j +
                "] = " + fmt(s.tau_max[k]) + " at t = " + fmt(s.time) + "\n";
+    }
     s.over_torque[k] = over ? 1 : 0;
   }
   if (found.empty()) return Status::kOk;

@@ -154,7 +154,7 @@ class Robot {
   soa::Model model_nc_;  // coulomb zero: smooth in qd for finite differences
   std::unique_ptr<soa::Data> data_;
   // Scratch, preallocated.
-  double x_[2 * kMaxDof], x0_[2 * kMaxDof], xt_[2 * kMaxDof], k_[4][2 * kMaxDof];
+  double x_[2 * kMaxDof], xt_[2 * kMaxDof], k_[4][2 * kMaxDof];
   double tau_eff_[kMaxDof], zero_[kMaxDof], y_[4][6 * kMaxDof + 13];
   void fill_model(soa::Model& m) const;
   void rhs(const double* x, double* dx);

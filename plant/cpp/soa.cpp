@@ -41,20 +41,6 @@ inline Mat3 skew_times(const Vec3& l, const Mat3& X) {
   return Y;
 }
 
-// phi^T P phi for a symmetric 6x6 P, phi = [[I, 0], [-L, I]], L = skew(l), done on
-// 3x3 blocks: [[A - B L + L (B^T - C L), B + L C], [B^T - C L, C]].
-inline void shift_add(const Mat6& P, const Vec3& l, Mat6& out) {
-  const Mat3 A = P.topLeftCorner<3, 3>();
-  const Mat3 B = P.topRightCorner<3, 3>();
-  const Mat3 C = P.bottomRightCorner<3, 3>();
-  const Mat3 BtmCL = B.transpose() - times_skew(C, l);
-  const Mat3 BpLC = B + skew_times(l, C);
-  out.topLeftCorner<3, 3>() += A - times_skew(B, l) + skew_times(l, BtmCL);
-  out.topRightCorner<3, 3>() += BpLC;
-  out.bottomLeftCorner<3, 3>() += BpLC.transpose();
-  out.bottomRightCorner<3, 3>() += C;
-}
-
 // H_k^T X: the joint's share of a force vector (eq. 3.35).
 inline double Ht(const Model& model, const Data& data, int k, const Vec6& X) {
   return model.type[k] == kRevolute ? data.h[k].dot(X.head<3>()) : data.h[k].dot(X.tail<3>());
@@ -92,16 +78,133 @@ inline Vec6 body_force(const Model& model, const Data& data, int k) {
   return F;
 }
 
+// ---------------------------------------------------------------- articulated-body sweep
+// The tip-to-base sweep of forward_dynamics() and mass_solve() works on spatial inertias
+// about a body's hinge point O_k in world axes. Every one of them, the rigid body's M(k)
+// (eq. 3.38) and the articulated inertia P(k) alike, is a symmetric 6x6 matrix
+// [[A, B], [B^T, C]] with A and C symmetric: it is held as its three 3x3 blocks, the
+// symmetric ones by their upper triangles, so each operation below does only the
+// arithmetic of the entries that differ (about half of a dense 6x6 product).
+
+// A symmetric 3x3 matrix by its upper triangle.
+struct Sym3 {
+  double xx, xy, xz, yy, yz, zz;
+  Vec3 operator*(const Vec3& v) const {
+    return Vec3(xx * v.x() + xy * v.y() + xz * v.z(), xy * v.x() + yy * v.y() + yz * v.z(),
+                xz * v.x() + yz * v.y() + zz * v.z());
+  }
+  double trace() const { return xx + yy + zz; }
+};
+
+struct SpatialInertia {
+  Sym3 A;  // rotational block (R I_O R^T for a rigid body)
+  Mat3 B;  // coupling block ([m c]x for a rigid body)
+  Sym3 C;  // translational block (m 1 for a rigid body)
+};
+
+// M(k) of eq. 3.38 from the body-frame parameters (m, m c, I_O): A = R I_O R^T, B = [R m c]x,
+// C = m 1. Returns the first moment R m c in world axes (the bias force needs it).
+inline Vec3 rigid_inertia(const Mat3& R, double m, const Vec3& mc_body, const Mat3& IO,
+                          SpatialInertia& M) {
+  const Mat3 T = R * IO;  // A(i, j) = T.row(i) . R.row(j), the upper triangle only
+  M.A.xx = T.row(0).dot(R.row(0));
+  M.A.xy = T.row(0).dot(R.row(1));
+  M.A.xz = T.row(0).dot(R.row(2));
+  M.A.yy = T.row(1).dot(R.row(1));
+  M.A.yz = T.row(1).dot(R.row(2));
+  M.A.zz = T.row(2).dot(R.row(2));
+  const Vec3 c = R * mc_body;
+  M.B = skew(c);
+  M.C = {m, 0.0, 0.0, m, 0.0, m};
+  return c;
+}
+
+// P += phi^T Q phi (the outboard articulated inertia Q = P+(k+1) carried from O_{k+1} to
+// O_k, phi = [[I, 0], [-L, I]], L = [l]x, l = O_{k+1} - O_k), by blocks:
+//   A += A_Q + L B_Q^T - (B_Q + L C_Q) L,   B += B_Q + L C_Q,   C += C_Q.
+inline void shift_add(const SpatialInertia& Q, const Vec3& l, SpatialInertia& P) {
+  const Sym3& C = Q.C;
+  Mat3 LC;  // column j: l x C.col(j)
+  LC.col(0) = l.cross(Vec3(C.xx, C.xy, C.xz));
+  LC.col(1) = l.cross(Vec3(C.xy, C.yy, C.yz));
+  LC.col(2) = l.cross(Vec3(C.xz, C.yz, C.zz));
+  const Mat3 B = Q.B + LC;
+  P.B += B;
+  const Mat3 LBt = skew_times(l, Q.B.transpose());
+  const Mat3 BL = times_skew(B, l);  // symmetric part of LBt - BL is what A gains
+  P.A.xx += Q.A.xx + LBt(0, 0) - BL(0, 0);
+  P.A.xy += Q.A.xy + LBt(0, 1) - BL(0, 1);
+  P.A.xz += Q.A.xz + LBt(0, 2) - BL(0, 2);
+  P.A.yy += Q.A.yy + LBt(1, 1) - BL(1, 1);
+  P.A.yz += Q.A.yz + LBt(1, 2) - BL(1, 2);
+  P.A.zz += Q.A.zz + LBt(2, 2) - BL(2, 2);
+  P.C.xx += C.xx;
+  P.C.xy += C.xy;
+  P.C.xz += C.xz;
+  P.C.yy += C.yy;
+  P.C.yz += C.yz;
+  P.C.zz += C.zz;
+}
+
+// P X for a 6-vector X.
+inline Vec6 times(const SpatialInertia& P, const Vec6& X) {
+  const Vec3 x1 = X.head<3>(), x2 = X.tail<3>();
+  Vec6 Y;
+  Y.head<3>() = P.A * x1 + P.B * x2;
+  Y.tail<3>() = P.B.transpose() * x1 + P.C * x2;
+  return Y;
+}
+
+// S -= u v^T for vectors with u v^T symmetric (u = v / D): the upper triangle.
+inline void sub_sym(Sym3& S, const Vec3& u, const Vec3& v) {
+  S.xx -= u.x() * v.x();
+  S.xy -= u.x() * v.y();
+  S.xz -= u.x() * v.z();
+  S.yy -= u.y() * v.y();
+  S.yz -= u.y() * v.z();
+  S.zz -= u.z() * v.z();
+}
+
 // A pivot D(k) of the articulated-body recursion counts as zero below this fraction of
 // the trace of the articulated inertia block it comes from (rounding of an exact zero is
 // ~1e-16 of it); NaN fails the test too.
 constexpr double kPivotTol = 1e-12;
 
-inline bool pivot_ok(const Model& model, int k, const Mat6& P, double D) {
-  const double scale = (model.type[k] == kRevolute ? P.topLeftCorner<3, 3>().trace()
-                                                   : P.bottomRightCorner<3, 3>().trace()) +
-                       model.armature[k];
-  return D > kPivotTol * scale;
+// The joint step of the tip-to-base sweep at body k (docs/references.md §1), with P = P(k)
+// and z = z(k) formed: D = H P H^T, G = P H^T / D, eps = u - H^T z, nu = eps / D, and
+// P <- P+ = P - G H P, z <- z+ = z + G eps. H = [h; 0] (revolute) or [0; h] (prismatic), so
+// P H^T is one 3x3 block column of P times h and D one quadratic form.
+inline void articulate(const Model& model, Data& data, int k, double u, SpatialInertia& P,
+                       Vec6& z) {
+  const Vec3& h = data.h[k];
+  const bool revolute = model.type[k] == kRevolute;
+  Vec3 ph1, ph2;  // P H^T
+  double D, scale;
+  if (revolute) {
+    ph1 = P.A * h;
+    ph2 = P.B.transpose() * h;
+    D = h.dot(ph1);
+    scale = P.A.trace();
+  } else {
+    ph1 = P.B * h;
+    ph2 = P.C * h;
+    D = h.dot(ph2);
+    scale = P.C.trace();
+  }
+  D += model.armature[k];
+  if (!(D > kPivotTol * (scale + model.armature[k])) && data.singular < 0) data.singular = k;
+  const double eps = u - (revolute ? h.dot(z.head<3>()) : h.dot(z.tail<3>()));
+  const double Dinv = 1.0 / D;
+  const Vec3 g1 = Dinv * ph1, g2 = Dinv * ph2;
+  data.D[k] = D;
+  data.G[k].head<3>() = g1;
+  data.G[k].tail<3>() = g2;
+  data.nu[k] = eps * Dinv;
+  sub_sym(P.A, g1, ph1);
+  P.B.noalias() -= g1 * ph2.transpose();
+  sub_sym(P.C, g2, ph2);
+  z.head<3>() += eps * g1;
+  z.tail<3>() += eps * g2;
 }
 
 inline double sgn(double x) { return (x > 0.0) - (x < 0.0); }
@@ -207,6 +310,18 @@ void finalize(Model& model) {
     model.R_joint_u2[k] = model.R_joint_u1[k] * U;
     model.axis_parent[k] = model.R_joint[k] * model.axis[k];
   }
+  model.axis_index.assign(n, -1);
+  model.axis_sign.assign(n, 1.0);
+  model.joint_parallel.resize(n);
+  for (int k = 0; k < n; ++k) {
+    const Vec3& u = model.axis[k];
+    for (int i = 0; i < 3; ++i)
+      if (std::abs(u[i]) == 1.0 && u[(i + 1) % 3] == 0.0 && u[(i + 2) % 3] == 0.0) {
+        model.axis_index[k] = i;
+        model.axis_sign[k] = u[i];
+      }
+    model.joint_parallel[k] = model.R_joint[k] == Mat3::Identity();
+  }
   if (n > 0) {
     model.m_body[n - 1] += model.payload_mass;
     model.mc_body[n - 1] += model.mc_payload;
@@ -240,34 +355,32 @@ void kinematics(const Model& model, Data& data, const CRefVec& q) {
   Vec3 Op = Vec3::Zero();
   for (int k = 0; k < model.n; ++k) {
     const Mat3& Rp = k == 0 ? kIdentity : data.R[k - 1];
-    const bool parallel = model.R_joint[k] == kIdentity;
+    const bool parallel = model.joint_parallel[k] != 0;
     Vec3 Oj = Op;
     Oj.noalias() += Rp * model.p_joint[k];
-    const Vec3& u = model.axis[k];
-    int ax = -1;  // the frame axis u lies along, exactly, if any
-    for (int i = 0; i < 3; ++i)
-      if (std::abs(u[i]) == 1.0 && u[(i + 1) % 3] == 0.0 && u[(i + 2) % 3] == 0.0) ax = i;
-    const double sign = ax >= 0 ? u[ax] : 1.0;
+    const int ax = model.axis_index[k];  // the frame axis u lies along, exactly, if any
+    const double sign = model.axis_sign[k];
+    // Rj = Rp R_joint (a reference to Rp itself when R_joint = I: no copy); a revolute
+    // joint about a general axis uses Rodrigues' form below instead.
+    const bool revolute = model.type[k] == kRevolute;
+    if (!parallel && (ax >= 0 || !revolute)) Rj.noalias() = Rp * model.R_joint[k];
+    const Mat3& RJ = parallel ? Rp : Rj;
     if (ax >= 0) {
-      // Axis along a frame axis: Rj = Rp R_joint, rotated in closed form.
-      if (parallel)
-        Rj = Rp;
-      else
-        Rj.noalias() = Rp * model.R_joint[k];
-      data.h[k] = sign * Rj.col(ax);
+      // Axis along a frame axis: RJ rotated in closed form.
+      data.h[k] = sign * RJ.col(ax);
     } else {
       data.h[k].noalias() = Rp * model.axis_parent[k];
     }
-    if (model.type[k] == kRevolute) {
+    if (revolute) {
       Mat3& R = data.R[k];
       const double c = std::cos(q[k]), s = std::sin(q[k]);
       if (ax >= 0) {
         // Rj * (rotation by q about frame axis ax), eq. 2.14 for a unit axis.
         const double sa = sign * s;
-        const int i1 = (ax + 1) % 3, i2 = (ax + 2) % 3;
-        R.col(ax) = Rj.col(ax);
-        R.col(i1) = c * Rj.col(i1) + sa * Rj.col(i2);
-        R.col(i2) = c * Rj.col(i2) - sa * Rj.col(i1);
+        const int i1 = ax == 2 ? 0 : ax + 1, i2 = i1 == 2 ? 0 : i1 + 1;
+        R.col(ax) = RJ.col(ax);
+        R.col(i1) = c * RJ.col(i1) + sa * RJ.col(i2);
+        R.col(i2) = c * RJ.col(i2) - sa * RJ.col(i1);
       } else {
         const Mat3 Rl = model.R_joint[k] + s * model.R_joint_u1[k] +
                         (1.0 - c) * model.R_joint_u2[k];
@@ -275,14 +388,7 @@ void kinematics(const Model& model, Data& data, const CRefVec& q) {
       }
       data.O[k] = Oj;
     } else {
-      if (ax < 0) {
-        if (parallel)
-          data.R[k] = Rp;
-        else
-          data.R[k].noalias() = Rp * model.R_joint[k];
-      } else {
-        data.R[k] = Rj;
-      }
+      data.R[k] = RJ;
       data.O[k] = Oj + data.h[k] * q[k];
     }
     data.l[k] = data.O[k] - Op;
@@ -415,15 +521,20 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
   kinematics(model, data, q);
   velocities(model, data, qd);
   // Tip to base (docs/references.md §1, Jain's numbering reversed): articulated inertia P,
-  // gain G, innovation nu, residual force z. P and M live only in this sweep.
-  Mat6 P, Pplus;
-  Vec6 z, zplus;
+  // gain G, innovation nu, residual force z. P and M live only in this sweep; after
+  // articulate(), P and z hold P+(k) and z+(k) for the next body inboard.
+  SpatialInertia buf[2];  // P(k) and P+(k+1), swapping roles each body (no copy)
+  Vec6 zplus;
   for (int k = n - 1; k >= 0; --k) {
-    spatial_inertia(data.R[k], model.m_body[k], model.mc_body[k], model.IO_body[k], P);
-    const Vec3 wk = data.V[k].head<3>();
+    SpatialInertia& P = buf[k & 1];
+    const SpatialInertia& Pplus = buf[(k + 1) & 1];
+    const Vec3 c = rigid_inertia(data.R[k], model.m_body[k], model.mc_body[k],
+                                 model.IO_body[k], P);
+    const Vec3 w = data.V[k].head<3>();
     // b(k) of eq. 3.40 from the body's own M(k), before P accumulates the outboard bodies.
-    z.head<3>() = wk.cross(P.topLeftCorner<3, 3>() * wk);
-    z.tail<3>() = wk.cross(wk.cross(Vec3(P(2, 4), P(0, 5), P(1, 3))));
+    Vec6 z;
+    z.head<3>() = w.cross(P.A * w);
+    z.tail<3>() = w.cross(w.cross(c));
     if (k < n - 1) {
       const Vec3& l = data.l[k + 1];
       shift_add(Pplus, l, P);  // P(k) = phi P+(k+1) phi^T + M(k)
@@ -432,19 +543,9 @@ void forward_dynamics(const Model& model, Data& data, const CRefVec& q, const CR
     } else {
       add_tip_wrench(data, f_tip, z);
     }
-    // z(k) = phi z+(k+1) + P(k) a(k) + b(k)
-    z.noalias() += P * data.a[k];
-    const Vec6 PH = model.type[k] == kRevolute ? Vec6(P.leftCols<3>() * data.h[k])
-                                                : Vec6(P.rightCols<3>() * data.h[k]);
-    const double D = Ht(model, data, k, PH) + model.armature[k];
-    if (!pivot_ok(model, k, P, D) && data.singular < 0) data.singular = k;
-    const Vec6 G = PH / D;
-    const double eps = tau[k] - joint_friction(model, k, qd[k]) - Ht(model, data, k, z);
-    data.D[k] = D;
-    data.G[k] = G;
-    data.nu[k] = eps / D;
-    Pplus.noalias() = P - G * PH.transpose();
-    zplus = z + G * eps;
+    z += times(P, data.a[k]);  // z(k) = phi z+(k+1) + P(k) a(k) + b(k)
+    articulate(model, data, k, tau[k] - joint_friction(model, k, qd[k]), P, z);
+    zplus = z;
   }
   base_to_tip(model, data, base_acceleration(model), true, qdd);
 }
@@ -455,9 +556,11 @@ void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* 
   data.singular = -1;
   kinematics(model, data, q);
   const double sp = model.payload_mass > 0.0 ? scale[n] : 0.0;
-  Mat6 P, Pplus, Mp;
+  SpatialInertia buf[2];  // P(k) and P+(k+1), as in forward_dynamics()
   Vec6 zplus;
   for (int k = n - 1; k >= 0; --k) {
+    SpatialInertia& P = buf[k & 1];
+    const SpatialInertia& Pplus = buf[(k + 1) & 1];
     double m = model.m_body[k];
     Vec3 mc = model.mc_body[k];
     Mat3 IO = model.IO_body[k];
@@ -470,7 +573,7 @@ void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* 
       mc *= scale[k];
       IO *= scale[k];
     }
-    spatial_inertia(data.R[k], m, mc, IO, P);
+    rigid_inertia(data.R[k], m, mc, IO, P);
     Vec6 z = Vec6::Zero();
     if (k < n - 1) {
       const Vec3& l = data.l[k + 1];
@@ -478,17 +581,8 @@ void mass_solve(const Model& model, Data& data, const CRefVec& q, const double* 
       phiT_force_inplace(zplus, l);
       z = zplus;
     }
-    const Vec6 PH = model.type[k] == kRevolute ? Vec6(P.leftCols<3>() * data.h[k])
-                                                : Vec6(P.rightCols<3>() * data.h[k]);
-    const double D = Ht(model, data, k, PH) + model.armature[k];
-    if (!pivot_ok(model, k, P, D) && data.singular < 0) data.singular = k;
-    const Vec6 G = PH / D;
-    const double eps = b[k] - Ht(model, data, k, z);
-    data.D[k] = D;
-    data.G[k] = G;
-    data.nu[k] = eps / D;
-    Pplus.noalias() = P - G * PH.transpose();
-    zplus = z + G * eps;
+    articulate(model, data, k, b[k], P, z);
+    zplus = z;
   }
   base_to_tip(model, data, Vec6::Zero(), false, y);
 }

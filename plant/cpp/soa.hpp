@@ -62,6 +62,12 @@ struct Model {
   // R_joint Rot(u, q) = R_joint + sin q R_joint [u]x + (1 - cos q) R_joint [u]x^2.
   std::vector<Mat3> R_joint_u1, R_joint_u2;
   std::vector<Vec3> axis_parent;  // R_joint u: the axis in the parent body frame
+  // Joint structure, found once here rather than in every kinematics() call: the frame
+  // axis (0, 1, 2) the unit joint axis u lies along exactly (-1: a general axis), the sign
+  // of u on it, and whether the joint frame is parallel to its parent's (R_joint = I).
+  std::vector<int> axis_index;
+  std::vector<double> axis_sign;
+  std::vector<unsigned char> joint_parallel;
 };
 
 // Resize a model's description vectors for n joints (identity frames, zero inertia).
