@@ -101,7 +101,7 @@ def _cmd_thesis(args: argparse.Namespace) -> int:
                         recommended=not args.thesis_only, overwrite=args.overwrite,
                         resume=args.resume, dashboard_address=args.dashboard_address,
                         duration=args.duration, scheduler=args.scheduler,
-                        engine=args.engine)
+                        engine=args.engine, inertial=args.inertial)
     except StudyInterrupted as stop:
         o = stop.outcome
         print(f"\nsoacosim thesis: {stop}; {len(o['records'])} runs complete, "
@@ -306,6 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--thesis-only", action="store_true",
                    help="only the 14 thesis cases, without the recommended-gain, "
                         "Slotine-Li, payload and excitation runs")
+    p.add_argument("--inertial", action="store_true",
+                   help="also the full inertial adaptation runs (ACTC and Slotine-Li with all "
+                        "ten parameters of every link, 10 runs of ~25 s each: numpy only), "
+                        "each checked against its masses-only peer")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="simulated time of every run (default: the scenarios' 20 s; "
                         "shorter for a quick check, the report's checks may then fail)")

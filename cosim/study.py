@@ -44,6 +44,7 @@ from .outputs import (
 from .scenario import SCENARIO_DIR, load
 from .thesis import (
     EXCITATION_CASES,
+    INERTIAL_CASES,
     PAYLOAD_CASES,
     RECOMMENDED_CASES,
     THESIS_CASES,
@@ -486,30 +487,45 @@ def _reusable(out: Path, name: str, h: str, old: dict[str, Any] | None
         return None
 
 
+def study_cases(cases: list[str] | None = None, recommended: bool = True,
+                inertial: bool = False) -> list[str]:
+    """The runs of a study, in report order: `cases`, or the thesis cases followed (with
+    `recommended`) by the recommended-gain, Slotine-Li, payload and excitation runs and
+    (with `inertial`) the full inertial adaptation runs."""
+    if cases is not None and not cases:
+        raise ValueError("run_study: cases is empty (None runs the thesis cases)")
+    if inertial and (cases or not recommended):
+        raise ValueError("--inertial adds to the full study: it needs the recommended runs "
+                         "(its masses-only peers), so not with --thesis-only or cases")
+    if cases:
+        return list(cases)
+    if not recommended:
+        return list(THESIS_CASES)
+    return [*THESIS_CASES, *RECOMMENDED_CASES, *PAYLOAD_CASES, *EXCITATION_CASES,
+            *(INERTIAL_CASES if inertial else [])]
+
+
 def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
               recommended: bool = True, cases: list[str] | None = None,
               echo: Any = print, overwrite: bool = False, resume: bool = False,
               scheduler: str | None = None, dashboard_address: str = ":8787",
               progress: bool = False, duration: float | None = None,
-              engine: str | None = None) -> dict[str, Any]:
+              engine: str | None = None, inertial: bool = False) -> dict[str, Any]:
     """Run the study into `out`; writes summary.json, summary.png, report.md, manifest.json
     and one folder per run. A non-empty `out` is refused unless `overwrite` (replaced whole)
     or `resume` (only runs that are not complete, or whose scenario changed, are computed).
     `duration` replaces every scenario's simulated time (quick checks); `engine` ("auto",
     "native", "python"; None: each scenario's `[master] engine`) is every run's master engine
     (not part of a run's hash: the engines agree to 1e-12, so a resume reuses either's).
+    `inertial` adds the full inertial adaptation cases (INERTIAL_CASES, checked against
+    their masses-only peers of the recommended runs).
     SIGINT/SIGTERM: what finished is written and listed, then StudyInterrupted is raised."""
     out = Path(out)
     if jobs < 1:
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
     if duration is not None and not duration > 0:
         raise ValueError(f"--duration must be > 0 seconds, got {duration}")
-    if cases is not None and not cases:
-        raise ValueError("run_study: cases is empty (None runs the thesis cases)")
-    names = list(cases or THESIS_CASES)
-    extra = [] if (cases or not recommended) else list(RECOMMENDED_CASES + PAYLOAD_CASES
-                                                       + EXCITATION_CASES)
-    all_names = names + extra
+    all_names = study_cases(cases, recommended, inertial)
     # Loading every scenario first: a bad case name fails before any work.
     hashes = {n: _study_entry_hash(n, plot, duration) for n in all_names}
     old = prepare_target(out, overwrite=overwrite, resume=resume)
@@ -565,7 +581,7 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     remove_stale_temporaries(out)
     sim_wall = time.perf_counter() - t0
     # One summary of every controller (field `controller`), thesis cases first (issue 12).
-    everything = [records[n] for n in names + extra if n in records]
+    everything = [records[n] for n in all_names if n in records]
     atomic_write_json(out / "summary.json", everything)
     (out / "summary_recommended.json").unlink(missing_ok=True)  # written by earlier versions
     figures = []

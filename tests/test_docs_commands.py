@@ -101,6 +101,8 @@ NOT_RUN: dict[str, str] = {
     "pytest -n 0": "this test suite, in one process",
     "soacosim thesis --out results/thesis --jobs 2": "the ci:main command, run by .ci/run",
     "soacosim thesis --animate": "names the flag in prose; the study is the ci:main command",
+    "soacosim thesis --inertial --out DIR": "the whole study plus 10 numpy-only runs (~10 "
+                                            "min); tests/test_study_dask.py checks the flag",
     "soacosim analyze --delay": "names the flag in prose (docs/scenarios.md, [master] delay)",
     "soacosim run --format": "names the flag in prose (docs/scenarios.md, [master] formats)",
     "soacosim run --engine": "names the flag in prose (docs/engine.md, [master] engine)",

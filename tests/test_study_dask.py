@@ -172,3 +172,22 @@ def test_worker_memo_of_the_ellipse_preset_and_the_guard_gives_the_same_floats()
     (key,) = S._GUARDS
     S._GUARDS[key] = 0.5 * want  # a hit returns the memo's value, not a new one
     assert S._gain_guard(sc, plant, kp, kv, 500.0, traj, "t") == 0.5 * want
+
+
+def test_inertial_flag_adds_the_inertial_runs_after_their_peers(tmp_path):
+    """`soacosim thesis --inertial`: the ten inertial runs after the full study (their
+    masses-only peers are the recommended runs); refused, before --out exists, where the
+    peers would be missing."""
+    from cosim.study import study_cases
+    from cosim.thesis import INERTIAL_CASES, INERTIAL_PEERS, RECOMMENDED_CASES
+
+    full = study_cases()
+    assert study_cases(inertial=True) == full + INERTIAL_CASES
+    for case in INERTIAL_CASES:
+        for ctrl, peer in INERTIAL_PEERS.items():
+            if f"_{ctrl}_" in case:
+                assert case.replace(f"_{ctrl}_", f"_{peer}_") in RECOMMENDED_CASES
+    out = tmp_path / "study"
+    res = run_cli("thesis", "--inertial", "--thesis-only", "--out", str(out))
+    assert res.returncode == 2 and "--inertial" in res.stderr and not out.exists()
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
