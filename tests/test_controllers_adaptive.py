@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rk4 import rk4_step
 
 from controllers import (
     THESIS_GAMMA,
@@ -115,14 +116,7 @@ def _run(plant, traj, ctrl, T, kind):
         if kind != "ctc":
             x["qdd"][:] = a1
             ctrl.update(t, x)
-        v2 = qd + DT / 2 * a1
-        a2 = plant.forward_dynamics(q + DT / 2 * qd, v2, tau)
-        v3 = qd + DT / 2 * a2
-        a3 = plant.forward_dynamics(q + DT / 2 * v2, v3, tau)
-        v4 = qd + DT * a3
-        a4 = plant.forward_dynamics(q + DT * v3, v4, tau)
-        q = q + DT / 6 * (qd + 2 * v2 + 2 * v3 + v4)
-        qd = qd + DT / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        q, qd = rk4_step(plant, q, qd, tau, DT, a1)
     return float(np.sqrt(np.mean(err[steps // 2:] ** 2)))
 
 

@@ -18,6 +18,7 @@ import warnings
 import numpy as np
 import pinocchio as pin
 import pytest
+from rk4 import rk4_step
 
 from controllers import AdaptiveCTC, JointSines, SlotineLi, lyapunov_P, pseudo_inertia
 from controllers.inertial import (
@@ -70,14 +71,7 @@ def _closed_loop(plant, traj, ctrl, T, after_update=None):
         ctrl.update(t, x)
         if after_update is not None:
             after_update(k)
-        v2 = qd + DT / 2 * a1
-        a2 = plant.forward_dynamics(q + DT / 2 * qd, v2, tau)
-        v3 = qd + DT / 2 * a2
-        a3 = plant.forward_dynamics(q + DT / 2 * v2, v3, tau)
-        v4 = qd + DT * a3
-        a4 = plant.forward_dynamics(q + DT * v3, v4, tau)
-        q = q + DT / 6 * (qd + 2 * v2 + 2 * v3 + v4)
-        qd = qd + DT / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        q, qd = rk4_step(plant, q, qd, tau, DT, a1)
     return err
 
 
@@ -421,15 +415,7 @@ def test_interval_prediction_error_is_second_order(robot, traj):
     def residual(dt):
         x, v, h = q.copy(), qd.copy(), dt / 20
         for _ in range(20):  # classical RK4 on (q, qd), as _closed_loop
-            a1 = robot.forward_dynamics(x, v, tau)
-            v2 = v + h / 2 * a1
-            a2 = robot.forward_dynamics(x + h / 2 * v, v2, tau)
-            v3 = v + h / 2 * a2
-            a3 = robot.forward_dynamics(x + h / 2 * v2, v3, tau)
-            v4 = v + h * a3
-            a4 = robot.forward_dynamics(x + h * v3, v4, tau)
-            x, v = (x + h / 6 * (v + 2 * v2 + 2 * v3 + v4),
-                    v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
+            x, v = rk4_step(robot, x, v, tau, h)
         Y = robot.regressor((q + x) / 2, (qd + v) / 2, (v - qd) / dt)
         return np.linalg.norm(tau - Y @ pi)
 
