@@ -321,6 +321,14 @@ def _rotation_log(R: np.ndarray) -> np.ndarray:
     return axis * angle
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors: np.cross's axis handling costs ~10x the product itself, and
+    the preset ellipse's 401 nodes take 10 000 of them."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _jdot_qd(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """dJ/dt qd for the flange twist [omega; v], world axes, by differentiating the
     columns J_i = [z_i; z_i x (p - o_i)] (revolute) or [0; z_i] (prismatic) along
@@ -340,7 +348,7 @@ def _jdot_qd(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     prev_o = np.zeros(3)
     for i in range(n):
         # origin o_i moves with body i-1
-        v = v + np.cross(omega, o[i] - prev_o)
+        v = v + _cross(omega, o[i] - prev_o)
         vo[i] = v
         prev_o = o[i]
         if types[i] == "revolute":
@@ -348,13 +356,13 @@ def _jdot_qd(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         else:
             v = v + z[i] * qd[i]
         om[i] = omega
-    vp = v + np.cross(omega, p - prev_o)
+    vp = v + _cross(omega, p - prev_o)
     out = np.zeros(6)
     for i in range(n):
-        zd = np.cross(om[i], z[i])
+        zd = _cross(om[i], z[i])
         if types[i] == "revolute":
             out[:3] += zd * qd[i]
-            out[3:] += (np.cross(zd, p - o[i]) + np.cross(z[i], vp - vo[i])) * qd[i]
+            out[3:] += (_cross(zd, p - o[i]) + _cross(z[i], vp - vo[i])) * qd[i]
         else:
             out[3:] += zd * qd[i]
     return out
