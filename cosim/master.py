@@ -416,8 +416,6 @@ class Master:
             sink.abort()
             raise
 
-    _name_bad = staticmethod(name_bad)
-
     @staticmethod
     def _result(times: np.ndarray, log: np.ndarray, log_ports: list[tuple[str, str]],
                 offsets: dict[tuple[str, str], tuple[int, int]]) -> Result:
@@ -541,7 +539,7 @@ class _Log:
         self.n += 1
 
     def _name_bad(self, row: np.ndarray, t: float) -> str:
-        return Master._name_bad(row, self.master.log_ports, self.master.offsets, t)
+        return name_bad(row, self.master.log_ports, self.master.offsets, t)
 
     def finish(self) -> Result:
         return self.master._finish(self.times, self.rows, self.n, self.flush, self.sink)
