@@ -12,6 +12,7 @@ from typing import Any
 
 from .animate import LIBRARY_NAME, write_animation, write_library
 from .outputs import atomic_write_text
+from .thesis import fastest_joint
 
 ANIMATION = "animation.html"
 COMPARE_DIR = "compare"
@@ -33,10 +34,9 @@ _COLUMNS: list[tuple[str, Any, Any]] = [
 
 
 def _max_speed_ratio(r: dict[str, Any]) -> float | None:
-    """The largest joint speed over its limit (> 1: the run left the robot's speed range);
-    None for older records and robots without speed limits."""
-    ratios = [v for v in r.get("speed_ratio_per_joint") or [] if v is not None]
-    return max(ratios) if ratios else None
+    """The largest joint speed over its limit (> 1: the run left the robot's speed range)."""
+    fastest = fastest_joint(r)
+    return None if fastest is None else fastest[1]
 
 
 def _controller(r: dict[str, Any]) -> str:

@@ -185,15 +185,24 @@ def table(records: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def _speed(r: dict[str, Any]) -> str:
-    """The largest joint speed over its datasheet limit, marked when above 1 (the plant left
-    the robot's speed range; the run is kept in the table, flagged, not averaged away)."""
+def fastest_joint(r: dict[str, Any]) -> tuple[int, float] | None:
+    """(joint, 1-based; its largest speed over its datasheet limit) of a run record, the
+    joint nearest its speed limit; None for older records and robots without limits."""
     ratios = {j: v for j, v in enumerate(r.get("speed_ratio_per_joint") or [], start=1)
               if v is not None}
     if not ratios:
-        return "-"
+        return None
     joint = max(ratios, key=ratios.__getitem__)
-    worst = ratios[joint]
+    return joint, ratios[joint]
+
+
+def _speed(r: dict[str, Any]) -> str:
+    """The largest joint speed over its datasheet limit, marked when above 1 (the plant left
+    the robot's speed range; the run is kept in the table, flagged, not averaged away)."""
+    fastest = fastest_joint(r)
+    if fastest is None:
+        return "-"
+    joint, worst = fastest
     return f"**{worst:.2f} (joint {joint} over its limit)**" if worst > 1.0 else f"{worst:.2f}"
 
 
