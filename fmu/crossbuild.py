@@ -107,6 +107,12 @@ def binary_name(platform: str) -> str:
     return MODEL_IDENTIFIER + PLATFORMS[platform].suffix
 
 
+def library_path(out: Path, binary: Binary, platform: str) -> Path:
+    """Where `binary`'s library for `platform` goes under `out`."""
+    return (out / binary.install_dir / PLATFORMS[platform].dirs[binary.fmi]
+            / binary_name(platform))
+
+
 def build(eigen: Path, fmi_headers: Path, out: Path, platforms: list[str] | None = None,
           jobs: int | None = None) -> list[Path]:
     """Compile every (binary, platform) pair into `out`; returns the libraries written."""
@@ -138,7 +144,7 @@ def build(eigen: Path, fmi_headers: Path, out: Path, platforms: list[str] | None
             if platform not in used:
                 continue
             p = PLATFORMS[platform]
-            lib = out / b.install_dir / p.dirs[b.fmi] / binary_name(platform)
+            lib = library_path(out, b, platform)
             lib.parent.mkdir(parents=True, exist_ok=True)
             objs = [str(objects[(platform, s)]) for s in CORE_SOURCES + b.sources]
             links.append([*zig_cxx(), "-target", p.target, "-shared", *objs, *p.link_flags,
@@ -231,8 +237,7 @@ def inputs_digest(eigen: Path, fmi_headers: Path, platforms: list[str]) -> str:
 
 
 def expected_outputs(out: Path, platforms: list[str]) -> list[Path]:
-    libs = [out / b.install_dir / PLATFORMS[p].dirs[b.fmi] / binary_name(p)
-            for b in BINARIES for p in b.platforms if p in platforms]
+    libs = [library_path(out, b, p) for b in BINARIES for p in b.platforms if p in platforms]
     return [*libs, out / "sources.zip"]
 
 
