@@ -29,8 +29,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 from plant.robot import Robot
 
@@ -76,6 +74,8 @@ def base_columns(robot: Robot, *, seed: int = 0, states: int = 60
     norms = np.linalg.norm(Y, axis=0)
     live = norms > 1e-9 * norms.max()
     Yn = Y[:, live] / norms[live]
+    import scipy.linalg  # here, not at import: a simulation never designs (~0.3 s import)
+
     _, R, piv = scipy.linalg.qr(Yn, mode="economic", pivoting=True)
     d = np.abs(np.diag(R))
     rank = int(np.sum(d > 1e-8 * d[0]))
@@ -228,7 +228,7 @@ class _Problem:
             lim = self.tau_lim[self.torque_joints]
             parts += [((lim - tau) / lim).ravel(), ((lim + tau) / lim).ravel()]
         if self.min_height is not None:
-            z = np.array([self.robot.tip_pose(q)[2, 3] for q in Q])
+            z = self.robot.tip_positions(Q)[:, 2]
             parts.append(z - self.min_height)
         self._key, self._f, self._g = key, f, np.concatenate(parts)
         return self._f, self._g
@@ -369,6 +369,8 @@ def optimise_excitation(robot: Robot, *, harmonics: int = 5, period: float = 10.
                      float(speed_fraction), float(torque_factor), float(torque_fraction),
                      min_height)
     dense.times = dense.times + 0.5 * (dense.times[1] - dense.times[0])
+    import scipy.optimize  # here, not at import: a simulation never designs (~0.3 s import)
+
     best: tuple[float, np.ndarray, np.ndarray, np.ndarray, float, Any, float] | None = None
     report = []
     for k in range(int(starts)):

@@ -31,6 +31,9 @@ _TWO_PI = 2.0 * math.pi
 
 # Keys of the checks that passed (Trajectory.check).
 _CHECKED: set[str] = set()
+# Times per piece of `sample` and of the limit check: bounded temporaries (an hour at 1 kHz
+# is 3.6 M samples) at full vector speed.
+SAMPLE_CHUNK = 16384
 
 
 class Trajectory(BlockBase):
@@ -65,9 +68,17 @@ class Trajectory(BlockBase):
         """(q, qd, qdd) at each of `times`, shape (len(times), dof) each."""
         ts = np.asarray(times, dtype=float).reshape(-1)
         Q, QD, QDD = (np.empty((ts.size, self.dof)) for _ in range(3))
+        for a in range(0, ts.size, SAMPLE_CHUNK):
+            b = min(a + SAMPLE_CHUNK, ts.size)
+            self._sample_into(ts[a:b], Q[a:b], QD[a:b], QDD[a:b])
+        return Q, QD, QDD
+
+    def _sample_into(self, ts: np.ndarray, Q: np.ndarray, QD: np.ndarray,
+                     QDD: np.ndarray) -> None:
+        """Rows of Q, QD, QDD at the times ts (at most SAMPLE_CHUNK): _eval per time, or
+        the same arithmetic on all at once where a trajectory has it."""
         for i, t in enumerate(ts):
             self._eval(float(t), Q[i], QD[i], QDD[i])
-        return Q, QD, QDD
 
     def check(self, robot: Robot, t_final: float, dt: float = 1e-3) -> None:
         """Raise TrajectoryError at the first sample (step dt over [0, t_final]) that
@@ -108,28 +119,36 @@ class Trajectory(BlockBase):
         if not (math.isfinite(dt) and dt > 0.0):
             raise TrajectoryError(f"dt must be finite and > 0, got {dt}")
         ts = np.linspace(0.0, t_final, int(math.ceil(t_final / dt)) + 1)
-        Q, QD, _ = self.sample(ts)
         lim = robot.joint_limits
         names = robot.joint_names
         lo, hi, vmax = lim.position[:, 0], lim.position[:, 1], lim.velocity
-        viol = [
-            (Q < lo - 1e-12, Q, "position", "rad", lambda j: f"below the lower limit {lo[j]:.6g}"),
-            (Q > hi + 1e-12, Q, "position", "rad", lambda j: f"above the upper limit {hi[j]:.6g}"),
-            (np.abs(QD) > vmax * (1 + 1e-12), QD, "speed", "rad/s",
-             lambda j: f"beyond the limit {vmax[j]:.6g}"),
-        ]
-        first: tuple[int, str] | None = None
-        for mask, val, what, unit, why in viol:
-            if mask.any():
-                i, j = np.argwhere(mask)[0]
-                if first is None or i < first[0]:
-                    first = (
-                        int(i),
-                        f"trajectory '{self.name}': joint '{names[j]}' {what} "
-                        f"{val[i, j]:.6g} {unit} at t = {ts[i]:.4f} s is {why(j)}",
-                    )
-        if first is not None:
-            raise TrajectoryError(first[1])
+        # Piece by piece (SAMPLE_CHUNK times): an hour's check holds one piece, not the
+        # 3.6 M samples, and stops at the first piece that leaves a limit.
+        Q, QD, QDD = (np.empty((min(SAMPLE_CHUNK, ts.size), self.dof)) for _ in range(3))
+        for a in range(0, ts.size, SAMPLE_CHUNK):
+            b = min(a + SAMPLE_CHUNK, ts.size)
+            q, qd = Q[: b - a], QD[: b - a]
+            self._sample_into(ts[a:b], q, qd, QDD[: b - a])
+            viol = [
+                (q < lo - 1e-12, q, "position", "rad",
+                 lambda j: f"below the lower limit {lo[j]:.6g}"),
+                (q > hi + 1e-12, q, "position", "rad",
+                 lambda j: f"above the upper limit {hi[j]:.6g}"),
+                (np.abs(qd) > vmax * (1 + 1e-12), qd, "speed", "rad/s",
+                 lambda j: f"beyond the limit {vmax[j]:.6g}"),
+            ]
+            first: tuple[int, str] | None = None
+            for mask, val, what, unit, why in viol:
+                if mask.any():
+                    i, j = np.argwhere(mask)[0]
+                    if first is None or i < first[0]:
+                        first = (
+                            int(i),
+                            f"trajectory '{self.name}': joint '{names[j]}' {what} "
+                            f"{val[i, j]:.6g} {unit} at t = {ts[a + i]:.4f} s is {why(j)}",
+                        )
+            if first is not None:
+                raise TrajectoryError(first[1])
 
 
 # --------------------------------------------------------------------- joint sines
@@ -248,6 +267,31 @@ class JointSines(Trajectory):
         q *= g
         q += self._off
 
+    def _sample_into(self, ts: np.ndarray, Q: np.ndarray, QD: np.ndarray,
+                     QDD: np.ndarray) -> None:
+        # _eval's arithmetic on all times at once (the check's 20 001 samples in ~5 ms,
+        # not 0.2 s); rows equal evaluate(t)'s to within an ulp.
+        arg = np.multiply(self._w, ts[:, None])
+        arg += self._phi
+        s = np.sin(arg)
+        np.cos(arg, out=arg)
+        np.multiply(self._A, s, out=Q)
+        np.multiply(self._Aw, arg, out=QD)
+        np.multiply(self._Aw2, s, out=QDD)
+        np.negative(QDD, out=QDD)
+        r = self._ramp
+        ramping = np.flatnonzero(ts < r) if r != 0.0 else ()
+        if len(ramping):
+            x = (np.maximum(ts[ramping], 0.0) / r)[:, None]
+            g = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+            g1 = 30.0 * x * x * (1.0 - x) ** 2 / r
+            g2 = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (r * r)
+            a_s, aw_c = Q[ramping], QD[ramping]
+            QDD[ramping] = QDD[ramping] * g + g2 * a_s + (2.0 * g1) * aw_c
+            QD[ramping] = aw_c * g + g1 * a_s
+            Q[ramping] = a_s * g
+        Q += self._off
+
 
 # --------------------------------------------------------------------- quintic
 class QuinticWaypoints(Trajectory):
@@ -338,8 +382,9 @@ def _jdot_qd(robot: Robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     types = robot.joint_types
     z = np.empty((n, 3))
     o = T[:n, :3, 3]
+    axes = robot.joint_axes
     for i in range(n):
-        z[i] = T[i, :3, :3] @ robot.link(i)["axis"]
+        z[i] = T[i, :3, :3] @ axes[i]
     p = T[n, :3, 3]
     omega = np.zeros(3)
     om = np.empty((n, 3))        # angular velocity of body i
@@ -449,9 +494,21 @@ class EllipseTrajectory(Trajectory):
             "samples_per_period": N, "min_singular_value": float(min_singular_value),
         })
         self._solve_nodes(qs, float(min_singular_value))
-        self._pw = np.empty(6)
-        self._pw1 = np.empty(5)
-        self._pw2 = np.empty(4)
+        self._y = np.empty(3 * n)
+        self._bind_outputs()
+
+    def _bind_outputs(self) -> None:
+        # The block's outputs q_d, qd_d, qdd_d are the thirds of one buffer: Horner's rule
+        # (_horner) writes all three at once.
+        n = self.dof
+        self._q, self._qd, self._qdd = self._y[:n], self._y[n:2 * n], self._y[2 * n:]
+        self._out.update(q_d=self._q, qd_d=self._qd, qdd_d=self._qdd)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # A copy (copy.deepcopy, as the scenarios' cached preset, or pickle) gets views
+        # into its own buffer: copying the arrays one by one would part them.
+        self.__dict__.update(state)
+        self._bind_outputs()
 
     # ---------------------------------------------------------------- path
     def flange_path(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -470,7 +527,7 @@ class EllipseTrajectory(Trajectory):
 
     def _ik(self, q: np.ndarray, p_d: np.ndarray, t: float, max_iter: int) -> np.ndarray:
         robot = self._robot
-        lam2 = 1e-6
+        damping = 1e-6 * np.eye(6)  # lambda^2 I
         J = np.empty((6, self.dof))
         err = np.empty(6)
         for _ in range(max_iter):
@@ -481,7 +538,7 @@ class EllipseTrajectory(Trajectory):
                 return q
             robot.jacobian(q, out=J)
             # damped least squares: dq = J^T (J J^T + lambda^2 I)^-1 err
-            dq = J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), err)
+            dq = J.T @ np.linalg.solve(J @ J.T + damping, err)
             step = np.max(np.abs(dq))
             if step > 0.2:
                 dq *= 0.2 / step
@@ -557,24 +614,62 @@ class EllipseTrajectory(Trajectory):
         C[:, 5] = 6.0 * dp - 3.0 * (V0 + V1) - 0.5 * (A0 - A1)
         j = np.arange(6.0)
         self._C = C
-        self._C1 = C[:, 1:] * (j[1:, None] / h)
-        self._C2 = C[:, 2:] * ((j[2:] * (j[2:] - 1.0))[:, None] / (h * h))
+        C1 = C[:, 1:] * (j[1:, None] / h)
+        C2 = C[:, 2:] * ((j[2:] * (j[2:] - 1.0))[:, None] / (h * h))
+        # q, qd and qdd side by side for Horner's rule: row j of D[k] holds their
+        # coefficients of r^j (zero where a derivative has no such term). Elementwise
+        # products and sums only: every CPU rounds them alike, and so does the native
+        # kernel (controllers/cpp/kernels.cpp); a BLAS dot product's summation order
+        # depends on the CPU's kernel, and a last bit apart grows along a closed loop.
+        D = np.zeros((N, 6, 3 * n))
+        D[:, :, :n] = C
+        D[:, :5, n:2 * n] = C1
+        D[:, :4, 2 * n:] = C2
+        self._D = D
 
-    def _eval(self, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+    def _interval(self, t: float) -> tuple[int, float]:
+        """The node interval k of t and the position r in [0, 1] within it."""
         x = (t % self._period) / self._h
         k = int(x)
         if k >= self._N:  # t % period rounding up to the period
             k = self._N - 1
-        r = x - k
-        pw, pw1, pw2 = self._pw, self._pw1, self._pw2
-        r2 = r * r
-        r3 = r2 * r
-        pw[0], pw[1], pw[2], pw[3], pw[4], pw[5] = 1.0, r, r2, r3, r2 * r2, r2 * r3
-        pw1[:] = pw[:5]
-        pw2[:] = pw[:4]
-        np.dot(pw, self._C[k], out=q)
-        np.dot(pw1, self._C1[k], out=qd)
-        np.dot(pw2, self._C2[k], out=qdd)
+        return k, x - k
+
+    def _horner(self, t: float) -> np.ndarray:
+        """[q; qd; qdd] at t into the block's buffer: ((D5 r + D4) r + ...) r + D0."""
+        k, r = self._interval(t)
+        D, y = self._D[k], self._y
+        np.multiply(D[5], r, out=y)
+        for j in (4, 3, 2, 1):
+            y += D[j]
+            y *= r
+        y += D[0]
+        return y
+
+    def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
+        self._horner(t)
+        return self._out
+
+    def _eval(self, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        n = self.dof
+        y = self._horner(t)
+        q[:], qd[:], qdd[:] = y[:n], y[n:2 * n], y[2 * n:]
+
+    def _sample_into(self, ts: np.ndarray, Q: np.ndarray, QD: np.ndarray,
+                     QDD: np.ndarray) -> None:
+        # _horner on all times at once, the same elementwise operations (rows equal
+        # evaluate(t)'s bit for bit; the check's 20 001 samples in ~10 ms, not 0.2 s).
+        n = self.dof
+        x = np.mod(ts, self._period) / self._h
+        k = np.minimum(x.astype(np.intp), self._N - 1)  # x >= 0: truncation is int(x)
+        r = (x - k)[:, None]
+        D = self._D[k]
+        y = D[:, 5] * r
+        for j in (4, 3, 2, 1):
+            y += D[:, j]
+            y *= r
+        y += D[:, 0]
+        Q[:], QD[:], QDD[:] = y[:, :n], y[:, n:2 * n], y[:, 2 * n:]
 
     @classmethod
     def irb6620_default(cls, robot: Robot, *, name: str = "traj") -> EllipseTrajectory:

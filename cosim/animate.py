@@ -324,8 +324,7 @@ def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
     q, q_d = res["plant.q"][idx], res["traj.q_d"][idx]
     n = robot.dof
     poses = np.array([robot.forward_kinematics(qk) for qk in q])  # (F, n+1, 4, 4)
-    tip = np.array([robot.tip_pose(qk)[:3, 3] for qk in q])
-    tip_d = np.array([robot.tip_pose(qk)[:3, 3] for qk in q_d])
+    tip, tip_d = robot.tip_positions(q), robot.tip_positions(q_d)
     # Per frame and body: origin (3) then rotation (9, row-major), rounded to 1 um / 1e-6:
     # what is drawn; `tip` keeps every digit (the API promises tip_pose exactly).
     bodies = np.concatenate([poses[:, :, :3, 3], poses[:, :, :3, :3].reshape(-1, n + 1, 9)],

@@ -25,9 +25,12 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
+from fmu.description import remembered
+
 from .block import Port
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
+_DESCRIPTIONS: dict[tuple[Any, ...], Any] = {}  # modelDescription.xml by file version
 
 
 def _needed_to_run(name: str) -> bool:
@@ -91,7 +94,8 @@ class FMUBlock:
         self.path = Path(path)
         if not self.path.exists():
             raise ValueError(f"block {name!r}: FMU file {self.path} does not exist")
-        self.md = read_model_description(str(self.path))
+        # Parsed once per process and file version (fmu.remembered): shared, read-only.
+        self.md = remembered(_DESCRIPTIONS, self.path, lambda p: read_model_description(str(p)))
         if self.md.coSimulation is None:
             raise ValueError(f"block {name!r}: {self.path.name} has no co-simulation interface")
         self.fmi3 = self.md.fmiVersion.startswith("3.")

@@ -42,9 +42,7 @@ OSCILLATION_HZ = 2.0
 def flange_paths(robot: Any, res: Result) -> tuple[np.ndarray, np.ndarray]:
     """Desired and actual flange positions from the logged joint signals (the same
     kinematics as the FMU's p_tip output)."""
-    p_des = np.array([robot.tip_pose(q)[:3, 3] for q in res["traj.q_d"]])
-    p_act = np.array([robot.tip_pose(q)[:3, 3] for q in res["plant.q"]])
-    return p_des, p_act
+    return robot.tip_positions(res["traj.q_d"]), robot.tip_positions(res["plant.q"])
 
 
 def controller_label(controller: dict[str, Any]) -> str:

@@ -68,10 +68,9 @@ def _quintic(blk: Any, eng: Any) -> Any:
 
 def _ellipse(blk: Any, eng: Any) -> Any:
     N, n = int(blk._N), int(blk.dof)
-    if blk._C.shape != (N, 6, n) or blk._C1.shape != (N, 5, n) or blk._C2.shape != (N, 4, n):
+    if blk._D.shape != (N, 6, 3 * n):
         return None
-    return eng.ellipse(_c(blk._C).reshape(-1), _c(blk._C1).reshape(-1),
-                       _c(blk._C2).reshape(-1), N, n, float(blk._period), float(blk._h),
+    return eng.ellipse(_c(blk._D).reshape(-1), N, n, float(blk._period), float(blk._h),
                        blk.name)
 
 

@@ -16,6 +16,7 @@ The contract (issue "Nothing lost, nothing silent", item 1):
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -167,6 +168,7 @@ def now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
 
+@functools.cache
 def package_version() -> str:
     try:
         return importlib_metadata.version("soacosim")

@@ -568,8 +568,37 @@ def _umask() -> int:
     return mask
 
 
+def file_identity(path: str | os.PathLike[str]) -> tuple[Any, ...]:
+    """What tells one version of a file from another within a process: its resolved path,
+    device, inode, size and modification time (a rebuilt or replaced file differs in at
+    least one). Key of the per-process caches of what is read from an FMU."""
+    st = os.stat(path)
+    return (os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def remembered(cache: dict[tuple[Any, ...], Any], path: str | os.PathLike[str],
+               read: Any, size: int = 16) -> Any:
+    """`read(path)`, remembered in `cache` by the file's identity: a study or sweep opens
+    the same FMU in every run, and reading its description again costs more than a
+    native run's setup. What is returned is shared between the callers: read-only."""
+    key = file_identity(path)
+    if key not in cache:
+        if len(cache) >= size:
+            cache.clear()
+        cache[key] = read(path)
+    return cache[key]
+
+
+_FINGERPRINTS: dict[tuple[Any, ...], Any] = {}
+
+
 def read_fingerprint(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The robot fingerprint of an FMU (its VendorAnnotations), None when it has none."""
+    found = remembered(_FINGERPRINTS, path, _read_fingerprint)
+    return None if found is None else dict(found)
+
+
+def _read_fingerprint(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     import xml.etree.ElementTree as ET
 
     with zipfile.ZipFile(path) as z:

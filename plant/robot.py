@@ -465,6 +465,11 @@ class Robot:
         return list(self._joint_types)
 
     @property
+    def joint_axes(self) -> np.ndarray:
+        """(n, 3): each joint's unit axis in its body frame (link(k)["axis"] for every k)."""
+        return self._axis.copy()
+
+    @property
     def joint_limits(self) -> JointLimits:
         return self._limits
 
@@ -642,6 +647,11 @@ class Robot:
     def tip_pose(self, q: Any) -> np.ndarray:
         """(4, 4): the flange pose in the base frame."""
         return self._core.tip_pose(q)
+
+    def tip_positions(self, q: Any) -> np.ndarray:
+        """(m, 3): the flange position in the base frame of each row of `q` (m, n), one
+        C++ call for all rows (the same bits as tip_pose(q[i])[:3, 3])."""
+        return self._core.tip_positions(q)
 
     def jacobian(self, q: Any, out: np.ndarray | None = None) -> np.ndarray:
         """(6, n): J = phi_t phi H (eq. 3.22); J qd = [omega; v] of the flange origin."""

@@ -165,3 +165,38 @@ def test_trajectory_bad_parameters(robot):
         EllipseTrajectory(robot, [1.5, 0, 1.5], (0.3, 0.2), -1.0)
     with pytest.raises(ValueError, match="orthonormal"):
         EllipseTrajectory(robot, [1.5, 0, 1.5], (0.3, 0.2), 4.0, axes=[[1, 0, 0], [1, 1, 0]])
+
+
+@pytest.mark.parametrize("make", ["sines", "sines_ramp", "ellipse"])
+def test_sample_rows_are_evaluate(robot, make):
+    """sample() computes every time at once (the limit check's 20 001 samples, issue 13);
+    each row is evaluate(t) to within an ulp or two of its value, before, inside and after
+    a ramp and at period boundaries."""
+    traj = {"sines": lambda: JointSines.irb6620_default(),
+            "sines_ramp": lambda: JointSines.irb6620_default(ramp=1.5),
+            "ellipse": lambda: EllipseTrajectory.irb6620_default(robot)}[make]()
+    times = np.concatenate([np.linspace(-0.5, 9.0, 1901), [0.0, 1.5, 4.0, 8.0,
+                                                          np.nextafter(4.0, 0.0)]])
+    got = traj.sample(times)
+    for k, t in enumerate(times):
+        for g, want in zip(got, traj.evaluate(t), strict=True):
+            np.testing.assert_allclose(g[k], want, rtol=0,
+                                       atol=4e-16 * max(1.0, float(np.abs(want).max())))
+
+
+def test_check_past_the_first_piece_names_the_first_violation(robot):
+    """The check samples piece by piece (SAMPLE_CHUNK times, bounded memory): a speed
+    violation at 30 s, well past the first piece, is found at the same sample as a search
+    of the whole sampled trajectory."""
+    from controllers.trajectory import SAMPLE_CHUNK
+
+    wp = np.zeros((3, 6))
+    wp[2, 0] = 2.0  # joint 1 turns 2 rad in 0.5 s: peak 7.5 rad/s
+    move = QuinticWaypoints([0.0, 30.0, 30.5], wp)
+    ts = np.linspace(0.0, 40.0, 40001)
+    assert 30.0 / 1e-3 > SAMPLE_CHUNK
+    _, QD, _ = move.sample(ts)
+    first = int(np.argmax(np.abs(QD[:, 0]) > robot.joint_limits.velocity[0] * (1 + 1e-12)))
+    with pytest.raises(TrajectoryError, match=rf"joint 'joint_1' speed \S+ rad/s at "
+                                              rf"t = {ts[first]:.4f} s is beyond"):
+        move.check(robot, 40.0)

@@ -80,3 +80,24 @@ def test_scenario_names_both_dofs(tmp_path: Path) -> None:
                        match=r"p\.fmu has 1 joints \(pendulum\), the scenario's robot "
                              r"ABB IRB 6620-150-2\.2 has 6"):
         build_diagram(sc)
+
+
+def test_an_fmu_replaced_at_the_same_path_is_read_anew(tmp_path: Path) -> None:
+    """What is read from an FMU is remembered per process by the file's version (issue
+    13: a study opens the same FMU in every run): a file rebuilt at the same path, here
+    a 5 cm longer arm, is refused, not matched from the earlier read."""
+    from cosim.fmu_block import FMUBlock
+
+    path = tmp_path / "arm.fmu"
+    fmu.build(Robot.irb6620(), path, platforms=["linux64"], sources=False)
+    sc = load("joint_ctc_x1").with_changes(plant={"fmu": str(path)},
+                                           master={"duration": 0.05})
+    d, _ = build_diagram(sc)
+    guid = d.blocks["plant"].md.guid
+    first = fmu.read_fingerprint(path)
+    first["geometry"] = "changed by the caller"  # a copy: the next reader is not affected
+    assert fmu.read_fingerprint(path)["geometry"] != first["geometry"]
+    fmu.build(_robot_with_longer_arm(), path, platforms=["linux64"], sources=False)
+    assert FMUBlock(path).md.guid != guid
+    with pytest.raises(ScenarioError, match="geometry"):
+        build_diagram(sc)

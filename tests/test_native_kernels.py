@@ -188,14 +188,23 @@ CASES: dict[str, tuple[Callable[[], object], Callable[[int], list[np.ndarray]], 
 }
 
 
+# Blocks whose Python arithmetic is elementwise only (no BLAS dot product, whose summation
+# order depends on the CPU's kernel): their kernels repeat it bit for bit on every CPU.
+ELEMENTWISE = {"sines", "sines_ramp", "sines_phase", "quintic", "ellipse", "pd_outer",
+               "torque_limit", "unit_delay", "constant"}
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_kernel_equals_python_block(case):
     make, inputs, period = CASES[case]
     worst, differ, _ = _drive(make(), inputs, period=period)
-    # The bound. The kernels repeat numpy's (OpenBLAS's) summation order, so on this
-    # machine they are bit-identical too (`differ` counts the outputs that are not); another
-    # CPU may pick another BLAS kernel and differ in the last bit, which is not a failure.
+    # The bound. Where a block calls numpy's dot products the kernels repeat
+    # OpenBLAS's Haswell summation order, bit-identical on such a CPU (`differ` counts the
+    # outputs that are not); another CPU (AMD Zen) picks another BLAS kernel and differs in
+    # the last bits, within the bound. The elementwise blocks may not differ anywhere.
     assert worst <= 1e-12, f"{case}: relative difference {worst:.3g} ({differ} not bit-identical)"
+    if case in ELEMENTWISE:
+        assert differ == 0, f"{case}: {differ} outputs not bit-identical"
 
 
 def test_kernels_reset_to_the_initial_state():

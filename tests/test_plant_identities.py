@@ -115,6 +115,21 @@ def test_jacobian_twist_and_pose_derivative(robot):
         assert np.max(np.abs(W + W.T)) < 1e-7 * np.max(np.abs(W))
 
 
+def test_tip_positions_are_the_rows_tip_poses(robot):
+    """tip_positions (one call for a whole log, metrics.flange_paths) gives the same bits
+    as tip_pose per row, on 6, 7 and 12 joints; a bad row is named by row and joint."""
+    Q = np.array([s[0] for s in states(robot, 8)])
+    want = np.array([robot.tip_pose(q)[:3, 3] for q in Q])
+    np.testing.assert_array_equal(robot.tip_positions(Q), want)
+    np.testing.assert_array_equal(robot.tip_positions(Q[::-3].T.copy().T), want[::-3])
+    assert robot.tip_positions(np.empty((0, robot.dof))).shape == (0, 3)
+    with pytest.raises(ValueError, match=rf"shape \(m, {robot.dof}\), got \(3, {robot.dof + 1}\)"):
+        robot.tip_positions(np.zeros((3, robot.dof + 1)))
+    Q[4, robot.dof - 1] = np.inf
+    with pytest.raises(ValueError, match=rf"q\[4, {robot.dof - 1}\] is not finite"):
+        robot.tip_positions(Q)
+
+
 def test_power_balance(robot):
     """dE/dt = qd^T tau without friction, along q(t) = q + t qd + t^2/2 qdd (armature in)."""
     variant = robot._replace(armature=np.linspace(0.2, 1.0, robot.dof))

@@ -40,6 +40,23 @@ inline std::string failure_message(const Kernel& kr, const char* call) {
          ")";
 }
 
+// Whether `h` is a numpy array with flags.writeable False (construction and error paths).
+inline bool read_only(nanobind::handle h) {
+  return nanobind::hasattr(h, "flags") && nanobind::hasattr(h, "dtype") &&
+         !nanobind::cast<bool>(h.attr("flags").attr("writeable"));
+}
+
+// Why an array the native code would write into in place is refused, worded alike by the
+// kernels and the engine: a read-only numpy array is named as such, with what writes there
+// (`writer`), rather than as a wrong type; anything else is told what it must be (`wanted`).
+inline std::string not_writable(nanobind::handle h, const std::string& writer,
+                                const std::string& wanted) {
+  if (read_only(h))
+    return "is a read-only numpy array (its flags.writeable is False) and " + writer +
+           " in place: pass a writable array (e.g. a copy)";
+  return "must be " + wanted + ", got " + std::string(nanobind::type_name(h.type()).c_str());
+}
+
 // Registers the Kernel type and the built-in controller kernels' factories on the module
 // (kernels.cpp); the engine module calls it first.
 void register_kernels(nanobind::module_& m);

@@ -339,12 +339,13 @@ class QuinticK final : public Base {
   Vec t_, T_, P_, DP_;
 };
 
-// controllers.EllipseTrajectory: the quintic Hermite of the interval, q = pw . C[k].
+// controllers.EllipseTrajectory: the quintic Hermite of the interval by Horner's rule on
+// [q; qd; qdd] side by side, EllipseTrajectory._horner operation for operation (elementwise
+// products and sums, no fused multiply-add in this module): the same bits on every CPU.
 class EllipseK final : public Base {
  public:
-  EllipseK(Vec C, Vec C1, Vec C2, int N, int n, double period, double h)
-      : n_(n), N_(N), C_(std::move(C)), C1_(std::move(C1)), C2_(std::move(C2)),
-        period_(period), h_(h) {
+  EllipseK(Vec D, int N, int n, double period, double h)
+      : n_(n), N_(N), D_(std::move(D)), period_(period), h_(h) {
     out_widths = {n_, n_, n_};
   }
 
@@ -360,23 +361,26 @@ class EllipseK final : public Base {
     int k = static_cast<int>(x);
     if (k >= N_) k = N_ - 1;  // t % period rounding up to the period
     const double r = x - k;
-    const double r2 = r * r, r3 = r2 * r;
-    const double pw[6] = {1.0, r, r2, r3, r2 * r2, r2 * r3};
-    if (ports & 1) vec_mat(pw, C_.data() + size_t(k) * 6 * n_, 6, out[0]);
-    if (ports & 2) vec_mat(pw, C1_.data() + size_t(k) * 5 * n_, 5, out[1]);
-    if (ports & 4) vec_mat(pw, C2_.data() + size_t(k) * 4 * n_, 4, out[2]);
+    const size_t w = 3 * size_t(n_);  // a row of D[k]: the r^j coefficients of q, qd, qdd
+    const double* D = D_.data() + size_t(k) * 6 * w;
+    for (int p = 0; p < 3; ++p) {
+      if (!(ports >> p & 1)) continue;
+      for (int i = 0; i < n_; ++i) {
+        const size_t c = size_t(p) * n_ + i;
+        double y = D[5 * w + c] * r;
+        for (int j = 4; j >= 1; --j) {
+          y = y + D[j * w + c];
+          y = y * r;
+        }
+        out[p][i] = y + D[c];
+      }
+    }
     return true;
   }
 
  private:
-  // np.dot(pw[:rows], M) for M (rows, n) C-ordered (BLAS dgemv_n, see dot_col).
-  void vec_mat(const double* pw, const double* M, int rows, double* y) const {
-    const int vec_rows = n_ - (n_ & 3);
-    for (int j = 0; j < n_; ++j) y[j] = dot_col(M + j, n_, pw, rows, j < vec_rows);
-  }
-
   int n_, N_;
-  Vec C_, C1_, C2_;
+  Vec D_;
   double period_, h_;
 };
 
@@ -805,17 +809,6 @@ Kernel* named(std::unique_ptr<Base> b, const std::string& name, const char* kind
 
 soa::Model model_of(nb::dict description) { return soa_nb::model_from_description(description); }
 
-// Why `h` cannot be written in place (construction / error path only): a read-only array
-// is named as such, with what writes there, rather than as a wrong type.
-std::string not_writable(nb::handle h, const char* writer) {
-  const soa_nb::NumpyHead* ro = soa_nb::fast_array(h.ptr(), false);
-  if (ro != nullptr && ro->nd == 1)
-    return std::string("is a read-only numpy array (its flags.writeable is False) and ") +
-           writer + " in place: pass a writable array (e.g. a copy)";
-  return "must be a writable C-contiguous 1-D float64 numpy array, got " +
-         std::string(nb::type_name(h.type()).c_str());
-}
-
 // Pointers to the float64 C-contiguous numpy arrays of `arrays`; outputs must be writable
 // exact ndarrays (the kernel writes into them in place).
 void pointers(const Kernel& self, nb::handle arrays, bool writable, std::vector<double*>& out,
@@ -837,7 +830,8 @@ void pointers(const Kernel& self, nb::handle arrays, bool writable, std::vector<
       const soa_nb::NumpyHead* a = soa_nb::fast_array(h.ptr(), true);
       if (!a || a->nd != 1)
         throw nb::value_error((std::string(what) + "[" + std::to_string(j) + "] " +
-                               not_writable(h, "the kernel writes its values there"))
+                               not_writable(h, "the kernel writes its values there",
+                                            "a writable C-contiguous 1-D float64 numpy array"))
                                   .c_str());
       out[j] = reinterpret_cast<double*>(a->data);
       size = static_cast<size_t>(a->dimensions[0]);
@@ -1018,17 +1012,14 @@ void register_kernels(nb::module_& m) {
         "times"_a, "T"_a, "waypoints"_a, "dp"_a, "dof"_a, "name"_a, own,
         "Kernel of controllers.QuinticWaypoints.");
   m.def("ellipse",
-        [](nb::handle C, nb::handle C1, nb::handle C2, int N, int dof, double period,
-           double h, const std::string& name) {
+        [](nb::handle D, int N, int dof, double period, double h, const std::string& name) {
           const size_t n = dof, nn = N;
-          return named(std::make_unique<EllipseK>(vec_of(C, nn * 6 * n, "C"),
-                                                  vec_of(C1, nn * 5 * n, "C1"),
-                                                  vec_of(C2, nn * 4 * n, "C2"), N, dof,
+          return named(std::make_unique<EllipseK>(vec_of(D, nn * 6 * 3 * n, "D"), N, dof,
                                                   period, h),
                        name, "ellipse");
         },
-        "C"_a, "C1"_a, "C2"_a, "N"_a, "dof"_a, "period"_a, "h"_a, "name"_a, own,
-        "Kernel of controllers.EllipseTrajectory (its Hermite coefficients).");
+        "D"_a, "N"_a, "dof"_a, "period"_a, "h"_a, "name"_a, own,
+        "Kernel of controllers.EllipseTrajectory (its Horner coefficients D).");
   m.def("fourier",
         [](nb::handle C, nb::handle freq2, nb::handle phase2, nb::handle q0,
            const std::string& name) {

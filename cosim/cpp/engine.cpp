@@ -230,19 +230,17 @@ nb::tuple fmu_state(Kernel& kernel) {
 // lists the accepted signatures). Construction only.
 template <typename Array, int Dims>
 Array writable(nb::handle h, const std::string& what) {
-  const bool ndarray = nb::hasattr(h, "flags") && nb::hasattr(h, "dtype");
-  if (ndarray && !nb::cast<bool>(h.attr("flags").attr("writeable")))
-    throw nb::value_error((what + " is a read-only numpy array (flags.writeable is False); "
-                           "the engine writes into it in place: pass a writable array")
-                              .c_str());
-  try {
-    return nb::cast<Array>(h, false);  // no conversion: a copy would not be written back
-  } catch (const nb::cast_error&) {
-    throw nb::value_error((what + " must be a C-contiguous float64 numpy array of " +
-                           std::to_string(Dims) + " dimension(s), got " +
-                           nb::type_name(h.type()).c_str())
-                              .c_str());
+  if (!soacosim::read_only(h)) {
+    try {
+      return nb::cast<Array>(h, false);  // no conversion: a copy would not be written back
+    } catch (const nb::cast_error&) {
+    }
   }
+  throw nb::value_error(
+      (what + " " + soacosim::not_writable(h, "the engine writes into it",
+                                           "a C-contiguous float64 numpy array of " +
+                                               std::to_string(Dims) + " dimension(s)"))
+          .c_str());
 }
 
 // ------------------------------------------------------------------------------ the engine

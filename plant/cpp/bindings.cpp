@@ -193,6 +193,31 @@ class Core {
     return o.result();
   }
 
+  // The flange positions of many configurations (the rows of `q`) in one crossing:
+  // metrics.flange_paths over a whole log (20 001 rows) instead of a tip_pose call per row.
+  // The same kinematics as tip_pose, so the same bits.
+  nb::object tip_positions(nb::handle q) {
+    Arg aq;
+    aq.acquire(q, "q");
+    if (aq.ndim() != 2 || aq.shape(1) != n)
+      throw nb::value_error(("q must have shape (m, " + std::to_string(n) + "), got " +
+                             aq.shape_str())
+                                .c_str());
+    const size_t rows = aq.shape(0);
+    const double* Q = aq.data();
+    for (size_t i = 0; i < rows * n; ++i)
+      if (!std::isfinite(Q[i]))
+        throw nb::value_error(("q[" + std::to_string(i / n) + ", " + std::to_string(i % n) +
+                               "] is not finite (" + std::to_string(Q[i]) + ")")
+                                  .c_str());
+    Out o(nb::none(), nb::make_tuple(rows, 3), {rows, 3});
+    for (size_t i = 0; i < rows; ++i) {
+      soa::kinematics(model, data, MapVec(Q + i * n, n));
+      std::memcpy(o.ptr + 3 * i, data.p_tip.data(), 3 * sizeof(double));
+    }
+    return o.result();
+  }
+
   size_t mass_columns() const { return n + (model.payload_mass > 0.0 ? 1 : 0); }
 
   nb::object mass_regressor(nb::handle q, nb::handle qd, nb::handle qdd, nb::handle out) {
@@ -293,6 +318,7 @@ NB_MODULE(_soa, m) {
       .def("tip_twist", &Core::tip_twist, "q"_a, "qd"_a)
       .def("forward_kinematics", &Core::forward_kinematics, "q"_a)
       .def("tip_pose", &Core::tip_pose, "q"_a)
+      .def("tip_positions", &Core::tip_positions, "q"_a)
       .def("mass_regressor", &Core::mass_regressor, "q"_a, "qd"_a, "qdd"_a,
            "out"_a = nb::none())
       .def("regressor", &Core::regressor, "q"_a, "qd"_a, "qdd"_a, "out"_a = nb::none())
