@@ -179,6 +179,9 @@ def test_nearest_consistent_inertia_against_brute_force():
 def test_repair_inertia_in_urdf(tmp_path):
     R = Rotation.from_rotvec([0.4, -0.3, 0.8]).as_matrix()
     bad = R @ np.diag([0.01, 0.01, 0.03]) @ R.T  # 0.01 + 0.01 < 0.03
+    # exactly symmetric, as the URDF's six values make it: R D R^T through BLAS is not
+    # always (it is not on AMD Zen), and the repair's distance is compared exactly below
+    bad = np.triu(bad) + np.triu(bad, 1).T
     v = {k: repr(float(x)) for k, x in zip(("ixx", "ixy", "ixz", "iyy", "iyz", "izz"),
                                            bad[np.triu_indices(3)], strict=True)}
     link2 = ('<link name="l2"><inertial><origin xyz="0.1 0.2 0"/><mass value="3"/><inertia '
