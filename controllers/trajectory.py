@@ -635,24 +635,23 @@ class EllipseTrajectory(Trajectory):
             k = self._N - 1
         return k, x - k
 
-    def _horner(self, t: float) -> np.ndarray:
-        """[q; qd; qdd] at t into the block's buffer: ((D5 r + D4) r + ...) r + D0."""
+    def _horner(self, t: float, y: np.ndarray) -> None:
+        """[q; qd; qdd] at t into y (3n): ((D5 r + D4) r + ...) r + D0."""
         k, r = self._interval(t)
-        D, y = self._D[k], self._y
+        D = self._D[k]
         np.multiply(D[5], r, out=y)
         for j in (4, 3, 2, 1):
             y += D[j]
             y *= r
         y += D[0]
-        return y
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
-        self._horner(t)
+        self._horner(t, self._y)
         return self._out
 
     def _eval(self, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
-        n = self.dof
-        y = self._horner(t)
+        n, y = self.dof, np.empty(3 * self.dof)  # not the block's outputs: evaluate() is pure
+        self._horner(t, y)
         q[:], qd[:], qdd[:] = y[:n], y[n:2 * n], y[2 * n:]
 
     def _sample_into(self, ts: np.ndarray, Q: np.ndarray, QD: np.ndarray,

@@ -571,7 +571,10 @@ def _umask() -> int:
 def file_identity(path: str | os.PathLike[str]) -> tuple[Any, ...]:
     """What tells one version of a file from another within a process: its resolved path,
     device, inode, size and modification time (a rebuilt or replaced file differs in at
-    least one). Key of the per-process caches of what is read from an FMU."""
+    least one: soacosim writes an FMU under a temporary name and renames it, a new inode;
+    only a same-size rewrite in place within the file system's timestamp resolution, a
+    few ms, would look the same). Key of the per-process caches of what is read from an
+    FMU."""
     st = os.stat(path)
     return (os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
 

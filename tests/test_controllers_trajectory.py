@@ -200,3 +200,15 @@ def test_check_past_the_first_piece_names_the_first_violation(robot):
     with pytest.raises(TrajectoryError, match=rf"joint 'joint_1' speed \S+ rad/s at "
                                               rf"t = {ts[first]:.4f} s is beyond"):
         move.check(robot, 40.0)
+
+
+def test_evaluate_leaves_the_blocks_outputs(robot):
+    """evaluate(t) returns new arrays and leaves what outputs() last gave (the ellipse's
+    outputs are views of one Horner buffer)."""
+    for traj in (JointSines.irb6620_default(), EllipseTrajectory.irb6620_default(robot)):
+        out = traj.outputs(0.7, {})
+        kept = {k: v.copy() for k, v in out.items()}
+        traj.evaluate(2.3)
+        traj.sample([1.1, 3.3])
+        for k, v in out.items():
+            np.testing.assert_array_equal(v, kept[k])
