@@ -32,9 +32,9 @@ class Core {
 
   explicit Core(nb::dict d, std::vector<std::string> names)
       : model(model_from_description(d)),
-        link_names(std::move(names)),
         data(model),
         n(model.n),
+        link_names(std::move(names)),
         zero(soa::VecX::Zero(model.n)),
         shape_n(nb::int_(n)),
         shape_nn(nb::make_tuple(n, n)),
