@@ -145,16 +145,26 @@ def test_local_and_external_cluster_same_rows_killed_worker_and_failed_rows(
     assert "failed: 12" in (out_local / "report.md").read_text()
 
     with dask_cluster(2) as (addr, procs):
+        victims = spawned_workers(procs[1].pid)
+        assert len(victims) == 1
+        from distributed import Client
+
+        with Client(addr, timeout="20s") as c:
+            # Both workers import the run stack first: a run takes ~50 ms, and a worker
+            # still in its first import (~1 s) could see the other take every run.
+            c.run(lambda: __import__("cosim.sweep"))
+            victim = next(a for a, pid in c.run(os.getpid).items() if pid == victims[0].pid)
         out = tmp_path / "ext"
         p = soacosim("sweep", str(sweep_file), "--out", str(out), "--scheduler", addr)
         journal = out / "journal.jsonl"
 
-        def lines():
-            return len(journal.read_text().splitlines()) if journal.exists() else 0
+        def workers() -> set[str]:
+            text = journal.read_text() if journal.exists() else ""
+            # complete lines only: the sweep may be writing the last one
+            return {json.loads(ln).get("worker") for ln in text.split("\n")[:-1] if ln.strip()}
 
-        wait_until(lambda: lines() >= 2, 120, "2 runs done", p)
-        victims = spawned_workers(procs[1].pid)
-        assert len(victims) == 1
+        # Killed once it has finished a run: that row stays its own, the rest go elsewhere.
+        wait_until(lambda: victim in workers(), 120, "a run done by the worker to kill", p)
         kill9(victims[0])
         stdout, stderr = p.communicate(timeout=240)
     assert p.returncode == 0, stderr
