@@ -152,6 +152,15 @@ class Trajectory(BlockBase):
 
 
 # --------------------------------------------------------------------- joint sines
+def _ramp_weights(x: Any, r: float) -> tuple[Any, Any, Any]:
+    """The ramp g = 10 x^3 - 15 x^4 + 6 x^5 at x = t / r and its time derivatives g', g''
+    (floats or arrays alike)."""
+    g = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+    g1 = 30.0 * x * x * (1.0 - x) ** 2 / r
+    g2 = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (r * r)
+    return g, g1, g2
+
+
 class JointSines(Trajectory):
     """q_d,i(t) = offset_i + s(t) A_i sin(2 pi f_i t + phase_i), per joint (thesis §6.6).
 
@@ -250,10 +259,7 @@ class JointSines(Trajectory):
             np.multiply(self._Aw2, s, out=qdd)
             np.negative(qdd, out=qdd)
             return
-        x = max(t, 0.0) / r
-        g = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
-        g1 = 30.0 * x * x * (1.0 - x) ** 2 / r
-        g2 = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (r * r)
+        g, g1, g2 = _ramp_weights(max(t, 0.0) / r, r)
         # q = off + g A sin; qd = g' A sin + g A w cos; qdd = g'' A sin + 2 g' A w cos
         # - g A w^2 sin
         np.multiply(self._A, s, out=q)      # A sin
@@ -282,10 +288,7 @@ class JointSines(Trajectory):
         r = self._ramp
         ramping = np.flatnonzero(ts < r) if r != 0.0 else ()
         if len(ramping):
-            x = (np.maximum(ts[ramping], 0.0) / r)[:, None]
-            g = x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
-            g1 = 30.0 * x * x * (1.0 - x) ** 2 / r
-            g2 = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x) / (r * r)
+            g, g1, g2 = _ramp_weights((np.maximum(ts[ramping], 0.0) / r)[:, None], r)
             a_s, aw_c = Q[ramping], QD[ramping]
             QDD[ramping] = QDD[ramping] * g + g2 * a_s + (2.0 * g1) * aw_c
             QD[ramping] = aw_c * g + g1 * a_s
@@ -635,23 +638,25 @@ class EllipseTrajectory(Trajectory):
             k = self._N - 1
         return k, x - k
 
-    def _horner(self, t: float, y: np.ndarray) -> None:
-        """[q; qd; qdd] at t into y (3n): ((D5 r + D4) r + ...) r + D0."""
-        k, r = self._interval(t)
-        D = self._D[k]
-        np.multiply(D[5], r, out=y)
+    @staticmethod
+    def _horner(D: np.ndarray, r: Any, y: np.ndarray) -> None:
+        """[q; qd; qdd] into y: ((D5 r + D4) r + ...) r + D0, for one time (D (6, 3n), r a
+        float, y (3n,)) or many (D (m, 6, 3n), r (m, 1), y (m, 3n)): the same operations."""
+        np.multiply(D[..., 5, :], r, out=y)
         for j in (4, 3, 2, 1):
-            y += D[j]
+            y += D[..., j, :]
             y *= r
-        y += D[0]
+        y += D[..., 0, :]
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
-        self._horner(t, self._y)
+        k, r = self._interval(t)
+        self._horner(self._D[k], r, self._y)
         return self._out
 
     def _eval(self, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
         n, y = self.dof, np.empty(3 * self.dof)  # not the block's outputs: evaluate() is pure
-        self._horner(t, y)
+        k, r = self._interval(t)
+        self._horner(self._D[k], r, y)
         q[:], qd[:], qdd[:] = y[:n], y[n:2 * n], y[2 * n:]
 
     def _sample_into(self, ts: np.ndarray, Q: np.ndarray, QD: np.ndarray,
@@ -661,13 +666,8 @@ class EllipseTrajectory(Trajectory):
         n = self.dof
         x = np.mod(ts, self._period) / self._h
         k = np.minimum(x.astype(np.intp), self._N - 1)  # x >= 0: truncation is int(x)
-        r = (x - k)[:, None]
-        D = self._D[k]
-        y = D[:, 5] * r
-        for j in (4, 3, 2, 1):
-            y += D[:, j]
-            y *= r
-        y += D[:, 0]
+        y = np.empty((ts.size, 3 * n))
+        self._horner(self._D[k], (x - k)[:, None], y)
         Q[:], QD[:], QDD[:] = y[:, :n], y[:, n:2 * n], y[:, 2 * n:]
 
     @classmethod
