@@ -355,7 +355,7 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     _check_steps(data, where)
     _check_used(data, raw, where)
     if data["plant"]["fmu"] != "default":
-        from fmu.cli import readable_fmu
+        from fmu.description import readable_fmu
 
         try:
             readable_fmu(_relative_to(path, data["plant"]["fmu"]), "[plant].fmu =")

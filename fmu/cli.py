@@ -15,9 +15,10 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import zipfile
 from pathlib import Path
 from typing import NoReturn
+
+from .description import readable_fmu
 
 ROBOTS = ("irb6620",)
 PLATFORMS = ("linux64", "win64", "darwin64")  # fmu.PLATFORMS (not imported: startup time)
@@ -50,24 +51,6 @@ def _positive(text: str) -> float:
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
     return value
-
-
-def readable_fmu(path: str | Path, what: str = "FMU") -> Path:
-    """`path` as a Path if it is an FMU archive with a modelDescription.xml; otherwise
-    ValueError naming `what` (a flag or field) and the file."""
-    p = Path(path)
-    if not p.exists():
-        raise ValueError(f"{what} {p}: no such file")
-    if p.is_dir():
-        raise ValueError(f"{what} {p}: is a directory, not an .fmu file")
-    try:
-        with zipfile.ZipFile(p) as z:
-            if "modelDescription.xml" not in z.namelist():
-                raise ValueError(f"{what} {p}: not an FMU (the archive has no "
-                                 "modelDescription.xml)")
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise ValueError(f"{what} {p}: not an FMU (not a zip archive: {exc})") from None
-    return p
 
 
 def fmi_versions(text: str) -> list[int]:

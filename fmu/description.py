@@ -667,3 +667,21 @@ def spec_from_json(path: str | os.PathLike[str]) -> dict[str, Any]:
         "torque_limits": [float(link.get("torque_limit", math.inf)) for link in links],
         "provenance": dict(doc.get("provenance") or {}),
     }
+
+
+def readable_fmu(path: str | Path, what: str = "FMU") -> Path:
+    """`path` as a Path if it is an FMU archive with a modelDescription.xml; otherwise
+    ValueError naming `what` (a flag or field) and the file."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"{what} {p}: no such file")
+    if p.is_dir():
+        raise ValueError(f"{what} {p}: is a directory, not an .fmu file")
+    try:
+        with zipfile.ZipFile(p) as z:
+            if "modelDescription.xml" not in z.namelist():
+                raise ValueError(f"{what} {p}: not an FMU (the archive has no "
+                                 "modelDescription.xml)")
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ValueError(f"{what} {p}: not an FMU (not a zip archive: {exc})") from None
+    return p

@@ -102,7 +102,7 @@ def _step_run_happens(settings: dict[str, Any], n: int) -> bool:
 
 def run_cli(args: argparse.Namespace) -> int:
     """The `analyze` handler: returns the exit status (1 if the loop is flagged unstable)."""
-    from fmu.cli import readable_fmu
+    from fmu.description import readable_fmu
     from plant.robot import Robot
 
     from .linearize import operating_point
