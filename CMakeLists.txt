@@ -53,7 +53,7 @@ target_link_libraries(_engine PRIVATE soa_core ${CMAKE_DL_LIBS})
 # engines agree bit for bit here and within 1e-12 on other CPUs. soa_core needs no flag: both
 # engines call the same compiled core.
 target_compile_options(_engine PRIVATE -O3 -ffp-contract=off)
-install(TARGETS _engine LIBRARY DESTINATION cosim)
+install(TARGETS _engine LIBRARY DESTINATION cosim/core)
 install(FILES controllers/cpp/soacosim_kernel.h DESTINATION cosim/include)  # user kernels' ABI
 
 # The FMU binary (fmu/CMakeLists.txt), when present.

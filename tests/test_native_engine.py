@@ -35,7 +35,7 @@ from plant import Robot
 
 
 def test_the_engine_is_built():
-    """`pip install .` builds cosim._engine: a missing module is a failure, not a skip."""
+    """`pip install .` builds cosim.core._engine: a missing module is a failure, not a skip."""
     assert available()
 
 SCENARIOS = sorted((Path(__file__).parents[1] / "cosim" / "scenarios").glob("*.toml"))
@@ -572,7 +572,7 @@ def test_on_step_auto_runs_python_native_calls_it_at_every_step():
 def test_native_refused_without_the_compiled_module():
     """engine="native" names what prevents it; auto falls back to the Python master."""
     code = (
-        "import sys; sys.modules['cosim._engine'] = None\n"
+        "import sys; sys.modules['cosim.core._engine'] = None\n"
         "import numpy as np\n"
         "from cosim import Diagram, Master, Constant\n"
         "from cosim.engine import EngineUnavailable\n"
@@ -585,7 +585,7 @@ def test_native_refused_without_the_compiled_module():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=Path(__file__).parents[1], check=True).stdout
     assert out.splitlines()[0] == "python"
-    assert "refused: the native engine module cosim._engine is not built" in out
+    assert "refused: the native engine module cosim.core._engine is not built" in out
 
 
 def test_scenario_field_and_cli_flag_choose_the_engine(tmp_path):

@@ -29,7 +29,7 @@ from cosim.scenario import build_diagram, load, shipped
 from plant import Robot
 
 ROOT = Path(__file__).resolve().parent.parent
-eng = pytest.importorskip("cosim._engine")
+eng = pytest.importorskip("cosim.core._engine")
 
 ROBOT = Robot.irb6620()
 MODEL = ROBOT.scaled(1.5)

@@ -17,7 +17,7 @@ closed-loop eigenvalues on both sides of every reported margin.
 Parts:
 Modules: `linearize` (operating points, plant), `mimo` (the CTC law linearised, MIMO loop),
 `loop` (per-joint loop), `prediction` (simulation oracle, step prediction), `report`
-(analyze(), figures, CLI).
+(analyze(), figures).
 
 1. `linearize_fmu` / `linearize_core`: A, B of the plant at an operating point from the FMU's
    model-exchange directional derivatives, and from central differences of the core.
@@ -27,7 +27,7 @@ Modules: `linearize` (operating points, plant), `mimo` (the CTC law linearised, 
    mismatched) model; its eigenvalues.
 4. `step_prediction`: a small reference step run through a fixed-step sampled loop over the
    FMU (or the core) beside the exact linear prediction of the sampled loop.
-5. `register(subparsers)` (module `cli`): the `soacosim analyze` command.
+The `soacosim analyze` command that drives them is cosim/cli/analyze.py.
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-# name -> submodule. The names load on first use (PEP 562), so `soacosim` and
-# `from cosim.analysis.cli import register` do not import python-control and scipy.
+# name -> submodule. The names load on first use (PEP 562), so `soacosim` and its
+# `analyze` command do not import python-control and scipy until they run.
 _EXPORTS = {
     "linearize": ("_MARGIN_CHECK", "NOMINAL_POSE_6", "OperatingPoint", "_FmuME", "_gain",
                   "_plant_ss", "_vector", "default_pose", "linearize_core", "linearize_fmu",
@@ -49,7 +49,6 @@ _EXPORTS = {
                    "simulate_ctc", "simulate_ctc_master", "step_prediction"),
     "report": ("DEFAULTS", "_json_num", "_read_scenario", "analyze", "default_fmu_path",
                "format_table", "write_figures"),
-    "cli": ("_cli_vector", "main", "register", "run_cli"),
 }
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 __all__ = sorted(name for name in _WHERE if not name.startswith("_"))

@@ -195,9 +195,9 @@ def simulate_ctc_master(fmu_path: str | Path, robot: Robot, model: Robot, *, kp:
     same instant), so this is the delay-0 loop of `simulate_ctc`."""
     import controllers as ctl
 
-    from ..diagram import Diagram
-    from ..fmu_block import FMUBlock
-    from ..master import simulate
+    from ..core.diagram import Diagram
+    from ..core.fmu_block import FMUBlock
+    from ..core.master import simulate
 
     n = robot.dof
     q0 = _vector(q0, n, "q0")

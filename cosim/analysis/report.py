@@ -358,6 +358,3 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(f"FLAG: {flag}")
     return "\n".join(lines)
 
-
-# the command line lives in cli.py (it imports no control-systems code until it runs)
-from .cli import _cli_vector, main, register, run_cli  # noqa: E402,F401

@@ -13,8 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .outputs import atomic_file  # noqa: E402
-from .result import Result  # noqa: E402
+from ..results.outputs import atomic_file  # noqa: E402
+from ..results.result import Result  # noqa: E402
 
 
 def _joint_grid(n: int, title: str) -> tuple[Any, np.ndarray]:

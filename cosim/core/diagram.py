@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .block import Block
+from .protocol import Block
 
 
 class DiagramError(ValueError):

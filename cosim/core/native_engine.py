@@ -1,7 +1,7 @@
 """The native engine of cosim.Master (issue 13): the master's schedule run in C++.
 
 `run_native(master, ...)` compiles a Master (its schedule with partial-port calls, block
-periods, drivers, logged ports) into a `cosim._engine.Engine`:
+periods, drivers, logged ports) into a `cosim.core._engine.Engine`:
 
 - one signal buffer per output port: a slice of one numpy arena, or for an FMU the FMU
   block's own output buffer (so fmi2GetReal writes where FMUBlock writes);
@@ -34,9 +34,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..results.outputs import OutputError
+from ..results.result import Result
 from .fmu_block import FMUBlock, FMUError
-from .outputs import OutputError
-from .result import Result
 
 if TYPE_CHECKING:
     from .master import LogSink, Master
@@ -55,7 +55,7 @@ def _engine_module() -> Any:
     try:
         from . import _engine
     except ImportError as exc:
-        raise EngineUnavailable(f"the native engine module cosim._engine is not built "
+        raise EngineUnavailable(f"the native engine module cosim.core._engine is not built "
                                 f"({exc}); reinstall the package (pip install .) or use "
                                 f"engine='python'") from exc
     return _engine

@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from .result import Result
-from .scenario import Scenario
+from ..results.result import Result
+from ..scenario import Scenario
 
 # Estimate blocks whose `m_hat` output the metrics read, in the diagram's names.
 ESTIMATE_SIGNALS = ("actc.m_hat", "slotine.m_hat")
@@ -224,3 +224,14 @@ def metrics(sc: Scenario, res: Result, ctx: dict[str, Any], *,
     if "plant.qd" in res:
         rec.update(joint_limit_metrics(ctx["robot"], res))
     return rec
+
+
+def fastest_joint(r: dict[str, Any]) -> tuple[int, float] | None:
+    """(joint, 1-based; its largest speed over its datasheet limit) of a run record, the
+    joint nearest its speed limit; None for older records and robots without limits."""
+    ratios = {j: v for j, v in enumerate(r.get("speed_ratio_per_joint") or [], start=1)
+              if v is not None}
+    if not ratios:
+        return None
+    joint = max(ratios, key=ratios.__getitem__)
+    return joint, ratios[joint]

@@ -27,7 +27,7 @@ from fmpy.fmi3 import FMU3Slave
 
 from fmu.description import remembered
 
-from .block import Port
+from .protocol import Port
 
 _INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 _DESCRIPTIONS: dict[tuple[Any, ...], Any] = {}  # modelDescription.xml by file version

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..report.metrics import fastest_joint
+
 JOINT_FACTORS = ("1", "1.5", "2", "0.5")
 ELLIPSE_FACTORS = ("1", "1.5", "2")
 THESIS_CASES = [f"joint_{c}_x{f}" for f in JOINT_FACTORS for c in ("ctc", "actc")] + [
@@ -185,17 +187,6 @@ def table(records: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def fastest_joint(r: dict[str, Any]) -> tuple[int, float] | None:
-    """(joint, 1-based; its largest speed over its datasheet limit) of a run record, the
-    joint nearest its speed limit; None for older records and robots without limits."""
-    ratios = {j: v for j, v in enumerate(r.get("speed_ratio_per_joint") or [], start=1)
-              if v is not None}
-    if not ratios:
-        return None
-    joint = max(ratios, key=ratios.__getitem__)
-    return joint, ratios[joint]
-
-
 def _speed(r: dict[str, Any]) -> str:
     """The largest joint speed over its datasheet limit, marked when above 1 (the plant left
     the robot's speed range; the run is kept in the table, flagged, not averaged away)."""
@@ -247,9 +238,3 @@ def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],
             lines.append(f"![{r['scenario']} {f}]({r['scenario']}/{f})")
     return "\n".join(lines) + "\n"
 
-
-def run_study(*args: Any, **kwargs: Any) -> dict[str, Any]:
-    """The study runner (cosim/study.py), kept importable from here."""
-    from .study import run_study as run
-
-    return run(*args, **kwargs)

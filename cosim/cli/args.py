@@ -87,3 +87,23 @@ def positive_numbers(text: str) -> list[float]:
     if any(v <= 0.0 for v in values):
         raise argparse.ArgumentTypeError(f"must be numbers > 0, got {text!r}")
     return values
+
+
+def add_study_output_flags(p: argparse.ArgumentParser) -> None:
+    """--overwrite | --resume and --dashboard-address of the multi-run commands."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--overwrite", action="store_true",
+                   help="replace a non-empty output folder whole")
+    g.add_argument("--resume", action="store_true",
+                   help="continue a study in --out: compute only the runs that are not "
+                        "complete (verified by their manifests) or whose scenario changed")
+    p.add_argument("--dashboard-address", default=":8787", metavar="ADDR",
+                   help="the local cluster's Dask dashboard (default :8787; ':0' any free "
+                        "port)")
+
+
+ENGINE_HELP = ("the master's engine of every run: auto runs natively what it can (a block "
+                "without a native kernel is called back in Python), native fails a run it "
+                "cannot run natively, python is the reference loop; the logs agree to 1e-12 "
+                "(docs/engine.md) [auto, or a scenario's own [master] engine where it sets "
+                "one]")

@@ -10,9 +10,9 @@ import html
 from pathlib import Path
 from typing import Any
 
+from ..results.outputs import atomic_write_text
 from .animate import LIBRARY_NAME, write_animation, write_library
-from .outputs import atomic_write_text
-from .thesis import fastest_joint
+from .metrics import fastest_joint
 
 ANIMATION = "animation.html"
 COMPARE_DIR = "compare"

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .block import Port
+from .protocol import Port
 
 __all__ = ["NativeBlock"]
 

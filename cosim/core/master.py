@@ -28,9 +28,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..results.outputs import OutputError
+from ..results.result import Result
 from .diagram import Call, Diagram
-from .outputs import OutputError
-from .result import Result
 
 
 class SimulationError(RuntimeError):
@@ -290,7 +290,7 @@ class Master:
         # names the signal, so numpy's overflow warnings would only repeat it.
         with _StopFlag() as stop, np.errstate(over="ignore"):
             if self.engine != "python":
-                from .engine import EngineUnavailable, run_native
+                from .native_engine import EngineUnavailable, run_native
 
                 try:
                     return run_native(self, t_end, t0, on_step, log_to, stop)

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .outputs import (
+from ..results.outputs import (
     OutputError,
     atomic_file,
     atomic_write_text,
@@ -43,8 +43,9 @@ from .outputs import (
     verify,
     write_manifest,
 )
-from .scenario import SCHEMA, Scenario, ScenarioError, _explicit, check, load
-from .study import (
+from ..scenario import SCHEMA, Scenario, ScenarioError, check, load
+from ..scenario.schema import _explicit
+from .pool import (
     StudyInterrupted,
     Task,
     execute,
@@ -53,6 +54,8 @@ from .study import (
     scenario_hash,
     worker_identity,
 )
+
+SWEEP_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -390,7 +393,7 @@ def _get(data: dict[str, Any], path: str) -> Any:
 
 
 def _dof(sc: Scenario) -> int:
-    from .scenario import robot_of
+    from ..scenario import robot_of
 
     return robot_of(sc).dof
 
@@ -412,7 +415,7 @@ def _metric_names(sw: Sweep) -> list[str]:
 def sweep_task(data: dict[str, Any], base_path: str | None, keep: str | None,
                metrics: list[str] | None, engine: str | None = None) -> dict[str, Any]:
     """Run one scenario of a sweep; a failing run gives a `failed` row with its message."""
-    from .master import SimulationError
+    from ..core.master import SimulationError
     from .runner import run_scenario
 
     t0 = time.perf_counter()
@@ -427,7 +430,7 @@ def sweep_task(data: dict[str, Any], base_path: str | None, keep: str | None,
             if keep is None:
                 _, rec = run_scenario(sc, progress=False, engine=engine)
             else:
-                from .study import _run_into
+                from .pool import _run_into
 
                 rec = _run_into(sc, Path(keep), plot=False, engine=engine)
         rec = {k: v for k, v in rec.items() if k != "wall_time_s"}
@@ -759,7 +762,7 @@ def _edges(v: list[float]) -> np.ndarray:
 def predicted_stable(sw: Sweep, kp: float, kv: float) -> bool:
     """The sampled-loop prediction (cosim.analysis.joint_loop): one joint of CTC with the
     controller's mass factor, zero-order hold at the master step and a one-sample delay."""
-    from .analysis.loop import joint_loop
+    from ..analysis.loop import joint_loop
 
     d = sw.runs[0].data
     # alpha: the controller's masses over the plant's (joint_loop's model error)
@@ -842,14 +845,14 @@ def _fmt(v: Any) -> str:
 
 def shipped_sweeps() -> list[Path]:
     """The example sweep files that come with the package (cosim/sweeps/)."""
-    return sorted(Path(__file__).with_name("sweeps").glob("*.toml"))
+    return sorted(SWEEP_DIR.glob("*.toml"))
 
 
 def resolve(path: str) -> Path:
     """A sweep file, or the name of a shipped one."""
     p = Path(path)
     if not p.exists():
-        cand = Path(__file__).with_name("sweeps") / f"{p.name}.toml"
+        cand = SWEEP_DIR / f"{p.name}.toml"
         if cand.exists():
             return cand
     return p

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ..argtypes import (
+from .args import (
     Parser,
     nonnegative_float,
     nonnegative_int,
@@ -91,7 +91,7 @@ def _step_run_happens(settings: dict[str, Any], n: int) -> bool:
     """analyze() runs the step only when every per-joint sampled loop is stable."""
     import numpy as np
 
-    from .loop import joint_loop
+    from ..analysis.loop import joint_loop
 
     kp = np.broadcast_to(np.asarray(settings["kp"], dtype=float), (n,))
     kv = np.broadcast_to(np.asarray(settings["kv"], dtype=float), (n,))
@@ -105,8 +105,8 @@ def run_cli(args: argparse.Namespace) -> int:
     from fmu.description import readable_fmu
     from plant.robot import Robot
 
-    from .linearize import operating_point
-    from .report import DEFAULTS, _read_scenario, analyze, default_fmu_path, format_table
+    from ..analysis.linearize import operating_point
+    from ..analysis.report import DEFAULTS, _read_scenario, analyze, default_fmu_path, format_table
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -1,6 +1,6 @@
 """Native kernels of the shipped blocks, for the native engine (issue 13).
 
-`kernel_for(block, period)` returns a `cosim._engine.Kernel` that behaves exactly like
+`kernel_for(block, period)` returns a `cosim.core._engine.Kernel` that behaves exactly like
 `block` as the Python master drives it (validate_inputs off, the master checking every
 signal), built from the block's own parameters and precomputed arrays so that the same
 floating-point operations run in the same order (controllers/cpp/kernels.cpp). It returns
@@ -162,7 +162,7 @@ def _native_block(blk: Any, eng: Any) -> Any:
 def _makers() -> dict[type, Callable[[Any, Any], Any]]:
     import controllers as ctl
 
-    from .blocks import Constant, UnitDelay
+    from .library import Constant, UnitDelay
     from .native_block import NativeBlock
 
     return {
@@ -236,10 +236,10 @@ def failure_type(kernel: Any) -> str:
 
 def include_dir() -> Path:
     """The folder of the installed soacosim_kernel.h (the user kernel ABI)."""
-    here = Path(__file__).resolve().parent
-    candidates = [here / "include"]
-    candidates += [Path(p) / "include" for p in getattr(sys.modules[__package__], "__path__", [])]
-    candidates.append(here.parent / "controllers" / "cpp")  # a source checkout
+    package = Path(__file__).resolve().parent.parent  # cosim/
+    candidates = [package / "include"]
+    candidates += [Path(p) / "include" for p in getattr(sys.modules["cosim"], "__path__", [])]
+    candidates.append(package.parent / "controllers" / "cpp")  # a source checkout
     for folder in candidates:
         if (folder / "soacosim_kernel.h").is_file():
             return folder

@@ -15,17 +15,17 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from .master import Master, SimulationError, SimulationInterrupted
-from .metrics import metrics
-from .outputs import (
+from ..core.master import Master, SimulationError, SimulationInterrupted
+from ..report.metrics import metrics
+from ..results.outputs import (
     OutputError,
     OutputExistsError,
     RunFolder,
     atomic_write_text,
     check_free_space,
 )
-from .result import BYTES_PER_VALUE, ParquetLog, Result, parse_formats, versions
-from .scenario import Scenario, build_diagram
+from ..results.result import BYTES_PER_VALUE, ParquetLog, Result, parse_formats, versions
+from ..scenario import Scenario, build_diagram
 
 # Figures of a long run show every k-th sample, at most this many (metrics use them all).
 FIGURE_SAMPLES = 50_000
@@ -110,7 +110,7 @@ def _run_in_memory(sc: Scenario, progress: bool | None) -> tuple[Result, dict[st
 
 
 def _metadata(sc: Scenario, diagram: Any, ctx: dict[str, Any]) -> dict[str, Any]:
-    from .animate import URDF_RECORD, urdf_record
+    from ..report.animate import URDF_RECORD, urdf_record
 
     meta = {"scenario": sc.data, "scenario_file": str(sc.path) if sc.path else None,
             "diagram": str(diagram), "fmu": ctx["fmu"], "versions": versions()}
@@ -146,7 +146,7 @@ def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, An
         rec = metrics(sc, res, ctx)
         rec["wall_time_s"] = wall
         if plot:
-            from .plots import run_figures
+            from ..report.figures import run_figures
 
             rec["figures"] = [str(p.relative_to(tmp)) for p in
                               run_figures(res.decimated(FIGURE_SAMPLES), ctx, tmp, sc.name)]

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .block import Port
+from .protocol import Port
 
 
 class UnitDelay:

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from .outputs import atomic_write_bytes, atomic_write_text
-from .result import Result
+from ..results.outputs import atomic_write_bytes, atomic_write_text
+from ..results.result import Result
 
 LIBRARY_NAME = "three.min.js"
 DEFAULT_FPS = 25.0
@@ -81,7 +81,7 @@ def load_run(run_dir: str | Path) -> Result:
 def _robot_and_limits(meta: dict[str, Any], where: Path) -> tuple[Any, np.ndarray]:
     """The run's robot (from the scenario in its metadata; a URDF robot from the file the
     run recorded) and its torque limits (inf where the run had none)."""
-    from .scenario import recheck, robot_of
+    from ..scenario import recheck, robot_of
 
     if "scenario" not in meta:
         raise ValueError(f"{where}/metadata.json: no 'scenario' (which robot ran?)")

@@ -1,0 +1,232 @@
+"""The thesis study on the pool: its runs as Dask tasks, resume, summary, report and checks
+(the cases, checks and report text are studies/thesis.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from ..results.outputs import (
+    OutputError,
+    atomic_write_json,
+    atomic_write_text,
+    now,
+    verify,
+    write_manifest,
+)
+from ..scenario import SCENARIO_DIR, load
+from .pool import (
+    StudyInterrupted,
+    Task,
+    content_hash,
+    execute,
+    prepare_target,
+    remove_stale_temporaries,
+    scenario_hash,
+    worker_identity,
+)
+from .thesis import (
+    EXCITATION_CASES,
+    INERTIAL_CASES,
+    PAYLOAD_CASES,
+    RECOMMENDED_CASES,
+    THESIS_CASES,
+    _report,
+    acceptance,
+)
+
+
+def _run_into(sc: Any, target: Path, plot: bool, engine: str | None = None) -> dict[str, Any]:
+    """One scenario into its own run folder (owned and atomic, cosim/outputs.py); `engine`
+    (None: the scenario's) as run_scenario's."""
+    from .runner import run_scenario
+
+    _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False,
+                          engine=engine)
+    return rec
+
+
+def study_scenario(name: str, duration: float | None = None) -> Any:
+    """A shipped scenario of the study, with its duration replaced when one is given."""
+    sc = load(SCENARIO_DIR / f"{name}.toml")
+    if duration is not None:
+        sc = sc.with_changes(master={"duration": duration})
+    return sc
+
+
+def study_task(name: str, out: str, plot: bool, duration: float | None = None,
+               engine: str | None = None) -> dict[str, Any]:
+    """One run of a study, on a worker: a result dict with `status` and the run's record."""
+    from ..core.master import SimulationError
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    t0 = time.perf_counter()
+    ident = worker_identity()
+    try:
+        sc = study_scenario(name, duration)
+        rec = _run_into(sc, Path(out) / name, plot, engine)
+    except SimulationError as exc:
+        return {"status": "failed", "error": str(exc), **ident,
+                "wall_time_s": time.perf_counter() - t0}
+    except Exception as exc:
+        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", **ident,
+                "wall_time_s": time.perf_counter() - t0}
+    return {"status": "complete", "record": rec, **ident}
+
+
+def _study_entry_hash(name: str, plot: bool, duration: float | None) -> str:
+    sc = study_scenario(name, duration)
+    return content_hash({"scenario": scenario_hash(sc.data, sc.path), "plot": plot})
+
+
+def _reusable(out: Path, name: str, h: str, old: dict[str, Any] | None
+              ) -> dict[str, Any] | None:
+    """The record of a finished run that --resume can keep: listed complete with the same
+    hash in the study manifest, and its folder verifies against its own manifest."""
+    if old is None:
+        return None
+    entry = next((r for r in old.get("runs", []) if r.get("name") == name), None)
+    if not entry or entry.get("status") != "complete" or entry.get("hash") != h:
+        return None
+    folder = out / name
+    if not verify(folder):
+        return None
+    try:
+        return json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def study_cases(cases: list[str] | None = None, recommended: bool = True,
+                inertial: bool = False) -> list[str]:
+    """The runs of a study, in report order: `cases`, or the thesis cases followed (with
+    `recommended`) by the recommended-gain, Slotine-Li, payload and excitation runs and
+    (with `inertial`) the full inertial adaptation runs."""
+    if cases is not None and not cases:
+        raise ValueError("run_study: cases is empty (None runs the thesis cases)")
+    if inertial and (cases or not recommended):
+        raise ValueError("--inertial adds to the full study: it needs the recommended runs "
+                         "(its masses-only peers), so not with --thesis-only or cases")
+    if cases:
+        return list(cases)
+    if not recommended:
+        return list(THESIS_CASES)
+    return [*THESIS_CASES, *RECOMMENDED_CASES, *PAYLOAD_CASES, *EXCITATION_CASES,
+            *(INERTIAL_CASES if inertial else [])]
+
+
+def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
+              recommended: bool = True, cases: list[str] | None = None,
+              echo: Any = print, overwrite: bool = False, resume: bool = False,
+              scheduler: str | None = None, dashboard_address: str = ":8787",
+              progress: bool = False, duration: float | None = None,
+              engine: str | None = None, inertial: bool = False) -> dict[str, Any]:
+    """Run the study into `out`; writes summary.json, summary.png, report.md, manifest.json
+    and one folder per run. A non-empty `out` is refused unless `overwrite` (replaced whole)
+    or `resume` (only runs that are not complete, or whose scenario changed, are computed).
+    `duration` replaces every scenario's simulated time (quick checks); `engine` ("auto",
+    "native", "python"; None: each scenario's `[master] engine`) is every run's master engine
+    (not part of a run's hash: the engines agree to 1e-12, so a resume reuses either's).
+    `inertial` adds the full inertial adaptation cases (INERTIAL_CASES, checked against
+    their masses-only peers of the recommended runs).
+    SIGINT/SIGTERM: what finished is written and listed, then StudyInterrupted is raised."""
+    out = Path(out)
+    if jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {jobs}")
+    if duration is not None and not duration > 0:
+        raise ValueError(f"--duration must be > 0 seconds, got {duration}")
+    all_names = study_cases(cases, recommended, inertial)
+    # Loading every scenario first: a bad case name fails before any work.
+    hashes = {n: _study_entry_hash(n, plot, duration) for n in all_names}
+    old = prepare_target(out, overwrite=overwrite, resume=resume)
+    if old is not None and old.get("kind") not in (None, "study"):
+        raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a study")
+    started = now()
+    t0 = time.perf_counter()
+    status: dict[str, str] = {n: "interrupted" for n in all_names}
+    records: dict[str, dict[str, Any]] = {}
+    errors: dict[str, str] = {}
+    reused = []
+    for n in all_names:
+        rec = _reusable(out, n, hashes[n], old)
+        if rec is not None:
+            records[n] = rec
+            status[n] = "complete"
+            reused.append(n)
+    if reused:
+        echo(f"resume: {len(reused)} of {len(all_names)} runs complete and verified, "
+             f"{len(all_names) - len(reused)} to compute")
+
+    def runs_list() -> list[dict[str, Any]]:
+        return [{"name": n, "status": status[n], "hash": hashes[n],
+                 **({"error": errors[n]} if n in errors else {})} for n in all_names]
+
+    def checkpoint() -> None:
+        write_manifest(out, status="running", started=started, runs=runs_list(), kind="study")
+
+    checkpoint()
+    todo = [n for n in all_names if n not in records]
+    done_count = [len(reused)]
+
+    def on_result(task: Task, res: dict[str, Any] | None, err: str | None) -> None:
+        done_count[0] += 1
+        n = task.name
+        if res is not None and res.get("status") == "complete":
+            records[n] = res["record"]
+            status[n] = "complete"
+            r = records[n]
+            echo(f"[{done_count[0]}/{len(all_names)}] {n}: rms error "
+                 f"{r['rms_error_rad']:.3e} rad ({r['wall_time_s']:.1f} s)")
+        else:
+            status[n] = "failed"
+            errors[n] = (res or {}).get("error") or err or "failed"
+            echo(f"[{done_count[0]}/{len(all_names)}] {n}: FAILED: {errors[n]}")
+        checkpoint()
+
+    tasks = [Task(n, ("soacosim-study", i), study_task,
+                  (n, str(out.resolve()), plot, duration, engine))
+             for i, n in enumerate(todo)]
+    ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
+                 echo=echo, progress=progress, label="runs", on_result=on_result)
+    remove_stale_temporaries(out)
+    sim_wall = time.perf_counter() - t0
+    # One summary of every controller (field `controller`), thesis cases first (issue 12).
+    everything = [records[n] for n in all_names if n in records]
+    atomic_write_json(out / "summary.json", everything)
+    (out / "summary_recommended.json").unlink(missing_ok=True)  # written by earlier versions
+    figures = []
+    interrupted = ex.signum is not None
+    if plot and not interrupted and everything:
+        from ..report.figures import summary_figure
+
+        figures.append(summary_figure(everything, out / "summary.png").name)
+    else:
+        (out / "summary.png").unlink(missing_ok=True)
+    checks = acceptance(everything)
+    report = _report(everything, [], checks, figures, sim_wall)
+    missing = [n for n in all_names if status[n] != "complete"]
+    if missing:
+        report += ("\n## Not complete\n\n" + "".join(
+            f"- {n}: {status[n]}" + (f" ({errors[n]})" if n in errors else "") + "\n"
+            for n in missing))
+    atomic_write_text(out / "report.md", report)
+    if not interrupted:
+        from ..report.html import write_report_html  # report.html beside report.md (issue 15)
+
+        write_report_html(out, everything, checks, title=report.splitlines()[0].lstrip("# "),
+                          animate=plot)
+    final = ("interrupted" if interrupted else "failed" if missing else "complete")
+    write_manifest(out, status=final, started=started, runs=runs_list(), kind="study")
+    outcome = {"records": everything, "checks": checks,
+               "wall_time_s": time.perf_counter() - t0, "simulation_wall_time_s": sim_wall,
+               "computed": [n for n in todo if n in ex.results or n in ex.errors],
+               "reused": reused, "failed": {n: errors[n] for n in errors},
+               "not_complete": missing, "worker_deaths": ex.deaths,
+               "status": final}
+    if interrupted:
+        assert ex.signum is not None
+        raise StudyInterrupted(ex.signum, outcome)
+    return outcome
