@@ -32,7 +32,7 @@ import time  # noqa: E402
 from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 
 from cosim.scenario import load  # noqa: E402
-from cosim.study import LOCAL_CLUSTER_CONFIG, _worker_env  # noqa: E402
+from cosim.studies.pool import LOCAL_CLUSTER_CONFIG, _worker_env  # noqa: E402
 from cosim.sweep import sweep_task  # noqa: E402
 
 
@@ -64,7 +64,7 @@ def run_dask(datas: list[dict], workers: int) -> float:
     import dask
     from distributed import Client, LocalCluster, as_completed
 
-    # the engine's cluster (cosim.study.execute): its scheduler settings and worker env
+    # the engine's cluster (cosim.studies.pool.execute): its scheduler settings and worker env
     with dask.config.set(LOCAL_CLUSTER_CONFIG), \
             LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                          dashboard_address=":0", silence_logs=logging.ERROR,

@@ -63,10 +63,12 @@ class _MovedLoader(importlib.abc.Loader):
         self.target = target
 
     def create_module(self, spec):  # noqa: ANN001, ANN201 - importlib's signature
-        return importlib.import_module(self.target)
+        module = importlib.import_module(self.target)
+        self.spec = module.__spec__  # importlib sets __spec__ to the old name's next
+        return module
 
     def exec_module(self, module) -> None:  # noqa: ANN001 - already executed under its name
-        pass
+        module.__spec__ = self.spec  # its own: relative imports inside it stay consistent
 
     def get_code(self, fullname: str):  # noqa: ANN201 - runpy asks for it with `python -m`
         spec = importlib.util.find_spec(self.target)

@@ -8,7 +8,8 @@ import math
 
 import pytest
 
-from cosim import analysis as an
+from cosim import analysis
+from cosim.cli import analyze as an
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -57,7 +58,7 @@ def test_scenario_keys_and_overrides(tmp_path) -> None:
     scen = tmp_path / "s.toml"
     scen.write_text("[controller]\ntype = 'actc'\nkp = 400.0\nkv = 40.0\nmass_factor = 3.0\n"
                     "[plant]\nmass_factor = 2.0\n[master]\nstep = 0.002\n")
-    got = an._read_scenario(scen)
+    got = analysis._read_scenario(scen)
     assert got["kp"] == 400.0 and got["kv"] == 40.0 and got["ts"] == 0.002
     assert got["alpha"] == 1.5              # controller masses relative to the plant's
     assert got["controller_type"] == "actc"
@@ -74,7 +75,7 @@ def test_scenario_keys_and_overrides(tmp_path) -> None:
 
 
 def test_shipped_scenario_by_name(tmp_path) -> None:
-    got = an._read_scenario("joint_ctc_x1.5")
+    got = analysis._read_scenario("joint_ctc_x1.5")
     assert got["alpha"] == 1.5 and got["ts"] == 1e-3
 
 

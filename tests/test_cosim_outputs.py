@@ -1,4 +1,4 @@
-"""Owned, atomic output folders (cosim/outputs.py): the manifest contract."""
+"""Owned, atomic output folders (cosim/results/outputs.py): the manifest contract."""
 
 import json
 import resource

@@ -1,4 +1,4 @@
-"""The native engine (cosim/engine.py, cosim/cpp/engine.cpp) against the Python master, the
+"""The native engine (cosim/core/native_engine.py, cosim/cpp/engine.cpp) against the Python master, the
 reference (issue 13): every shipped scenario, NaN stop, failing blocks, log_every and log
 selection, streamed logs, SIGINT, mixed diagrams, and what engine="native" refuses.
 

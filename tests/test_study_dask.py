@@ -142,7 +142,7 @@ def test_resume_verifies_run_folders_and_overwrite_replaces_whole(tmp_path):
 
 def test_worker_memo_of_the_ellipse_preset_and_the_guard_gives_the_same_floats():
     """A study's worker builds the preset ellipse (401 IK nodes) and an adaptive run's
-    stability guard once per robot and settings (cosim/scenario.py): a hit gives exactly
+    stability guard once per robot and settings (cosim/scenario/schema.py): a hit gives exactly
     what computing again gives, in a block of its own."""
     import numpy as np
 
