@@ -1,6 +1,6 @@
 """soacosim controllers: blocks with declared ports that the co-simulation master wires.
 
-Each block satisfies `cosim.block.Block` by shape (name, input_ports, output_ports,
+Each block satisfies `cosim.core.protocol.Block` by shape (name, input_ports, output_ports,
 sample_time, parameters, reset, outputs, update) and works alone on numpy arrays.
 """
 

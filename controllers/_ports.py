@@ -1,6 +1,6 @@
 """Ports and the shared block scaffolding.
 
-`Port` has the same fields as `cosim.block.Port`, so blocks here satisfy the master's
+`Port` has the same fields as `cosim.core.protocol.Port`, so blocks here satisfy the master's
 block protocol by shape without importing `cosim` (imports flow plant -> controllers ->
 cosim, never back).
 
@@ -69,7 +69,7 @@ def finite(x: np.ndarray) -> bool:
 
 
 class BlockBase:
-    """Common attributes of the blocks in this package (see cosim.block.Block).
+    """Common attributes of the blocks in this package (see cosim.core.protocol.Block).
 
     `validate_inputs`: check input shapes and output finiteness on every call (the
     default, for a block used alone). The cosim master turns it off: it checks every

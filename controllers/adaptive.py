@@ -188,11 +188,7 @@ class _MassEstimator(BlockBase):
         self._sigma = 0.0
         self._W = np.empty((n, NP * n))
         self._WTr = self._W.T
-        visc, coul = model.friction
-        self._arm = model.armature
-        self._visc, self._coul = visc, coul
-        self._known = bool(np.any(self._arm) or np.any(visc) or np.any(coul))
-        self._sgn = np.empty(n)
+        self._init_known_terms(model)
         self._mreg = model.regressor
         self._gnat = natural_gains(self._gdiag, self._theta0)
 
@@ -238,11 +234,7 @@ class _MassEstimator(BlockBase):
         self._tmp_r = np.empty(r)
         self._W = np.empty((n, c))
         self._WTr = self._W.T[:r]               # view: W^T rows of the adapted entries
-        visc, coul = model.friction
-        self._arm = model.armature
-        self._visc, self._coul = visc, coul
-        self._known = bool(np.any(self._arm) or np.any(visc) or np.any(coul))
-        self._sgn = np.empty(n)
+        self._init_known_terms(model)
         self._mreg = model.mass_regressor
 
     @staticmethod
@@ -255,6 +247,15 @@ class _MassEstimator(BlockBase):
         if np.any(m <= 0.0) or not (math.isfinite(gamma) and gamma > 0.0):
             raise ValueError("gamma_scaled: masses and gamma must be > 0")
         return gamma * m * m
+
+    def _init_known_terms(self, model: Robot) -> None:
+        """The model's armature and friction, which `_known_terms` adds as known (the
+        regressor leaves them out), and its workspace."""
+        visc, coul = model.friction
+        self._arm = model.armature
+        self._visc, self._coul = visc, coul
+        self._known = bool(np.any(self._arm) or np.any(visc) or np.any(coul))
+        self._sgn = np.empty(model.dof)
 
     def _known_terms(self, tau: np.ndarray, qd: np.ndarray, acc: np.ndarray) -> None:
         """Add what the mass regressor leaves out: armature * acc + viscous qd +
@@ -274,6 +275,16 @@ class _MassEstimator(BlockBase):
         self._gmdt = None if self._gmat is None else self._gmat * dt
         self._sdt = self._sigma * dt
         self._th0r = self._theta0[: self._r].copy()
+
+    def _publish(self, t: float) -> Mapping[str, np.ndarray]:
+        """The outputs of instant t, the torque already in its buffer: the estimates copied
+        into their output buffers and t noted (update() at t then reuses this instant's
+        regressor)."""
+        self._t_cache = t
+        self._mhat[:] = self._th_r
+        if self._inertial is not None:
+            self._pihat[:] = self._theta
+        return self._out
 
     def _step_estimates(self, g: np.ndarray) -> None:
         """theta += dt (Gamma g - sigma (theta - theta0)), then projection onto
@@ -619,11 +630,7 @@ class AdaptiveCTC(_MassEstimator):
                 self._known_terms(tau, qd, u)
         except (KeyError, AttributeError, TypeError, ValueError) as exc:
             self._fail(inputs, exc)
-        self._t_cache = t
-        self._mhat[:] = self._th_r
-        if self._inertial is not None:
-            self._pihat[:] = self._theta
-        return self._out
+        return self._publish(t)
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
         if self._inertial is not None:
@@ -830,11 +837,7 @@ class SlotineLi(_MassEstimator):
         if self._known:
             np.multiply(self._a1, 2.0, out=self._qddr)
             self._known_terms(tau, inputs["qd"], self._qddr)
-        self._t_cache = t
-        self._mhat[:] = self._th_r
-        if self._inertial is not None:
-            self._pihat[:] = self._theta
-        return self._out
+        return self._publish(t)
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
         if self.adaptation == "composite" and t != self._t_cache:

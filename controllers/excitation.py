@@ -1,4 +1,5 @@
-"""Excitation trajectories for parameter estimation (issue 12, item 7).
+"""Excitation trajectories for parameter estimation: an adaptive law identifies every
+parameter only on a trajectory that excites them all.
 
 A periodic trajectory excites every estimated parameter when the regressor stacked over
 its samples is well conditioned: the least-squares (composite) estimate's error in the
@@ -309,6 +310,75 @@ def _repair(prob: _Problem, dense: _Problem, a: np.ndarray, b: np.ndarray, q0: n
     return shrink * a, shrink * b, q0, float(min(per.min(), 1.0) * shrink)
 
 
+def _check_settings(*, regressor: str, harmonics: int, period: float, samples: int,
+                    position_margin: float, speed_fraction: float, torque_factor: float,
+                    torque_fraction: float, starts: int, maxiter: int
+                    ) -> tuple[int, float, int]:
+    """`optimise_excitation`'s settings checked before any work: (harmonics, period,
+    samples) as int, float, int; a ValueError names the first bad one."""
+    if regressor not in REGRESSORS:
+        raise ValueError(f"regressor = {regressor!r}; allowed: {', '.join(REGRESSORS)}")
+    L = int(harmonics)
+    if L < 2:
+        raise ValueError(f"harmonics must be >= 2 (one is fixed by starting at rest), "
+                         f"got {harmonics}")
+    period = float(period)
+    if not (math.isfinite(period) and period > 0.0):
+        raise ValueError(f"period must be finite and > 0 s, got {period}")
+    N = int(samples)
+    if N < 2 * L + 1:
+        raise ValueError(f"samples must be >= 2 harmonics + 1 = {2 * L + 1} (to resolve the "
+                         f"highest harmonic), got {samples}")
+    for name, v in (("speed_fraction", speed_fraction), ("torque_fraction", torque_fraction)):
+        if not 0.0 < v <= 1.0:
+            raise ValueError(f"{name} must be in (0, 1], got {v}")
+    if not (position_margin >= 0.0 and torque_factor > 0.0 and starts >= 1 and maxiter >= 1):
+        raise ValueError("need position_margin >= 0, torque_factor > 0, starts >= 1 and "
+                         "maxiter >= 1")
+    return L, period, N
+
+
+def _centre(prob: _Problem, q_centre: Any) -> np.ndarray:
+    """The positions the random starts are centred on: `q_centre`, or by default the
+    middle of each shrunk range (0 for a joint without one)."""
+    if q_centre is None:
+        return np.where((prob.lo > -_BIG) & (prob.hi < _BIG), 0.5 * (prob.lo + prob.hi), 0.0)
+    centre = np.asarray(q_centre, dtype=float)
+    if centre.shape != (prob.n,):
+        raise ValueError(f"q_centre needs {prob.n} values, got {centre.shape}")
+    return centre
+
+
+# One start's outcome when it ends inside the limits: (log condition, a, b, q0, the start's
+# log condition, the optimiser's result, the amplitude scale `_repair` applied).
+_Candidate = tuple[float, np.ndarray, np.ndarray, np.ndarray, float, Any, float]
+
+
+def _optimise_start(prob: _Problem, dense: _Problem, x0: np.ndarray, k: int, maxiter: int
+                    ) -> tuple[dict[str, Any], _Candidate | None]:
+    """SLSQP from x0, its end point repaired into the limits: the start's report entry
+    and its candidate (None: the end point could not be repaired)."""
+    import scipy.optimize  # here, not at import: a simulation never designs (~0.3 s import)
+
+    f0 = prob.fun(x0)
+    res = scipy.optimize.minimize(
+        prob.fun, x0, jac=prob.dfun, method="SLSQP",
+        constraints=[{"type": "ineq", "fun": prob.cons, "jac": prob.dcons}],
+        options={"maxiter": int(maxiter), "ftol": 1e-6})
+    violation = max(0.0, -float(np.min(prob.cons(res.x))))
+    fixed = _repair(prob, dense, *prob.coefficients(res.x))
+    entry = {"start": k, "condition_start": math.exp(f0),
+             "condition_optimiser": math.exp(prob.fun(res.x)),
+             "violation_optimiser": violation, "iterations": int(res.nit),
+             "message": str(res.message), "condition": None, "shrink": None}
+    if fixed is None:
+        return entry, None
+    a, b, q0, shrink = fixed
+    f = prob.fun(prob.variables(a, b, q0))
+    entry.update(condition=math.exp(f), shrink=shrink)
+    return entry, (f, a, b, q0, f0, res, shrink)
+
+
 def optimise_excitation(robot: Robot, *, harmonics: int = 5, period: float = 10.0,
                         samples: int = 100, regressor: str = "masses",
                         position_margin: float = 0.1, speed_fraction: float = 0.8,
@@ -333,65 +403,29 @@ def optimise_excitation(robot: Robot, *, harmonics: int = 5, period: float = 10.
     The result is verified on 4x denser samples; where the torque or height check fails
     there, the amplitudes are shrunk until it passes (reported in `message`).
     """
-    if regressor not in REGRESSORS:
-        raise ValueError(f"regressor = {regressor!r}; allowed: {', '.join(REGRESSORS)}")
-    L = int(harmonics)
-    if L < 2:
-        raise ValueError(f"harmonics must be >= 2 (one is fixed by starting at rest), "
-                         f"got {harmonics}")
-    period = float(period)
-    if not (math.isfinite(period) and period > 0.0):
-        raise ValueError(f"period must be finite and > 0 s, got {period}")
-    N = int(samples)
-    if N < 2 * L + 1:
-        raise ValueError(f"samples must be >= 2 harmonics + 1 = {2 * L + 1} (to resolve the "
-                         f"highest harmonic), got {samples}")
-    for name, v in (("speed_fraction", speed_fraction), ("torque_fraction", torque_fraction)):
-        if not 0.0 < v <= 1.0:
-            raise ValueError(f"{name} must be in (0, 1], got {v}")
-    if not (position_margin >= 0.0 and torque_factor > 0.0 and starts >= 1 and maxiter >= 1):
-        raise ValueError("need position_margin >= 0, torque_factor > 0, starts >= 1 and "
-                         "maxiter >= 1")
+    L, period, N = _check_settings(
+        regressor=regressor, harmonics=harmonics, period=period, samples=samples,
+        position_margin=position_margin, speed_fraction=speed_fraction,
+        torque_factor=torque_factor, torque_fraction=torque_fraction, starts=starts,
+        maxiter=maxiter)
     t0 = time.perf_counter()
     w = 2.0 * math.pi / period
-    prob = _Problem(robot, L, w, N, regressor, float(position_margin), float(speed_fraction),
-                    float(torque_factor), float(torque_fraction), min_height)
-    if q_centre is None:
-        centre = np.where((prob.lo > -_BIG) & (prob.hi < _BIG), 0.5 * (prob.lo + prob.hi), 0.0)
-    else:
-        centre = np.asarray(q_centre, dtype=float)
-        if centre.shape != (robot.dof,):
-            raise ValueError(f"q_centre needs {robot.dof} values, got {centre.shape}")
+    limits = (float(position_margin), float(speed_fraction), float(torque_factor),
+              float(torque_fraction), min_height)
+    prob = _Problem(robot, L, w, N, regressor, *limits)
+    centre = _centre(prob, q_centre)
     rng = np.random.default_rng(seed)
     # Verify torques and height between the samples too (4x denser, shifted by half a
     # sample); positions and speeds hold for all t by the amplitude bounds.
-    dense = _Problem(robot, L, w, 4 * N, regressor, float(position_margin),
-                     float(speed_fraction), float(torque_factor), float(torque_fraction),
-                     min_height)
+    dense = _Problem(robot, L, w, 4 * N, regressor, *limits)
     dense.times = dense.times + 0.5 * (dense.times[1] - dense.times[0])
-    import scipy.optimize  # here, not at import: a simulation never designs (~0.3 s import)
-
-    best: tuple[float, np.ndarray, np.ndarray, np.ndarray, float, Any, float] | None = None
+    best: _Candidate | None = None
     report = []
     for k in range(int(starts)):
-        x0 = _initial(prob, rng, centre)
-        f0 = prob.fun(x0)
-        res = scipy.optimize.minimize(
-            prob.fun, x0, jac=prob.dfun, method="SLSQP",
-            constraints=[{"type": "ineq", "fun": prob.cons, "jac": prob.dcons}],
-            options={"maxiter": int(maxiter), "ftol": 1e-6})
-        violation = max(0.0, -float(np.min(prob.cons(res.x))))
-        fixed = _repair(prob, dense, *prob.coefficients(res.x))
-        entry = {"start": k, "condition_start": math.exp(f0),
-                 "condition_optimiser": math.exp(prob.fun(res.x)),
-                 "violation_optimiser": violation, "iterations": int(res.nit),
-                 "message": str(res.message), "condition": None, "shrink": None}
-        if fixed is not None:
-            a, b, q0, shrink = fixed
-            f = prob.fun(prob.variables(a, b, q0))
-            entry.update(condition=math.exp(f), shrink=shrink)
-            if best is None or f < best[0]:
-                best = (f, a, b, q0, f0, res, shrink)
+        entry, candidate = _optimise_start(prob, dense, _initial(prob, rng, centre), k,
+                                           maxiter)
+        if candidate is not None and (best is None or candidate[0] < best[0]):
+            best = candidate
         report.append(entry)
     if best is None:
         raise ValueError("optimise_excitation: no start reached a trajectory inside the "

@@ -1,6 +1,7 @@
 """Full inertial adaptation: all ten inertial parameters of every link, estimated on line and
-kept physically consistent at every step (issue 12, item 6). Used by `AdaptiveCTC` and
-`SlotineLi` with `estimate="inertial"`; numpy only (the compiled kernel is masses-only).
+kept physically consistent at every step, so that the estimated mass matrix stays positive
+definite (ACTC's law inverts it). Used by `AdaptiveCTC` and `SlotineLi` with
+`estimate="inertial"`; numpy only (the compiled kernel is masses-only).
 
 Parameters. pi_i = [m, h = m c, Ixx, Ixy, Ixz, Iyy, Iyz, Izz] per link, the inertia about
 the body origin in body axes (`Robot.inertial_parameters`, payload merged into the last

@@ -132,7 +132,7 @@ class ActcCore {
   const soa::MatX& gain() const { return Pls_; }
 
   // Set the estimates (c,) and, with the least-squares step, its gain (r, r): the state
-  // another instance of the same law reached (cosim.native_kernels.sync_back).
+  // another instance of the same law reached (cosim.core.native_kernels.sync_back).
   void set_state(const double* theta, const double* gain) {
     theta_ = MapVec(theta, c_);
     if (ls_ && gain) Pls_ = Eigen::Map<const soa::MatX>(gain, r_, r_);

@@ -76,7 +76,7 @@ class ActcKernel {
   }
 
   // The estimates (c,) and, for the composite law, the gain (r, r) another instance of the
-  // law reached (cosim.native_kernels.sync_back, after a run of the native engine).
+  // law reached (cosim.core.native_kernels.sync_back, after a run of the native engine).
   void set_state(nb::handle theta, nb::handle gain) {
     const soa::VecX th = read(theta, c_, "theta");
     if (core_.least_squares() && !gain.is_none()) {

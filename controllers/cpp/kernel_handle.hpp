@@ -1,6 +1,6 @@
 // The Python-side owner of one native kernel (controllers/cpp/soacosim_kernel.h): shared by
 // the kernels (controllers/cpp/kernels.cpp) and the engine (cosim/cpp/engine.cpp), both
-// compiled into the extension module cosim._engine.
+// compiled into the extension module cosim.core._engine.
 #pragma once
 
 #include <nanobind/nanobind.h>

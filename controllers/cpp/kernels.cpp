@@ -1,5 +1,6 @@
 // Native kernels of the controller blocks (controllers/*.py) and of cosim's small blocks,
-// on the same SOA core, behind the C ABI of controllers/cpp/soacosim_kernel.h (issue 13).
+// on the same SOA core, behind the C ABI of controllers/cpp/soacosim_kernel.h, so that the
+// native engine steps a whole diagram without a call into Python per block and step.
 //
 // Each kernel reproduces its Python block *exactly* as the Python master drives it (the
 // master turns the blocks' own input validation off and checks every signal's finiteness
@@ -62,7 +63,7 @@ class Base {
                        uint64_t ports) = 0;
   virtual bool update(double /*t*/, const double* const* /*in*/) { return true; }
   virtual bool has_update() const { return false; }
-  // The observable state for cosim.native_kernels.sync_back (not on the per-step path).
+  // The observable state for cosim.core.native_kernels.sync_back (not on the per-step path).
   virtual std::vector<Vec> state() const { return {}; }
 
   std::string name;                     // the block's name, for messages

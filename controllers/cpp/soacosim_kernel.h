@@ -5,7 +5,7 @@
  * and loaded at run time (docs/native-kernels.md). The built-in kernels of controllers/
  * (controllers/cpp/kernels.cpp) implement the same struct.
  *
- * Semantics are those of the Python block protocol (cosim/block.py):
+ * Semantics are those of the Python block protocol (cosim/core/protocol.py):
  *   - inputs[i]  points at input port i's signal (width = the Python block's port width), in
  *     the order of `input_ports`; the pointers stay the same for a whole run.
  *   - outputs[j] points at output port j's buffer, in the order of `output_ports`; the kernel
