@@ -42,7 +42,7 @@ target_link_libraries(_adaptive_native PRIVATE soa_core)
 target_compile_options(_adaptive_native PRIVATE -O3 -ffp-contract=off)
 install(TARGETS _adaptive_native LIBRARY DESTINATION controllers)
 
-# The native engine of cosim.Master and the controllers' native kernels (issue 13): one
+# The native engine of cosim.Master and the controllers' native kernels: one
 # module, so both share the Kernel type (controllers/cpp/kernel_handle.hpp).
 nanobind_add_module(_engine NB_STATIC cosim/cpp/engine.cpp controllers/cpp/kernels.cpp)
 target_include_directories(_engine PRIVATE controllers/cpp cosim/cpp)
