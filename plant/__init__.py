@@ -10,6 +10,17 @@ _installed = _Path(_sysconfig.get_paths()["platlib"]) / __name__
 if _installed.is_dir() and _installed.resolve() != _Path(__file__).resolve().parent:
     __path__.append(str(_installed))
 
-from .robot import JointLimits, Payload, Robot, Visual, check_inertia
+from . import urdf as _urdf
+from .robot import JointLimits, Payload, Robot, check_inertia
+from .source import RobotSource
+from .visuals import Visual, VisualModel
 
-__all__ = ["JointLimits", "Payload", "Robot", "Visual", "check_inertia"]
+# The URDF facade of Robot. plant/urdf.py builds Robots, so plant/robot.py may not import it
+# (not even inside a function: the two would import each other); the package, which imports
+# both, joins them here, before any user of plant can see Robot.
+Robot.from_urdf = classmethod(_urdf.from_urdf)
+Robot.to_urdf = _urdf.write_urdf
+read_urdf = _urdf.read_urdf
+
+__all__ = ["JointLimits", "Payload", "Robot", "RobotSource", "Visual", "VisualModel",
+           "check_inertia", "read_urdf"]

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from .spatial import parallel_axis, rotation_rpy
+
 TRIANGLE_TOL = 1e-9  # relative to the largest principal moment
 # Plus an absolute 1e-18 kg m^2 (1 g at 30 um): exporters write point masses with rounding
 # noise such as ixz = 2.4e-35 (iCub's head), an indefinite matrix of no physical size.
@@ -68,10 +70,6 @@ def nearest_consistent(inertia: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 # ---------------------------------------------------------------------- geometry
-def _skewless_shift(volume: float, d: np.ndarray) -> np.ndarray:
-    return volume * (d @ d * np.eye(3) - np.outer(d, d))
-
-
 def box(size: Any) -> tuple[float, np.ndarray]:
     """(volume, inertia about the centre at unit density) of a box with edges `size`."""
     a, b, c = (float(x) for x in size)
@@ -157,7 +155,6 @@ def _geometry(elem: ET_Element, link: str, urdf: Path, package_dirs: Any
               ) -> tuple[float, np.ndarray, np.ndarray, str]:
     """(volume, centroid, unit-density inertia about it, note), in the link frame, of one
     <collision> or <visual> element."""
-    from .robot import rotation_rpy
 
     def floats(text: str | None, count: int, what: str) -> np.ndarray:
         try:
@@ -238,7 +235,7 @@ def estimate_link_inertias(urdf: Path, links: dict[str, Any], names: list[str],
             continue
         com = first / vol
         for v, c, J, _ in parts:  # parallel-axis theorem to the link's centroid
-            second += J + _skewless_shift(v, c - com)
+            second += J + parallel_axis(v, c - com)
         shapes[name] = (vol, com, second)
     volume = sum(s[0] for s in shapes.values())
     if key == "density":

@@ -3,7 +3,10 @@
 `Robot` is the Model of the Model/Data split seen from Python: its parameters never
 change after construction (`scaled`, `with_masses`, `with_payload` return new robots),
 and each query is one call into the C++ core (plant/cpp/soa.cpp), which owns the
-preallocated workspace.
+preallocated workspace. What a viewer draws (`Robot.visual_model`, plant/visuals.py) and
+where the robot came from (`Robot.source`, plant/source.py) are objects of their own; the
+dynamics read neither. The URDF loader (plant/urdf.py) builds Robots: this module does not
+know it.
 
 Conventions (thesis chapter 3): spatial vectors are [angular; linear] in base (world)
 axes; the Jacobian maps qd to the flange twist [omega; v_flange_origin]; `f_tip` is
@@ -14,15 +17,26 @@ force], in world axes (eq. 3.42: tau = M qdd + C + J^T F_t).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from . import _soa
 from .inertia import check_link_inertia
+from .source import FramePlacement, RobotSource
+from .spatial import rotation_rpy, rpy_from_rotation
+from .visuals import VISUAL_GEOMETRIES, Visual, VisualModel
+
+# Visual and the rotation helpers lived here first; code that imports them from here still can.
+__all__ = [
+    "PRISMATIC", "REVOLUTE", "VISUAL_GEOMETRIES", "JointLimits", "Payload", "Robot",
+    "RobotSource", "Visual", "VisualModel", "check_inertia", "rotation_rpy",
+    "rpy_from_rotation",
+]
 
 REVOLUTE, PRISMATIC = "revolute", "prismatic"
 
@@ -43,39 +57,6 @@ class Payload:
     mass: float
     com: np.ndarray
     inertia: np.ndarray
-
-
-VISUAL_GEOMETRIES = ("mesh", "box", "cylinder", "sphere")
-
-
-@dataclass(frozen=True, eq=False)
-class Visual:
-    """One `<visual>` of a URDF link, placed on the body it moves with (what a viewer draws;
-    the dynamics never look at it).
-
-    `body` is the body index (-1: the base, fixed to the world); `transform` (4, 4) places
-    the geometry's frame in that body's frame (the link's pose in the body, through fixed
-    and locked joints, times the visual's `<origin>`). `size` is per `geometry`: box
-    (x, y, z), cylinder (radius, length) along its z axis, sphere (radius,), mesh its scale
-    (sx, sy, sz). A mesh keeps `filename` as written and `path`, the file it resolved to
-    (plant reads no mesh); `path` is None when it could not be found, and `problem` says
-    why (a visual that cannot be drawn at all, e.g. an unknown geometry, has `problem`
-    too). `rgba` (0..1) is the URDF `<material>` colour, inline or by name, when given."""
-
-    body: int
-    link: str
-    geometry: str
-    transform: np.ndarray
-    size: tuple[float, ...]
-    filename: str = ""
-    path: str | None = None
-    rgba: tuple[float, float, float, float] | None = None
-    material: str | None = None
-    problem: str | None = None
-
-    @property
-    def drawable(self) -> bool:
-        return self.problem is None
 
 
 def _array(
@@ -102,6 +83,17 @@ def _array(
     return arr
 
 
+def _per_joint(value: Any, n: int, what: str, default: float, joints: list[str],
+               allow_inf: bool = False) -> np.ndarray:
+    """`value` as one float per joint: None is `default` for every joint, a scalar is that
+    value for every joint."""
+    if value is None:
+        return np.full(n, default)
+    if np.ndim(value) == 0:  # one value for every joint
+        value = np.full(n, value, dtype=object)
+    return _array(value, (n,), what, joints, allow_inf)
+
+
 def check_inertia(mass: float, inertia: np.ndarray, what: str) -> None:
     """Raise ValueError unless (mass, inertia about the CoM) is physically consistent:
     positive semi-definite and the triangle inequality (plant/inertia.py); a point mass
@@ -111,27 +103,64 @@ def check_inertia(mass: float, inertia: np.ndarray, what: str) -> None:
         raise ValueError(f"{what}: {problem}")
 
 
-def rotation_rpy(rpy: Any) -> np.ndarray:
-    """URDF convention: R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+def _joint_limits(position: Any, velocity: Any, torque: Any, joint_names: list[str]
+                  ) -> JointLimits:
+    """Checked, read-only limits; None (or an infinite entry) means no limit."""
+    n = len(joint_names)
+    joints = [f"joint '{name}'" for name in joint_names]
+    if position is None:
+        position = np.tile([-np.inf, np.inf], (n, 1))
+    pos = np.array(position, dtype=float)
+    if pos.shape != (n, 2) or np.any(np.isnan(pos)):
+        raise ValueError(f"position_limits must have shape ({n}, 2) without NaN")
+    for k in range(n):
+        if pos[k, 0] > pos[k, 1]:
+            raise ValueError(
+                f"joint '{joint_names[k]}': lower position limit {pos[k, 0]} "
+                f"is above the upper {pos[k, 1]}"
+            )
+    vel = _per_joint(velocity, n, "velocity_limits", np.inf, joints, allow_inf=True)
+    tor = _per_joint(torque, n, "torque_limits", np.inf, joints, allow_inf=True)
+    for what, arr in (("velocity_limits", vel), ("torque_limits", tor)):
+        bad = np.flatnonzero(~(arr > 0.0))
+        if bad.size:
+            raise ValueError(
+                f"joint '{joint_names[bad[0]]}': {what} must be > 0 (inf for none), "
+                f"got {arr[bad[0]]}"
+            )
+    for arr in (pos, vel, tor):
+        arr.setflags(write=False)
+    return JointLimits(pos, vel, tor)
 
 
-def rpy_from_rotation(R: np.ndarray) -> np.ndarray:
-    """Inverse of rotation_rpy (pitch in [-pi/2, pi/2]). Roll comes from what is left of R
-    once pitch and yaw are taken out, so it stays exact near gimbal lock (pitch = +-90 deg),
-    where R's entries that would give roll and yaw directly are rounding noise."""
-    pitch = np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0]))
-    yaw = np.arctan2(R[1, 0], R[0, 0])  # noisy near lock, which roll then absorbs
-    rest = rotation_rpy((0.0, pitch, yaw)).T @ R  # = Rx(roll)
-    return np.array([np.arctan2(rest[2, 1], rest[1, 1]), pitch, yaw])
+def _source_record(link_names: list[str], tip_name: str, tip_frame: FramePlacement, *,
+                   frames: dict[str, Any] | None, locked: dict[str, float] | None,
+                   inertia_source: list[str] | None, inertia_repairs: dict[str, Any] | None,
+                   loaded: dict[str, Any] | None, provenance: dict[str, Any] | None
+                   ) -> RobotSource:
+    """The load report checked against the model, its frames completed: every body is a
+    frame of its link's name (unless the source placed one) and the flange is `tip_name`."""
+    n = len(link_names)
+    provenance = dict(provenance or {})
+    placed: dict[str, FramePlacement] = {}
+    for fname, (k, R, p) in (frames or {}).items():
+        k = int(k)
+        if not -1 <= k < n:
+            raise ValueError(f"frame '{fname}': body index {k} is not in [-1, {n - 1}]")
+        placed[str(fname)] = (k, _array(R, (3, 3), f"frame '{fname}' rotation"),
+                              _array(p, (3,), f"frame '{fname}' origin"))
+    for k, lname in enumerate(link_names):
+        placed.setdefault(lname, (k, np.eye(3), np.zeros(3)))
+    placed[tip_name] = tip_frame
+    locked = {str(k): float(v) for k, v in (locked or {}).items()}
+    if inertia_source is None:
+        inertia_source = ["given"] * n
+    if len(inertia_source) != n:
+        raise ValueError(f"inertia_source needs {n} entries, got {len(inertia_source)}")
+    return RobotSource(frames=placed, locked=locked,
+                       inertia_source=[str(x) for x in inertia_source],
+                       inertia_repairs=dict(inertia_repairs or {}), loaded=dict(loaded or {}),
+                       provenance=provenance)
 
 
 class Robot:
@@ -141,7 +170,18 @@ class Robot:
     All arrays are per joint/link, base to tip; frames: joint k's frame is placed in
     body k-1's frame by (`joint_rotation[k]`, `joint_origin[k]`), and body k's frame is
     the joint frame moved by q_k about/along `axis[k]`.
+
+    A robot holds three things: the dynamic model and its limits (the constructor's
+    keywords up to `torque_limits`, and `tip_name`); `visual_model`, what a viewer draws
+    (`visuals=`); and `source`, where it came from (`provenance=`, `frames=`, `locked=`,
+    `inertia_source=`, `inertia_repairs=`, `loaded=`), each field also an attribute of
+    the robot.
     """
+
+    # Set by plant/__init__.py from plant/urdf.py, so that the loader depends on the model
+    # and not the other way round (the package imports both, then joins them).
+    from_urdf: ClassVar[Callable[..., Robot]]
+    to_urdf: Callable[[Robot, str | Path], Path]
 
     def __init__(
         self,
@@ -175,6 +215,36 @@ class Robot:
         loaded: dict[str, Any] | None = None,
         visuals: Any = None,
     ) -> None:
+        """Check every parameter (ValueError naming the joint or link at fault) and build the
+        C++ core. `visuals` is a sequence of `Visual`, or a `VisualModel`."""
+        self.name = name
+        self._set_joints(link_names, joint_names, joint_types)
+        self._set_kinematics(joint_origin, joint_rotation, axis)
+        self._set_links(mass, com, inertia)
+        self._set_tip(tip_origin, tip_rotation)
+        self._gravity = _array(gravity, (3,), "gravity")
+        self._set_payload(payload)
+        self._set_joint_dynamics(viscous, coulomb, armature)
+        self._limits = _joint_limits(position_limits, velocity_limits, torque_limits,
+                                     self._joint_names)
+        self._tip_name = str(tip_name)
+        self._source = _source_record(
+            self._link_names, self._tip_name,
+            (self.dof - 1, self._tip_rotation.copy(), self._tip_origin.copy()),
+            frames=frames, locked=locked, inertia_source=inertia_source,
+            inertia_repairs=inertia_repairs, loaded=loaded, provenance=provenance)
+        if isinstance(visuals, VisualModel):  # shared: it is immutable
+            visuals.check_bodies(self.dof)
+            self._visual_model = visuals
+        else:
+            self._visual_model = VisualModel(visuals, self.dof)
+        self._core = _soa.Core(self.description(), self._link_names)
+        self._unit_scale = np.ones(len(self.mass_parameters))
+
+    # ------------------------------------------------------------------ checking
+    # The constructor's steps, in the order it checks (the first error is the one reported).
+    def _set_joints(self, link_names: list[str], joint_names: list[str],
+                    joint_types: list[str]) -> None:
         n = len(joint_types)
         if n < 1:
             raise ValueError("a robot needs at least one joint")
@@ -188,35 +258,44 @@ class Robot:
                 raise ValueError(
                     f"joint '{joint_names[k]}': type must be 'revolute' or 'prismatic', got {t!r}"
                 )
-        self.name = name
         self._link_names = list(link_names)
         self._joint_names = list(joint_names)
         self._joint_types = list(joint_types)
-        joints = [f"joint '{name}'" for name in joint_names]
-        links = [f"link '{name}'" for name in link_names]
+        self._joint_labels = [f"joint '{name}'" for name in joint_names]
+        self._link_labels = [f"link '{name}'" for name in link_names]
+
+    def _set_kinematics(self, joint_origin: Any, joint_rotation: Any, axis: Any) -> None:
+        n, joints = self.dof, self._joint_labels
         self._joint_origin = _array(joint_origin, (n, 3), "joint_origin", joints)
         self._joint_rotation = _array(joint_rotation, (n, 3, 3), "joint_rotation", joints)
         axis = _array(axis, (n, 3), "axis", joints)
         norms = np.linalg.norm(axis, axis=1)
         for k in range(n):
             if norms[k] < 1e-12:
-                raise ValueError(f"joint '{joint_names[k]}': axis has zero length")
+                raise ValueError(f"joint '{self._joint_names[k]}': axis has zero length")
             R = self._joint_rotation[k]
             if not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
-                raise ValueError(f"joint '{joint_names[k]}': joint_rotation is not a rotation")
+                raise ValueError(
+                    f"joint '{self._joint_names[k]}': joint_rotation is not a rotation")
         self._axis = axis / norms[:, None]
+
+    def _set_links(self, mass: Any, com: Any, inertia: Any) -> None:
+        n, links = self.dof, self._link_labels
         self._mass = _array(mass, (n,), "mass", links)
         self._com = _array(com, (n, 3), "com", links)
         self._inertia = _array(inertia, (n, 3, 3), "inertia", links)
         for k in range(n):
-            check_inertia(self._mass[k], self._inertia[k], f"link '{link_names[k]}'")
+            check_inertia(self._mass[k], self._inertia[k], links[k])
+
+    def _set_tip(self, tip_origin: Any, tip_rotation: Any) -> None:
         self._tip_origin = _array(tip_origin, (3,), "tip_origin")
         self._tip_rotation = (
             np.eye(3) if tip_rotation is None else _array(tip_rotation, (3, 3), "tip_rotation")
         )
         if not np.allclose(self._tip_rotation @ self._tip_rotation.T, np.eye(3), atol=1e-9):
             raise ValueError("tip_rotation is not a rotation")
-        self._gravity = _array(gravity, (3,), "gravity")
+
+    def _set_payload(self, payload: Payload | None) -> None:
         if payload is None:
             payload = Payload(0.0, np.zeros(3), np.zeros((3, 3)))
         payload = Payload(
@@ -227,80 +306,19 @@ class Robot:
         check_inertia(payload.mass, payload.inertia, "payload")
         self._payload = payload
 
-        def per_joint(value: Any, what: str, default: float, allow_inf: bool = False
-                      ) -> np.ndarray:
-            if value is None:
-                return np.full(n, default)
-            if np.ndim(value) == 0:  # one value for every joint
-                value = np.full(n, value, dtype=object)
-            return _array(value, (n,), what, joints, allow_inf)
-
-        self._viscous = per_joint(viscous, "viscous", 0.0)
-        self._coulomb = per_joint(coulomb, "coulomb", 0.0)
-        self._armature = per_joint(armature, "armature", 0.0)
+    def _set_joint_dynamics(self, viscous: Any, coulomb: Any, armature: Any) -> None:
+        n, joints = self.dof, self._joint_labels
+        self._viscous = _per_joint(viscous, n, "viscous", 0.0, joints)
+        self._coulomb = _per_joint(coulomb, n, "coulomb", 0.0, joints)
+        self._armature = _per_joint(armature, n, "armature", 0.0, joints)
         for what, arr in (("viscous", self._viscous), ("coulomb", self._coulomb),
                           ("armature", self._armature)):
             bad = np.flatnonzero(arr < 0.0)
             if bad.size:
                 raise ValueError(
-                    f"joint '{joint_names[bad[0]]}': {what} must be >= 0, got {arr[bad[0]]}"
-                )
-        if position_limits is None:
-            position_limits = np.tile([-np.inf, np.inf], (n, 1))
-        pos = np.array(position_limits, dtype=float)
-        if pos.shape != (n, 2) or np.any(np.isnan(pos)):
-            raise ValueError(f"position_limits must have shape ({n}, 2) without NaN")
-        for k in range(n):
-            if pos[k, 0] > pos[k, 1]:
-                raise ValueError(
-                    f"joint '{joint_names[k]}': lower position limit {pos[k, 0]} "
-                    f"is above the upper {pos[k, 1]}"
-                )
-        # Infinite means no limit.
-        vel = per_joint(velocity_limits, "velocity_limits", np.inf, allow_inf=True)
-        tor = per_joint(torque_limits, "torque_limits", np.inf, allow_inf=True)
-        for what, arr in (("velocity_limits", vel), ("torque_limits", tor)):
-            bad = np.flatnonzero(~(arr > 0.0))
-            if bad.size:
-                raise ValueError(
-                    f"joint '{joint_names[bad[0]]}': {what} must be > 0 (inf for none), "
+                    f"joint '{self._joint_names[bad[0]]}': {what} must be >= 0, "
                     f"got {arr[bad[0]]}"
                 )
-        self._limits = JointLimits(pos, vel, tor)
-        for arr in (pos, vel, tor):
-            arr.setflags(write=False)
-        self.provenance = dict(provenance or {})
-        # Named frames: name -> (body index, -1 for the base; rotation; origin in that body).
-        self._tip_name = str(tip_name)
-        placed: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
-        for fname, (k, R, p) in (frames or {}).items():
-            k = int(k)
-            if not -1 <= k < n:
-                raise ValueError(f"frame '{fname}': body index {k} is not in [-1, {n - 1}]")
-            placed[str(fname)] = (k, _array(R, (3, 3), f"frame '{fname}' rotation"),
-                                  _array(p, (3,), f"frame '{fname}' origin"))
-        for k, lname in enumerate(self._link_names):
-            placed.setdefault(lname, (k, np.eye(3), np.zeros(3)))
-        placed[self._tip_name] = (n - 1, self._tip_rotation.copy(), self._tip_origin.copy())
-        self._frames = placed
-        self._locked = {str(k): float(v) for k, v in (locked or {}).items()}
-        if inertia_source is None:
-            inertia_source = ["given"] * n
-        if len(inertia_source) != n:
-            raise ValueError(f"inertia_source needs {n} entries, got {len(inertia_source)}")
-        self._inertia_source = [str(x) for x in inertia_source]
-        self._inertia_repairs = dict(inertia_repairs or {})
-        self._loaded = dict(loaded or {})
-        visuals = tuple(visuals or ())
-        for v in visuals:
-            if not isinstance(v, Visual):
-                raise ValueError(f"visuals must be plant.robot.Visual entries, got {v!r}")
-            if not -1 <= v.body < n:
-                raise ValueError(f"visual of link '{v.link}': body index {v.body} is not in "
-                                 f"[-1, {n - 1}]")
-        self._visuals = visuals
-        self._core = _soa.Core(self.description(), self._link_names)
-        self._unit_scale = np.ones(len(self.mass_parameters))
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -337,47 +355,8 @@ class Robot:
             provenance=doc.get("provenance"),
         )
 
-    @classmethod
-    def from_urdf(
-        cls,
-        path: str | Path,
-        *,
-        base: str | None = None,
-        tip: str | None = None,
-        lock: dict[str, float] | None = None,
-        estimate_inertia: dict[str, float] | None = None,
-        repair_inertia: bool = False,
-        package_dirs: Any = None,
-        tip_link: str | None = None,
-    ) -> Robot:
-        """The serial chain from `base` (default: the root link) to `tip` of a URDF tree.
-
-        Fixed joints and locked moving joints off the chain merge their links into the body
-        they hang from (the links stay named frames); `lock` gives joint values (default 0
-        clipped into range; mimic joints follow their leader). Without `tip` the chain ends
-        where the moving joints do and the flange is `tool0` if present (REP-199).
-        `estimate_inertia={"total_mass": kg}` or `{"density": kg/m^3}` estimates links
-        without inertia from their geometry (meshes' `package://` through `package_dirs`);
-        `repair_inertia=True` replaces non-physical link inertias by the nearest consistent
-        ones (plant/inertia.py). `tip_link` is the former name of `tip`. See plant/urdf.py.
-        """
-        from .urdf import read_urdf
-
-        if tip_link is not None:
-            if tip is not None and tip != tip_link:
-                raise ValueError("pass tip= or tip_link= (its former name), not both")
-            tip = tip_link
-        return read_urdf(cls, Path(path), base=base, tip=tip, lock=lock,
-                         estimate_inertia=estimate_inertia, repair_inertia=repair_inertia,
-                         package_dirs=package_dirs)
-
-    def to_urdf(self, path: str | Path) -> Path:
-        """Write this robot as URDF (payload as a fixed link on the flange)."""
-        from .urdf import write_urdf
-
-        return write_urdf(self, Path(path))
-
     def _replace(self, **changes: Any) -> Robot:
+        """A robot with these constructor keywords changed and every other one kept."""
         kwargs = dict(
             name=self.name,
             link_names=self._link_names,
@@ -399,17 +378,13 @@ class Robot:
             position_limits=self._limits.position,
             velocity_limits=self._limits.velocity,
             torque_limits=self._limits.torque,
-            provenance=self.provenance,
             tip_name=self._tip_name,
-            frames=self._frames,
-            locked=self._locked,
-            inertia_source=self._inertia_source,
-            inertia_repairs=self._inertia_repairs,
-            loaded=self._loaded,
-            visuals=self._visuals,
+            visuals=self._visual_model,
         )
+        kwargs.update({f.name: getattr(self._source, f.name) for f in fields(RobotSource)})
         kwargs.update(changes)
         return Robot(**kwargs)
+
 
     def scaled(self, mass_factor: float) -> Robot:
         """Every link mass and inertia, and the payload, times `mass_factor` (CoMs kept)."""
@@ -531,18 +506,19 @@ class Robot:
     def frames(self) -> list[str]:
         """Every named frame: the links of the loaded tree (moving bodies, the links merged
         into them, the base's links) and the flange, base to tip."""
-        return list(self._frames)
+        return list(self._source.frames)
 
     @property
     def frame_placements(self) -> dict[str, tuple[int, np.ndarray, np.ndarray]]:
         """name -> (body index, -1 for the base; rotation; origin in that body's frame)."""
-        return {k: (b, R.copy(), p.copy()) for k, (b, R, p) in self._frames.items()}
+        return {k: (b, R.copy(), p.copy()) for k, (b, R, p) in self._source.frames.items()}
 
     def _frame(self, name: str) -> tuple[int, np.ndarray, np.ndarray]:
+        frames = self._source.frames
         try:
-            return self._frames[name]
+            return frames[name]
         except KeyError:
-            raise ValueError(f"no frame {name!r}; frames: {', '.join(self._frames)}") from None
+            raise ValueError(f"no frame {name!r}; frames: {', '.join(frames)}") from None
 
     def frame_pose(self, q: Any, name: str) -> np.ndarray:
         """(4, 4): the pose of frame `name` in the base frame."""
@@ -571,35 +547,52 @@ class Robot:
                 J[3:, j] = h
         return J
 
+    # ------------------------------------------------------------------ source and visuals
+    @property
+    def source(self) -> RobotSource:
+        """Where this robot came from: frames, locks, inertia sources and repairs, the URDF
+        load report (plant/source.py). The attributes below are its fields, copied."""
+        return self._source
+
+    @property
+    def provenance(self) -> dict[str, Any]:
+        """Where the numbers come from (the data file's or URDF's own note)."""
+        return self._source.provenance
+
     @property
     def locked(self) -> dict[str, float]:
         """Joints of the source file held fixed (off the chain, or locked by request), by
         name, at the value they were merged at."""
-        return dict(self._locked)
+        return dict(self._source.locked)
 
     @property
     def inertia_source(self) -> list[str]:
         """Per body where its inertia comes from: "given" (constructor), "urdf", "repaired",
         "estimated (...)" (from geometry), or several joined by "+"."""
-        return list(self._inertia_source)
+        return list(self._source.inertia_source)
 
     @property
     def inertia_repairs(self) -> dict[str, Any]:
         """Per URDF link whose inertia `repair_inertia=True` replaced: before, after, the
         problem and the distance (plant/inertia.py)."""
-        return json.loads(json.dumps(self._inertia_repairs))
+        return json.loads(json.dumps(self._source.inertia_repairs))
 
     @property
     def loaded(self) -> dict[str, Any]:
         """How a URDF was loaded: {"urdf", "base", "tip", "lock"}; empty otherwise."""
-        return json.loads(json.dumps(self._loaded))
+        return json.loads(json.dumps(self._source.loaded))
+
+    @property
+    def visual_model(self) -> VisualModel:
+        """What a viewer draws of this robot (plant/visuals.py)."""
+        return self._visual_model
 
     @property
     def visuals(self) -> tuple[Visual, ...]:
         """The URDF's `<visual>` elements of every link of the robot (the moving bodies, the
         links merged into them, the base's links), base to tip: see `Visual`. Empty for a
         robot not read from a URDF, or one whose links have no visuals."""
-        return self._visuals
+        return self._visual_model.visuals
 
     def visual_pose(self, q: Any, visual: Visual) -> np.ndarray:
         """(4, 4): the pose of a visual's geometry frame in the base frame at `q`."""

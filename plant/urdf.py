@@ -52,23 +52,19 @@ import warnings as _warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from .inertia import check_link_inertia, nearest_consistent
-from .robot import (
-    PRISMATIC,
-    REVOLUTE,
-    VISUAL_GEOMETRIES,
-    Payload,
-    Visual,
-    rotation_rpy,
-    rpy_from_rotation,
+from .inertia import (
+    check_link_inertia,
+    estimate_link_inertias,
+    nearest_consistent,
+    resolve_mesh,
 )
-
-if TYPE_CHECKING:
-    from .robot import Robot
+from .robot import PRISMATIC, REVOLUTE, Payload, Robot
+from .spatial import parallel_axis, rotation_rpy, rpy_from_rotation
+from .visuals import VISUAL_GEOMETRIES, Visual, VisualModel
 
 _MOVABLE = {"revolute": REVOLUTE, "continuous": REVOLUTE, "prismatic": PRISMATIC}
 _UNSUPPORTED = {"floating", "planar"}
@@ -96,12 +92,8 @@ class _Body:
             return
         total = self.mass + mass
         c = (self.mass * self.com + mass * com) / total if total > 0.0 else self.com
-
-        def shift(m: float, d: np.ndarray) -> np.ndarray:  # parallel-axis theorem
-            return m * (d @ d * np.eye(3) - np.outer(d, d))
-
-        self.inertia = (self.inertia + shift(self.mass, self.com - c) + inertia
-                        + shift(mass, com - c))
+        self.inertia = (self.inertia + parallel_axis(self.mass, self.com - c) + inertia
+                        + parallel_axis(mass, com - c))
         self.mass, self.com = total, c
 
 
@@ -276,8 +268,6 @@ def _materials(root: ET.Element, path: Path) -> dict[str, tuple[float, float, fl
 
 def _mesh_file(filename: str, path: Path, package_dirs: Any) -> tuple[str | None, str | None]:
     """(resolved file, None) or (None, why not) for a <mesh filename>."""
-    from .inertia import resolve_mesh
-
     if not filename:
         return None, "<mesh> has no filename"
     try:
@@ -542,22 +532,92 @@ def _joint_transform(joint: _Joint, value: float) -> tuple[np.ndarray, np.ndarra
     return joint.R @ rot, joint.p
 
 
-def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str | None = None,
-              lock: dict[str, Any] | None = None, estimate_inertia: dict[str, Any] | None = None,
-              repair_inertia: bool = False, package_dirs: Any = None) -> Robot:
-    """A `cls` (Robot) from a URDF file; see the module docstring and Robot.from_urdf."""
+# ---------------------------------------------------------------------- reading, in stages
+# read_urdf is the pipeline parse_urdf -> select_chain -> lock_and_merge -> check_chain ->
+# build_robot; each stage takes the records of the ones before, so a test or a tool can stop
+# after any of them. Errors are raised in the order the stages run.
+@dataclass
+class UrdfDocument:
+    """What parse_urdf read: the file, its XML root, the soacosim metadata comment
+    (`write_urdf`'s, else empty), the kinematic tree, and the `lock` values checked
+    against it."""
+
+    path: Path
+    root: ET.Element
+    meta: dict[str, Any]
+    tree: _Tree
+    locks: dict[str, float]
+
+
+@dataclass
+class Chain:
+    """What select_chain chose: the base and tip links, and the moving joints between them
+    that are not locked, base to tip (the robot's joints)."""
+
+    base: str
+    tip: str
+    joints: list[_Joint]
+
+
+@dataclass
+class MergedChain:
+    """What lock_and_merge made of every link outboard of the base: the body it moves with
+    (`body_of`, -1 the base) and its pose in that body's frame, each chain joint's frame in
+    its parent body (`placement`), the value of each locked moving joint, and per body the
+    merged inertia (`bodies`) and its links (`members`); the payload of a file
+    `write_urdf` wrote; per link where its inertia came from, and the inertias repaired."""
+
+    body_of: dict[str, int]
+    pose: dict[str, tuple[np.ndarray, np.ndarray]]
+    placement: list[tuple[np.ndarray, np.ndarray]]
+    locked: dict[str, float]
+    bodies: list[_Body]
+    members: list[list[str]]
+    payload_link: str | None
+    payload: Payload | None
+    link_inertia_source: dict[str, str]
+    repairs: dict[str, Any]
+
+
+@dataclass
+class ChainData:
+    """What check_chain read and checked for each chain joint (limits, friction, armature),
+    the file's gravity and provenance, and the warnings of this load."""
+
+    position_limits: list[tuple[float, float]]
+    velocity_limits: list[float]
+    torque_limits: list[float]
+    viscous: list[float]
+    coulomb: list[float]
+    armature: list[float]
+    gravity: Any
+    provenance: dict[str, Any]
+    warnings: list[str]
+
+
+def parse_urdf(path: Path, lock: dict[str, Any] | None = None) -> UrdfDocument:
+    """Stage 1: read the file into its kinematic tree (links, joints, their limits, axes and
+    mimics), its soacosim metadata, and `lock` checked against the tree's joints."""
     path = Path(path)
     root = _parse(path)
     meta = _metadata(root, path)
     tree = _tree(root, path)
     locks = _check_lock(tree, lock or {}, path)
+    return UrdfDocument(path, root, meta, tree, locks)
+
+
+def select_chain(doc: UrdfDocument, base: str | None = None, tip: str | None = None) -> Chain:
+    """Stage 2: the serial chain from `base` (default: the root link) to `tip` (default: the
+    metadata's tip, else `_default_tip`), refusing a tip off the tree, a chain without an
+    unlocked moving joint, and a mimic joint on the chain."""
+    path, tree, locks = doc.path, doc.tree, doc.locks
     if base is None:
         base = tree.root
     elif base not in tree.links:
         raise _fail(path, f"base '{base}' is not a link of this file (root link: "
                           f"'{tree.root}')")
     if tip is None:
-        tip = meta.get("tip") if meta.get("tip") in tree.links else None
+        tip = doc.meta.get("tip") if doc.meta.get("tip") in tree.links else None
     if tip is None:
         tip = _default_tip(tree, base, set(locks), path)
     elif tip not in tree.links:
@@ -569,15 +629,22 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
     if not chain:
         raise _fail(path, f"no movable (revolute, continuous or prismatic) joint between base "
                           f"'{base}' and tip '{tip}' that is not locked")
-    chain_names = {j.name for j in chain}
     for j in chain:
         if j.mimic is not None:
             raise _fail(path, f"joint '{j.name}' on the chain from '{base}' to '{tip}' mimics "
                               f"joint '{j.mimic[0]}', so it is not an independent coordinate: "
                               f"lock it (lock={{'{j.name}': value}}) or choose a tip that "
                               "leaves it off the chain")
+    return Chain(base, tip, chain)
 
-    # Values of the locked joints: given, mimicking their leader, or 0 clipped into range.
+
+def _place_links(doc: UrdfDocument, chain: Chain
+                 ) -> tuple[dict[str, int], dict[str, tuple[np.ndarray, np.ndarray]],
+                            list[tuple[np.ndarray, np.ndarray]], dict[str, float]]:
+    """(body_of, pose, placement, locked) of MergedChain: every locked joint at its value
+    (given, mimicking its leader, or 0 clipped into range), every link placed on its body."""
+    path, tree, locks = doc.path, doc.tree, doc.locks
+    chain_names = {j.name for j in chain.joints}
     values: dict[str, float] = {}
 
     def locked_value(joint: _Joint, seen: tuple[str, ...] = ()) -> float:
@@ -604,13 +671,12 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
         values[joint.name] = v
         return v
 
-    # Every link outboard of base: the body it belongs to (-1 = the base) and its pose in
-    # that body's frame.
+    base = chain.base
     body_of: dict[str, int] = {base: -1}
     pose: dict[str, tuple[np.ndarray, np.ndarray]] = {base: (np.eye(3), np.zeros(3))}
     placement: list[tuple[np.ndarray, np.ndarray]] = []  # joint frame in the parent body
-    index = {j.name: k for k, j in enumerate(chain)}
-    locked_report: dict[str, float] = {}
+    index = {j.name: k for k, j in enumerate(chain.joints)}
+    locked: dict[str, float] = {}
     for link in tree.subtree(base):
         for joint in tree.child_joints.get(link, []):
             R_l, p_l = pose[link]
@@ -621,23 +687,23 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
                 continue
             v = locked_value(joint) if joint.movable else 0.0
             if joint.movable:
-                locked_report[joint.name] = v
+                locked[joint.name] = v
             R_j, p_j = _joint_transform(joint, v)
             body_of[joint.child] = body_of[link]
             pose[joint.child] = (R_l @ R_j, p_l + R_l @ p_j)
-    n = len(chain)
-    assert len(placement) == n
+    assert len(placement) == len(chain.joints)
+    return body_of, pose, placement, locked
 
-    # The payload of a file write_urdf wrote: a fixed leaf link on the flange.
-    payload: Payload | None = None
-    payload_joint = tree.parent_joint.get(_PAYLOAD_LINK)
-    if (meta and payload_joint is not None and payload_joint.type == "fixed"
-            and payload_joint.parent == tip and not tree.child_joints.get(_PAYLOAD_LINK)):
-        payload_link = _PAYLOAD_LINK
-    else:
-        payload_link = None
 
-    # Link inertias (checked, maybe repaired), then estimates for the missing ones.
+def _link_inertials(doc: UrdfDocument, chain: Chain, body_of: dict[str, int],
+                    payload_link: str | None, estimate_inertia: dict[str, Any] | None,
+                    repair_inertia: bool, package_dirs: Any
+                    ) -> tuple[dict[str, tuple[float, np.ndarray, np.ndarray] | None],
+                               dict[str, str], dict[str, Any]]:
+    """(inertials, source, repairs): each link's (mass, CoM, inertia) in its own frame
+    (checked, maybe repaired, then estimated where missing), where each came from, and the
+    repairs made."""
+    path, tree, base = doc.path, doc.tree, chain.base
     repairs: dict[str, Any] = {}
     inertials: dict[str, tuple[float, np.ndarray, np.ndarray] | None] = {}
     for link in tree.subtree(base):
@@ -648,8 +714,6 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
     for link in repairs:
         source[link] = "repaired"
     if estimate_inertia is not None:
-        from .inertia import estimate_link_inertias
-
         moving = [x for x in tree.subtree(base) if body_of[x] >= 0 and x != payload_link]
         missing = [x for x in moving if inertials[x] is None or inertials[x][0] == 0.0]
         given = sum(inertials[x][0] for x in moving if x not in missing)  # type: ignore[index]
@@ -658,15 +722,37 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
         for link, value in estimates.items():
             inertials[link] = value
             source[link] = note
+    return inertials, source, repairs
+
+
+def lock_and_merge(doc: UrdfDocument, chain: Chain, *,
+                   estimate_inertia: dict[str, Any] | None = None, repair_inertia: bool = False,
+                   package_dirs: Any = None) -> MergedChain:
+    """Stage 3: lock every moving joint off the chain, place each link on the body it moves
+    with, and merge the links' inertias into their bodies (parallel-axis theorem), the
+    payload of a file `write_urdf` wrote apart; refuse a body left without mass."""
+    path, tree, tip = doc.path, doc.tree, chain.tip
+    body_of, pose, placement, locked = _place_links(doc, chain)
+    # The payload of a file write_urdf wrote: a fixed leaf link on the flange.
+    payload_joint = tree.parent_joint.get(_PAYLOAD_LINK)
+    if (doc.meta and payload_joint is not None and payload_joint.type == "fixed"
+            and payload_joint.parent == tip and not tree.child_joints.get(_PAYLOAD_LINK)):
+        payload_link = _PAYLOAD_LINK
+    else:
+        payload_link = None
+    inertials, source, repairs = _link_inertials(doc, chain, body_of, payload_link,
+                                                 estimate_inertia, repair_inertia, package_dirs)
+    payload: Payload | None = None
     if payload_link is not None:
         value = inertials.pop(payload_link)
         if value is not None:  # in the flange frame it hangs from
             j = tree.parent_joint[payload_link]
             payload = Payload(value[0], j.p + j.R @ value[1], j.R @ value[2] @ j.R.T)
 
+    n = len(chain.joints)
     bodies = [_Body() for _ in range(n)]
     members: list[list[str]] = [[] for _ in range(n)]
-    for link in tree.subtree(base):
+    for link in tree.subtree(chain.base):
         k = body_of[link]
         if k < 0 or link == payload_link:
             continue
@@ -676,21 +762,28 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
             continue
         mass, com, inertia = value
         R_l, p_l = pose[link]
-        if link == chain[k].child:
+        if link == chain.joints[k].child:
             bodies[k].add(mass, com, inertia)
         else:
             bodies[k].add(mass, p_l + R_l @ com, R_l @ inertia @ R_l.T)
     empty = [k for k in range(n) if bodies[k].mass == 0.0]
     if empty:
-        listed = "; ".join(f"joint '{chain[k].name}' moves link(s) "
+        listed = "; ".join(f"joint '{chain.joints[k].name}' moves link(s) "
                            + ", ".join(f"'{x}'" for x in members[k]) for k in empty)
         raise _fail(path, f"moving bodies without mass or inertia (a kinematics-only "
                           f"description): {listed}. Give them <inertial>, or pass "
                           "estimate_inertia={'total_mass': kg} (or {'density': kg/m^3}) to "
                           "estimate them from their collision/visual geometry")
+    return MergedChain(body_of, pose, placement, locked, bodies, members, payload_link,
+                       payload, source, repairs)
 
+
+def _joint_limits_and_friction(doc: UrdfDocument, chain: Chain) -> tuple[list, ...]:
+    """(position, velocity, torque limits, viscous, coulomb) of each chain joint, from its
+    <limit> and <dynamics>."""
+    path = doc.path
     limits_pos, vel_limits, tor_limits, viscous, coulomb = [], [], [], [], []
-    for joint in chain:
+    for joint in chain.joints:
         what = f"joint '{joint.name}'"
         lim = joint.elem.find("limit")
         eff = vel = np.inf
@@ -716,11 +809,16 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
                                   f"and >= 0, got {d}, {f}")
         viscous.append(d)
         coulomb.append(f)
+    return limits_pos, vel_limits, tor_limits, viscous, coulomb
 
-    # Armature by joint name (a chain chosen with tip=/base= keeps its own joints' entries);
-    # a plain list (files written before) must match the chain joint for joint.
-    armature = meta.get("armature", {})
-    names = [j.name for j in chain]
+
+def _armature(doc: UrdfDocument, chain: Chain) -> list[float]:
+    """The metadata's armature, by joint name (a chain chosen with tip=/base= keeps its own
+    joints' entries); a plain list (files written before) must match the chain joint for
+    joint."""
+    path, n = doc.path, len(chain.joints)
+    armature = doc.meta.get("armature", {})
+    names = [j.name for j in chain.joints]
     if isinstance(armature, dict):
         if not all(isinstance(a, int | float) for a in armature.values()):
             raise _fail(path, f"soacosim comment: armature must map joint names to numbers, "
@@ -733,87 +831,151 @@ def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str
     elif len(armature) != n:
         raise _fail(path, f"soacosim comment: armature has {len(armature)} entries, "
                           f"expected {n}")
-    gravity = meta.get("gravity", (0.0, 0.0, -9.81))
-    if not isinstance(gravity, list | tuple) or len(gravity) != 3:
-        raise _fail(path, f"soacosim comment: gravity must be 3 numbers, got {gravity!r}")
-    provenance = meta.get("provenance")
-    if provenance is None:
-        provenance = {"source": f"URDF {path.name}"}
-    # What this load did, for `robot info`, `fmu info` and a round trip.
+    return armature
+
+
+def _load_warnings(doc: UrdfDocument, chain: Chain, merged: MergedChain) -> list[str]:
+    """What this load changed or could not use, for `robot info`, `fmu info` and a round
+    trip; each inertia repair is also a UserWarning."""
+    tree, source = doc.tree, merged.link_inertia_source
     warnings = []
-    for j in chain:
+    for j in chain.joints:
         norm = float(np.linalg.norm(j.axis))
         if abs(norm - 1.0) > 1e-9:
             warnings.append(f"joint '{j.name}': axis {j.axis.tolist()} is not a unit vector "
                             f"(norm {norm:.6g}); normalized")
         if j.lower == j.upper:
             warnings.append(f"joint '{j.name}': zero range [{j.lower}, {j.upper}]")
-    for link in tree.subtree(base):
+    for link in tree.subtree(chain.base):
         el = tree.links[link]
-        if (body_of[link] >= 0 and el.find("inertial") is None and link not in source
+        if (merged.body_of[link] >= 0 and el.find("inertial") is None and link not in source
                 and (el.find("collision") is not None or el.find("visual") is not None)):
             warnings.append(f"link '{link}' has geometry but no <inertial> (kinematics only): "
                             "massless")
-    for link, r in repairs.items():
+    for link, r in merged.repairs.items():
         text = (f"link '{link}': {r['problem']}; replaced by the nearest consistent "
                 f"inertia (second-moment Frobenius distance {r['distance']:.3g})")
         warnings.append(text)
-        _warnings.warn(f"{path}: {text}", UserWarning, stacklevel=3)
+        # Points at the caller of Robot.from_urdf: here, check_chain, read_urdf, from_urdf.
+        _warnings.warn(f"{doc.path}: {text}", UserWarning, stacklevel=5)
     for link in sorted(x for x, v in source.items() if v.startswith("estimated")):
         warnings.append(f"link '{link}': inertia {source[link]}")
-    loaded = {"urdf": str(path), "base": base, "tip": tip,
-              "lock": dict(sorted(locked_report.items())), "warnings": warnings}
-    frames = {}
-    for link in tree.subtree(base):
-        if link == payload_link:
-            continue
-        R_l, p_l = pose[link]
-        frames[link] = (body_of[link], R_l, p_l)
+    return warnings
+
+
+def check_chain(doc: UrdfDocument, chain: Chain, merged: MergedChain) -> ChainData:
+    """Stage 4: read and check what the joints carry besides their geometry (limits,
+    friction, the metadata's armature and gravity) and collect the load's warnings."""
+    limits = _joint_limits_and_friction(doc, chain)
+    armature = _armature(doc, chain)
+    gravity = doc.meta.get("gravity", (0.0, 0.0, -9.81))
+    if not isinstance(gravity, list | tuple) or len(gravity) != 3:
+        raise _fail(doc.path, f"soacosim comment: gravity must be 3 numbers, got {gravity!r}")
+    provenance = doc.meta.get("provenance")
+    if provenance is None:
+        provenance = {"source": f"URDF {doc.path.name}"}
+    warnings = _load_warnings(doc, chain, merged)
+    return ChainData(*limits, armature, gravity, provenance, warnings)
+
+
+def build_robot(cls: type[Robot], doc: UrdfDocument, chain: Chain, merged: MergedChain,
+                data: ChainData, package_dirs: Any = None) -> Robot:
+    """Stage 5: the `cls` (Robot) of the merged chain, with its frames, load report
+    (a file `write_urdf` wrote gives back its own locks, inertia sources and repairs) and
+    visuals."""
+    path, tree, meta, n = doc.path, doc.tree, doc.meta, len(chain.joints)
+    subtree = tree.subtree(chain.base)
+    loaded = {"urdf": str(path), "base": chain.base, "tip": chain.tip,
+              "lock": dict(sorted(merged.locked.items())), "warnings": data.warnings}
+    frames = {link: (merged.body_of[link], *merged.pose[link]) for link in subtree
+              if link != merged.payload_link}
+    source = merged.link_inertia_source
     inertia_source = [
-        "+".join(sorted({source[x] for x in members[k] if x in source})) or "urdf"
+        "+".join(sorted({source[x] for x in merged.members[k] if x in source})) or "urdf"
         for k in range(n)
     ]
     if meta.get("inertia_source") and len(meta["inertia_source"]) == n:
         inertia_source = list(meta["inertia_source"])
+    locked = merged.locked
     if meta.get("locked") is not None:
-        locked_report = {str(k): float(v) for k, v in meta["locked"].items()}
+        locked = {str(k): float(v) for k, v in meta["locked"].items()}
+    repairs = merged.repairs
     if meta.get("inertia_repairs") is not None:
         repairs = meta["inertia_repairs"]
-    materials = _materials(root, path)
-    visuals = [_visual(el, link, body_of[link], *pose[link], materials, path, package_dirs)
-               for link in tree.subtree(base) if link != payload_link
+    materials = _materials(doc.root, path)
+    visuals = [_visual(el, link, merged.body_of[link], *merged.pose[link], materials, path,
+                       package_dirs)
+               for link in subtree if link != merged.payload_link
                for el in tree.links[link].findall("visual")]
-    R_tip, p_tip = pose[tip]
+    R_tip, p_tip = merged.pose[chain.tip]
+    bodies, joints = merged.bodies, chain.joints
     return cls(
-        name=root.get("name", path.stem),
-        link_names=[j.child for j in chain],
-        joint_names=[j.name for j in chain],
-        joint_types=[_MOVABLE[j.type] for j in chain],
-        joint_origin=[pl[1] for pl in placement],
-        joint_rotation=[pl[0] for pl in placement],
-        axis=[j.axis for j in chain],
+        name=doc.root.get("name", path.stem),
+        link_names=[j.child for j in joints],
+        joint_names=[j.name for j in joints],
+        joint_types=[_MOVABLE[j.type] for j in joints],
+        joint_origin=[pl[1] for pl in merged.placement],
+        joint_rotation=[pl[0] for pl in merged.placement],
+        axis=[j.axis for j in joints],
         mass=[b.mass for b in bodies],
         com=[b.com for b in bodies],
         inertia=[b.inertia for b in bodies],
         tip_origin=p_tip,
         tip_rotation=R_tip,
-        tip_name=tip,
-        gravity=gravity,
-        payload=payload,
-        viscous=viscous,
-        coulomb=coulomb,
-        armature=armature,
-        position_limits=limits_pos,
-        velocity_limits=vel_limits,
-        torque_limits=tor_limits,
-        provenance=provenance,
+        tip_name=chain.tip,
+        gravity=data.gravity,
+        payload=merged.payload,
+        viscous=data.viscous,
+        coulomb=data.coulomb,
+        armature=data.armature,
+        position_limits=data.position_limits,
+        velocity_limits=data.velocity_limits,
+        torque_limits=data.torque_limits,
+        provenance=data.provenance,
         frames=frames,
-        locked=locked_report,
+        locked=locked,
         inertia_source=inertia_source,
         inertia_repairs=repairs,
         loaded=loaded,
-        visuals=visuals,
+        visuals=VisualModel(visuals, package_dirs=package_dirs),
     )
+
+
+def read_urdf(cls: type[Robot], path: Path, *, base: str | None = None, tip: str | None = None,
+              lock: dict[str, Any] | None = None, estimate_inertia: dict[str, Any] | None = None,
+              repair_inertia: bool = False, package_dirs: Any = None) -> Robot:
+    """A `cls` (Robot) from a URDF file; see the module docstring and Robot.from_urdf."""
+    doc = parse_urdf(Path(path), lock)
+    chain = select_chain(doc, base, tip)
+    merged = lock_and_merge(doc, chain, estimate_inertia=estimate_inertia,
+                            repair_inertia=repair_inertia, package_dirs=package_dirs)
+    data = check_chain(doc, chain, merged)
+    return build_robot(cls, doc, chain, merged, data, package_dirs)
+
+
+def from_urdf(cls: type[Robot], path: str | Path, *, base: str | None = None,
+              tip: str | None = None, lock: dict[str, float] | None = None,
+              estimate_inertia: dict[str, float] | None = None, repair_inertia: bool = False,
+              package_dirs: Any = None, tip_link: str | None = None) -> Robot:
+    """The serial chain from `base` (default: the root link) to `tip` of a URDF tree.
+
+    Fixed joints and locked moving joints off the chain merge their links into the body
+    they hang from (the links stay named frames); `lock` gives joint values (default 0
+    clipped into range; mimic joints follow their leader). Without `tip` the chain ends
+    where the moving joints do and the flange is `tool0` if present (REP-199).
+    `estimate_inertia={"total_mass": kg}` or `{"density": kg/m^3}` estimates links
+    without inertia from their geometry (meshes' `package://` through `package_dirs`);
+    `repair_inertia=True` replaces non-physical link inertias by the nearest consistent
+    ones (plant/inertia.py). `tip_link` is the former name of `tip`. See plant/urdf.py.
+    (This is `Robot.from_urdf`: plant/__init__.py makes it a classmethod of Robot.)
+    """
+    if tip_link is not None:
+        if tip is not None and tip != tip_link:
+            raise ValueError("pass tip= or tip_link= (its former name), not both")
+        tip = tip_link
+    return read_urdf(cls, Path(path), base=base, tip=tip, lock=lock,
+                     estimate_inertia=estimate_inertia, repair_inertia=repair_inertia,
+                     package_dirs=package_dirs)
 
 
 # ---------------------------------------------------------------------- writing
