@@ -155,7 +155,8 @@ def build(robot: Robot, path: str | os.PathLike[str], *, q0: Any = None, qd0: An
 
 
 def match_robot(path: str | os.PathLike[str], robot: Robot) -> str:
-    """Check that the FMU at `path` was built for `robot` (issue 9: mismatched files).
+    """Check that the FMU at `path` was built for `robot`: a scenario run on an FMU of
+    another robot would simulate the wrong arm without any error.
 
     Another dof or another geometry (joint frames, axes, flange: fixed in the FMU) raises
     ValueError naming the FMU and both robots. Other masses, inertias, friction, payload

@@ -254,19 +254,56 @@ def _dependencies(spec: dict[str, Any], variables: list[Variable]) -> tuple[
     return deps, init, q_idx, qd_idx
 
 
-def model_description(spec: dict[str, Any], guid: str, *, sources: bool = True) -> str:
-    """modelDescription.xml (FMI 2.0, co-simulation and model exchange)."""
-    n = len(spec["joint_types"])
-    variables = expand(spec["joint_types"], spec.get("joint_names"), spec.get("link_names"))
-    starts = parameter_starts(spec)
-    deps, init, q_idx, qd_idx = _dependencies(spec, variables)
-    primary = {(v.vr, v.type): i + 1 for i, v in enumerate(variables) if not v.alias}
-    used_units = sorted({v.unit for v in variables if v.unit})
-    fp = fingerprint(spec)
-    name = model_name(spec)
+def identity_attributes(name: str, n: int, now: str) -> list[str]:
+    """The lines of the <fmiModelDescription> attributes both FMI versions share (what the
+    model is, who made it, when), `now` being the generation time (`_now()`)."""
     version = package_version()
-    year = _now()[:4]
+    return [
+        f'  description={quoteattr(f"{name}: SOA rigid-body dynamics, {n} joints")}',
+        f'  author={quoteattr(AUTHOR)} version={quoteattr(version)}',
+        f'  copyright={quoteattr(f"Copyright {now[:4]} {AUTHOR}")} license={quoteattr(LICENSE)}',
+        f'  generationTool={quoteattr(f"soacosim {version}")} generationDateAndTime="{now}"',
+    ]
 
+
+def unit_definitions(units: list[str]) -> list[str]:
+    """<UnitDefinitions> of `units` (the same element in FMI 2.0 and 3.0)."""
+    out = ["  <UnitDefinitions>"]
+    for u in units:
+        attrs = "".join(f' {a}="{e}"' for a, e in zip(("kg", "m", "s", "rad"), UNITS[u],
+                                                       strict=True) if e)
+        disp = ""
+        if u in DISPLAY_UNITS:
+            dname, factor = DISPLAY_UNITS[u]
+            disp = f'<DisplayUnit name={quoteattr(dname)} factor="{_xml_real(factor)}"/>'
+        out.append(f"    <Unit name={quoteattr(u)}><BaseUnit{attrs}/>{disp}</Unit>")
+    out.append("  </UnitDefinitions>")
+    return out
+
+
+def log_categories() -> list[str]:
+    """<LogCategories>: the categories the binary accepts (the same in both versions)."""
+    return (["  <LogCategories>"]
+            + [f'    <Category name="{cat}" description={quoteattr(desc)}/>'
+               for cat, desc in LOG_CATEGORIES]
+            + ["  </LogCategories>"])
+
+
+def robot_annotation(spec: dict[str, Any], indent: str) -> list[str]:
+    """The soacosim <Tool> annotation: the robot fingerprint `fmu info` shows."""
+    fp = fingerprint(spec)
+    return [
+        f'{indent}<Tool name="soacosim">',
+        f'{indent}  <Robot name={quoteattr(fp["name"])} dof="{len(spec["joint_types"])}" '
+        f'fingerprint="{fp["robot"]}" geometry="{fp["geometry"]}" '
+        f'parameters="{fp["parameters"]}"/>',
+        f"{indent}</Tool>",
+    ]
+
+
+def _header(spec: dict[str, Any], guid: str, sources: bool) -> list[str]:
+    """From the XML declaration to the <CoSimulation> element."""
+    name = model_name(spec)
     source_files = ""
     if sources:
         from .crossbuild import COMPILED_SOURCES
@@ -274,102 +311,104 @@ def model_description(spec: dict[str, Any], guid: str, *, sources: bool = True) 
                                                   COMPILED_SOURCES) + "</SourceFiles>")
     common = ('canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
               'providesDirectionalDerivative="true" canNotUseMemoryManagementFunctions="true"')
-    out = [
+    return [
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(name)} guid="{guid}"',
-        f'  description={quoteattr(f"{name}: SOA rigid-body dynamics, {n} joints")}',
-        f'  author={quoteattr(AUTHOR)} version={quoteattr(version)}',
-        f'  copyright={quoteattr(f"Copyright {year} {AUTHOR}")} license={quoteattr(LICENSE)}',
-        f'  generationTool={quoteattr(f"soacosim {version}")} '
-        f'generationDateAndTime="{_now()}"',
+        *identity_attributes(name, len(spec["joint_types"]), _now()),
         '  variableNamingConvention="structured" numberOfEventIndicators="0">',
         f'  <ModelExchange modelIdentifier="{MODEL_IDENTIFIER}" '
         f'completedIntegratorStepNotNeeded="false" {common}>{source_files}</ModelExchange>',
         f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" '
         'canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false" '
         f'maxOutputDerivativeOrder="0" {common}>{source_files}</CoSimulation>',
-        "  <UnitDefinitions>",
     ]
-    for u in used_units:
-        kg, m, s, rad = UNITS[u]
-        attrs = "".join(f' {a}="{e}"' for a, e in (("kg", kg), ("m", m), ("s", s), ("rad", rad))
-                        if e)
-        disp = ""
-        if u in DISPLAY_UNITS:
-            dname, factor = DISPLAY_UNITS[u]
-            disp = f'<DisplayUnit name="{dname}" factor="{factor!r}"/>'
-        out.append(f"    <Unit name={quoteattr(u)}><BaseUnit{attrs}/>{disp}</Unit>")
-    out += ["  </UnitDefinitions>", "  <LogCategories>"]
-    for cat, desc in LOG_CATEGORIES:
-        out.append(f'    <Category name="{cat}" description={quoteattr(desc)}/>')
-    out += [
-        "  </LogCategories>",
+
+
+def _scalar(v: Variable, inner: str, extra: str = "") -> str:
+    return (f"    <ScalarVariable name={quoteattr(v.name)} valueReference=\"{v.vr}\" "
+            f"causality=\"{v.causality}\" variability=\"{v.group.variability}\"{extra} "
+            f"description={quoteattr(v.description)}>{inner}</ScalarVariable>")
+
+
+def _limits(v: Variable) -> str:
+    """min / max attributes; a diagonal inertia element is >= 0."""
+    g = v.group
+    lim = "".join(f' {a}="{x}"' for a, x in (("min", g.minimum), ("max", g.maximum))
+                  if x is not None)
+    diagonal = ("Ixx", "Iyy", "Izz")
+    if g.field in ("inertia", "payload_inertia") and g.labels[v.index % 6] in diagonal:
+        lim = ' min="0.0"'
+    return lim
+
+
+def _scalar_variable(v: Variable, starts: dict[str, list[float]], q_idx: list[int],
+                     qd_idx: list[int]) -> str:
+    """One <ScalarVariable> of the table."""
+    g = v.group
+    if g.type == "Integer":
+        return _scalar(v, f'<Integer start="{int(starts[g.field][v.index])}"{_limits(v)}/>',
+                       ' initial="exact"')
+    unit = f' unit={quoteattr(v.unit)}' if v.unit else ""
+    if v.unit in QUANTITIES:
+        unit = f' quantity="{QUANTITIES[v.unit]}"' + unit
+    if v.unit in DISPLAY_UNITS:
+        unit += f' displayUnit="{DISPLAY_UNITS[v.unit][0]}"'
+    if v.alias:
+        return _scalar(v, f"<Real{unit}/>", "")
+    if g.causality == "input":
+        return _scalar(v, f'<Real start="0.0"{unit}/>')
+    if g.causality == "output":
+        deriv = ""
+        if g.field == "qd":
+            deriv = f' derivative="{q_idx[v.index]}"'
+        elif g.field == "qdd":
+            deriv = f' derivative="{qd_idx[v.index]}"'
+        return _scalar(v, f"<Real{unit}{deriv}/>", ' initial="calculated"')
+    start = _xml_real(starts[g.field][v.index])
+    return _scalar(v, f'<Real start="{start}"{unit}{_limits(v)}/>', ' initial="exact"')
+
+
+def _model_structure(variables: list[Variable], deps: dict[int, list[int]],
+                     init: dict[int, list[int]], qd_idx: list[int], n: int) -> list[str]:
+    """<ModelStructure>: outputs, derivatives and initial unknowns by XML index. Direct
+    dependencies (notes section 4): q and qd are states; qdd depends on everything, the
+    tip outputs on the states only."""
+    primary = {(v.vr, v.type): i + 1 for i, v in enumerate(variables) if not v.alias}
+    qdd_idx = [primary[(GROUP["qdd"].id * VR_BLOCK + k, "Real")] for k in range(n)]
+
+    def unknowns(indices: list[int], table: dict[int, list[int]]) -> list[str]:
+        return [f'      <Unknown index="{i}" dependencies="{_deps(table[i])}"/>'
+                for i in indices]
+
+    return ["  <ModelStructure>", "    <Outputs>", *unknowns(sorted(deps), deps),
+            "    </Outputs>", "    <Derivatives>",
+            *unknowns(sorted(qd_idx) + sorted(qdd_idx), deps),
+            "    </Derivatives>", "    <InitialUnknowns>", *unknowns(sorted(init), init),
+            "    </InitialUnknowns>", "  </ModelStructure>"]
+
+
+def model_description(spec: dict[str, Any], guid: str, *, sources: bool = True) -> str:
+    """modelDescription.xml (FMI 2.0, co-simulation and model exchange)."""
+    n = len(spec["joint_types"])
+    variables = expand(spec["joint_types"], spec.get("joint_names"), spec.get("link_names"))
+    starts = parameter_starts(spec)
+    deps, init, q_idx, qd_idx = _dependencies(spec, variables)
+    out = [
+        *_header(spec, guid, sources),
+        *unit_definitions(sorted({v.unit for v in variables if v.unit})),
+        *log_categories(),
         f'  <DefaultExperiment startTime="0" stopTime="10" tolerance="{DEFAULT_TOLERANCE!r}" '
         'stepSize="0.001"/>',
-        "  <VendorAnnotations>",
-        '    <Tool name="soacosim">',
-        f'      <Robot name={quoteattr(fp["name"])} dof="{n}" fingerprint="{fp["robot"]}" '
-        f'geometry="{fp["geometry"]}" parameters="{fp["parameters"]}"/>',
-        "    </Tool>",
-        "  </VendorAnnotations>",
+        "  <VendorAnnotations>", *robot_annotation(spec, "    "), "  </VendorAnnotations>",
         "  <ModelVariables>",
+        *(_scalar_variable(v, starts, q_idx, qd_idx) for v in variables),
+        '    <ScalarVariable name="dof" valueReference="0" causality="local" '
+        'variability="constant" initial="exact" description="Number of joints (fixed by '
+        f'this description)"><Integer start="{n}"/></ScalarVariable>',
+        "  </ModelVariables>",
+        *_model_structure(variables, deps, init, qd_idx, n),
+        "</fmiModelDescription>", "",
     ]
-
-    def scalar(v: Variable, inner: str, extra: str = "") -> str:
-        return (f"    <ScalarVariable name={quoteattr(v.name)} valueReference=\"{v.vr}\" "
-                f"causality=\"{v.causality}\" variability=\"{v.group.variability}\"{extra} "
-                f"description={quoteattr(v.description)}>{inner}</ScalarVariable>")
-
-    for v in variables:
-        g = v.group
-        if g.type == "Integer":
-            start = int(starts[g.field][v.index])
-            lim = "".join(f' {a}="{x}"' for a, x in (("min", g.minimum), ("max", g.maximum))
-                          if x is not None)
-            out.append(scalar(v, f'<Integer start="{start}"{lim}/>', ' initial="exact"'))
-            continue
-        unit = f' unit={quoteattr(v.unit)}' if v.unit else ""
-        if v.unit in QUANTITIES:
-            unit = f' quantity="{QUANTITIES[v.unit]}"' + unit
-        if v.unit in DISPLAY_UNITS:
-            unit += f' displayUnit="{DISPLAY_UNITS[v.unit][0]}"'
-        lim = "".join(f' {a}="{x}"' for a, x in (("min", g.minimum), ("max", g.maximum))
-                      if x is not None)
-        if g.field == "inertia" or g.field == "payload_inertia":
-            if (g.labels[v.index % 6] if g.labels else "") in ("Ixx", "Iyy", "Izz"):
-                lim = ' min="0.0"'
-        if v.alias:
-            out.append(scalar(v, f"<Real{unit}/>", ""))
-        elif g.causality == "input":
-            out.append(scalar(v, f'<Real start="0.0"{unit}/>'))
-        elif g.causality == "output":
-            deriv = ""
-            if g.field == "qd":
-                deriv = f' derivative="{q_idx[v.index]}"'
-            elif g.field == "qdd":
-                deriv = f' derivative="{qd_idx[v.index]}"'
-            out.append(scalar(v, f"<Real{unit}{deriv}/>", ' initial="calculated"'))
-        else:
-            start = _xml_real(starts[g.field][v.index])
-            out.append(scalar(v, f'<Real start="{start}"{unit}{lim}/>', ' initial="exact"'))
-    out.append(
-        f'    <ScalarVariable name="dof" valueReference="0" causality="local" '
-        f'variability="constant" initial="exact" description="Number of joints (fixed by '
-        f'this description)"><Integer start="{n}"/></ScalarVariable>'
-    )
-    out += ["  </ModelVariables>", "  <ModelStructure>", "    <Outputs>"]
-    # Direct dependencies (notes section 4): q and qd are states; qdd depends on
-    # everything, the tip outputs on the states only.
-    for i in sorted(deps):
-        out.append(f'      <Unknown index="{i}" dependencies="{_deps(deps[i])}"/>')
-    out += ["    </Outputs>", "    <Derivatives>"]
-    qdd_idx = [primary[(GROUP["qdd"].id * VR_BLOCK + k, "Real")] for k in range(n)]
-    for i in sorted(qd_idx) + sorted(qdd_idx):
-        out.append(f'      <Unknown index="{i}" dependencies="{_deps(deps[i])}"/>')
-    out += ["    </Derivatives>", "    <InitialUnknowns>"]
-    for i in sorted(init):
-        out.append(f'      <Unknown index="{i}" dependencies="{_deps(init[i])}"/>')
-    out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
 
 

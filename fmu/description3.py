@@ -32,7 +32,7 @@ from typing import Any
 from xml.sax.saxutils import quoteattr
 
 from . import description as d2
-from .variables import DISPLAY_UNITS, GROUP, GROUPS, QUANTITIES, UNITS, Group, Variable, expand
+from .variables import DISPLAY_UNITS, GROUP, GROUPS, QUANTITIES, Group, Variable, expand
 
 FMI_VERSION = "3.0"
 # Value references outside the groups (fmu/cpp/fmi3.cpp: kTimeVr, kDofVr). FMI 3.0 value
@@ -135,67 +135,32 @@ def _description(v: Variable3, joint_names: list[str] | None) -> str:
     return text
 
 
-def _num(x: float) -> str:
-    """xs:double text (INF, -INF; shortest round-trip repr otherwise)."""
-    if x == float("inf"):
-        return "INF"
-    if x == float("-inf"):
-        return "-INF"
-    return repr(float(x))
-
-
 def _int(x: float) -> str:
     return str(int(x))
 
 
-def model_description3(spec: dict[str, Any], token: str) -> str:
-    """modelDescription.xml (FMI 3.0, co-simulation and model exchange)."""
-    n = len(spec["joint_types"])
-    fp = d2.fingerprint(spec)
-    version = d2.package_version()
-    now = d2._now()
-    joint_names = spec.get("joint_names")
-    vs = variables3(spec["joint_types"], joint_names, spec.get("link_names"))
-    starts = d2.parameter_starts(spec)
-    by_field: dict[str, list[Variable3]] = {}
-    for v in vs:
-        by_field.setdefault(v.group.field, []).append(v)
-
-    def vrs(*fields: str) -> list[int]:
-        return [v.vr for f in fields for v in by_field.get(f, [])]
-
-    used_units = sorted({v.unit for v in vs if v.unit})
+def _header3(spec: dict[str, Any], token: str) -> list[str]:
+    """From the XML declaration to the <CoSimulation> element."""
+    name = d2.model_name(spec)
     common = ('canGetAndSetFMUState="true" canSerializeFMUState="true" '
               'providesDirectionalDerivatives="true" providesAdjointDerivatives="true"')
-    name = d2.model_name(spec)
-    out = [
+    return [
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="{FMI_VERSION}" modelName={quoteattr(name)}',
         f'  instantiationToken="{token}"',
-        f'  description={quoteattr(f"{name}: SOA rigid-body dynamics, {n} joints")}',
-        f'  author={quoteattr(d2.AUTHOR)} version={quoteattr(version)}',
-        f'  copyright={quoteattr(f"Copyright {now[:4]} {d2.AUTHOR}")} '
-        f'license={quoteattr(d2.LICENSE)}',
-        f'  generationTool={quoteattr(f"soacosim {version}")} generationDateAndTime="{now}"',
+        *d2.identity_attributes(name, len(spec["joint_types"]), d2._now()),
         '  variableNamingConvention="structured">',
         f'  <ModelExchange modelIdentifier="{d2.MODEL_IDENTIFIER}" '
         f'needsCompletedIntegratorStep="true" {common}/>',
         f'  <CoSimulation modelIdentifier="{d2.MODEL_IDENTIFIER}" '
         'canHandleVariableCommunicationStepSize="true" maxOutputDerivativeOrder="0" '
         f'hasEventMode="false" {common}/>',
-        "  <UnitDefinitions>",
     ]
-    for u in used_units:
-        exps = UNITS[u]
-        attrs = "".join(f' {a}="{e}"' for a, e in zip(("kg", "m", "s", "rad"), exps, strict=True)
-                        if e)
-        if u in DISPLAY_UNITS:
-            du, factor = DISPLAY_UNITS[u]
-            out.append(f"    <Unit name={quoteattr(u)}><BaseUnit{attrs}/>"
-                       f"<DisplayUnit name={quoteattr(du)} factor=\"{_num(factor)}\"/></Unit>")
-        else:
-            out.append(f"    <Unit name={quoteattr(u)}><BaseUnit{attrs}/></Unit>")
-    out += ["  </UnitDefinitions>", "  <TypeDefinitions>"]
+
+
+def _type_definitions() -> list[str]:
+    """<TypeDefinitions>: the Enumeration types of the table's groups."""
+    out = ["  <TypeDefinitions>"]
     for field, (tname, items) in ENUMERATIONS.items():
         if field not in GROUP:
             continue
@@ -204,63 +169,60 @@ def model_description3(spec: dict[str, Any], token: str) -> str:
             out.append(f"      <Item name={quoteattr(item)} value=\"{value}\" "
                        f"description={quoteattr(desc)}/>")
         out.append("    </EnumerationType>")
-    out += [
-        "  </TypeDefinitions>",
-        "  <LogCategories>",
-    ]
-    out += [f'    <Category name="{cat}" description={quoteattr(desc)}/>'
-            for cat, desc in d2.LOG_CATEGORIES]
-    out += [
-        "  </LogCategories>",
-        f'  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.001" '
-        f'tolerance="{d2.DEFAULT_TOLERANCE!r}"/>',
-        "  <ModelVariables>",
-        f'    <Float64 name="time" valueReference="{TIME_VR}" causality="independent" '
-        'variability="continuous" unit="s" description="Simulation time"/>',
-    ]
-    state_of = {"qd": "q", "qdd": "qd"}
-    for v in vs:
-        g = v.group
-        attrs = [f"name={quoteattr(v.name)}", f'valueReference="{v.vr}"',
-                 f'causality="{g.causality}"', f'variability="{g.variability}"']
-        if g.causality == "parameter":
-            attrs.append('initial="exact"')
-        elif g.causality == "output":
-            attrs.append('initial="calculated"')
-        if v.type == "Enumeration":
-            attrs.append(f'declaredType="{ENUMERATIONS[g.field][0]}"')
-        if v.type == "Float64" and v.unit:
-            attrs.append(f"unit={quoteattr(v.unit)}")
-            if v.unit in QUANTITIES:
-                attrs.append(f'quantity="{QUANTITIES[v.unit]}"')
-            if v.unit in DISPLAY_UNITS:
-                attrs.append(f'displayUnit="{DISPLAY_UNITS[v.unit][0]}"')
-        if g.minimum is not None:
-            attrs.append(f'min="{g.minimum}"')
-        if g.maximum is not None:
-            attrs.append(f'max="{g.maximum}"')
-        if g.field in state_of:
-            attrs.append(f'derivative="{by_field[state_of[g.field]][0].vr}"')
-        if g.causality == "input":
-            attrs.append('start="' + " ".join("0" for _ in v.elements) + '"')
-        elif g.causality == "parameter":
-            fmt = _num if v.type == "Float64" else _int
-            attrs.append('start="' + " ".join(fmt(starts[g.field][e.index])
-                                              for e in v.elements) + '"')
-        attrs.append(f"description={quoteattr(_description(v, joint_names))}")
-        head = f"    <{v.type} " + " ".join(attrs)
-        if v.is_array:
-            out.append(head + f'>\n      <Dimension start="{v.size}"/>\n    </{v.type}>')
-        else:
-            out.append(head + "/>")
-    out.append(f'    <Int32 name="dof" valueReference="{DOF_VR}" causality="local" '
-               f'variability="constant" start="{n}" description="Number of joints (fixed by '
-               'this description)"/>')
-    out += ["  </ModelVariables>", "  <ModelStructure>"]
-    # Direct dependencies (as the FMI 2.0 description): q and qd are the states; qdd
-    # depends on the states and every input, the flange outputs on the states only.
-    # Initialization: the states come from q0 / qd0; qdd also from the inputs and every
-    # dynamics parameter (not the limits, policies or h_internal).
+    out.append("  </TypeDefinitions>")
+    return out
+
+
+# The state each derivative output is the derivative of.
+_STATE_OF = {"qd": "q", "qdd": "qd"}
+
+
+def _variable(v: Variable3, starts: dict[str, list[float]],
+              by_field: dict[str, list[Variable3]], joint_names: list[str] | None) -> str:
+    """One <Float64>, <Int32> or <Enumeration> element (with its <Dimension> if an array)."""
+    g = v.group
+    attrs = [f"name={quoteattr(v.name)}", f'valueReference="{v.vr}"',
+             f'causality="{g.causality}"', f'variability="{g.variability}"']
+    if g.causality == "parameter":
+        attrs.append('initial="exact"')
+    elif g.causality == "output":
+        attrs.append('initial="calculated"')
+    if v.type == "Enumeration":
+        attrs.append(f'declaredType="{ENUMERATIONS[g.field][0]}"')
+    if v.type == "Float64" and v.unit:
+        attrs.append(f"unit={quoteattr(v.unit)}")
+        if v.unit in QUANTITIES:
+            attrs.append(f'quantity="{QUANTITIES[v.unit]}"')
+        if v.unit in DISPLAY_UNITS:
+            attrs.append(f'displayUnit="{DISPLAY_UNITS[v.unit][0]}"')
+    if g.minimum is not None:
+        attrs.append(f'min="{g.minimum}"')
+    if g.maximum is not None:
+        attrs.append(f'max="{g.maximum}"')
+    if g.field in _STATE_OF:
+        attrs.append(f'derivative="{by_field[_STATE_OF[g.field]][0].vr}"')
+    if g.causality == "input":
+        attrs.append('start="' + " ".join("0" for _ in v.elements) + '"')
+    elif g.causality == "parameter":
+        fmt = d2._xml_real if v.type == "Float64" else _int
+        attrs.append('start="' + " ".join(fmt(starts[g.field][e.index])
+                                          for e in v.elements) + '"')
+    attrs.append(f"description={quoteattr(_description(v, joint_names))}")
+    head = f"    <{v.type} " + " ".join(attrs)
+    if v.is_array:
+        return head + f'>\n      <Dimension start="{v.size}"/>\n    </{v.type}>'
+    return head + "/>"
+
+
+def _model_structure3(vs: list[Variable3], by_field: dict[str, list[Variable3]]) -> list[str]:
+    """<ModelStructure> by value reference. Direct dependencies (as the FMI 2.0
+    description): q and qd are the states; qdd depends on the states and every input, the
+    flange outputs on the states only. Initialization: the states come from q0 / qd0; qdd
+    also from the inputs and every dynamics parameter (not the limits, policies or
+    h_internal)."""
+    def vrs(*fields: str) -> list[int]:
+        return [v.vr for f in fields for v in by_field.get(f, [])]
+
     inputs = vrs("tau", "f_tip")
     dyn = vrs(*d2.PARAMETER_KEYS)
     deps = {"q": vrs("q"), "qd": vrs("qd"), "qdd": vrs("q", "qd") + inputs,
@@ -273,20 +235,42 @@ def model_description3(spec: dict[str, Any], token: str) -> str:
         return f'    <{tag} valueReference="{v.vr}" dependencies="{dep}"/>'
 
     outputs = [v for v in vs if v.group.causality == "output"]
-    out += [unknown("Output", v, deps) for v in outputs]
-    out += [unknown("ContinuousStateDerivative", v, deps)
-            for v in by_field["qd"] + by_field["qdd"]]
-    out += [unknown("InitialUnknown", v, init) for v in outputs]
-    out += [
-        "  </ModelStructure>",
-        "  <Annotations>",
-        '    <Annotation type="soacosim">',
-        '      <Tool name="soacosim">',
-        f'        <Robot name={quoteattr(fp["name"])} dof="{n}" fingerprint="{fp["robot"]}" '
-        f'geometry="{fp["geometry"]}" parameters="{fp["parameters"]}"/>',
-        "      </Tool>",
-        "    </Annotation>",
-        "  </Annotations>",
+    return ["  <ModelStructure>",
+            *(unknown("Output", v, deps) for v in outputs),
+            *(unknown("ContinuousStateDerivative", v, deps)
+              for v in by_field["qd"] + by_field["qdd"]),
+            *(unknown("InitialUnknown", v, init) for v in outputs),
+            "  </ModelStructure>"]
+
+
+def model_description3(spec: dict[str, Any], token: str) -> str:
+    """modelDescription.xml (FMI 3.0, co-simulation and model exchange)."""
+    n = len(spec["joint_types"])
+    joint_names = spec.get("joint_names")
+    vs = variables3(spec["joint_types"], joint_names, spec.get("link_names"))
+    starts = d2.parameter_starts(spec)
+    by_field: dict[str, list[Variable3]] = {}
+    for v in vs:
+        by_field.setdefault(v.group.field, []).append(v)
+    out = [
+        *_header3(spec, token),
+        *d2.unit_definitions(sorted({v.unit for v in vs if v.unit})),
+        *_type_definitions(),
+        *d2.log_categories(),
+        f'  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.001" '
+        f'tolerance="{d2.DEFAULT_TOLERANCE!r}"/>',
+        "  <ModelVariables>",
+        f'    <Float64 name="time" valueReference="{TIME_VR}" causality="independent" '
+        'variability="continuous" unit="s" description="Simulation time"/>',
+        *(_variable(v, starts, by_field, joint_names) for v in vs),
+        f'    <Int32 name="dof" valueReference="{DOF_VR}" causality="local" '
+        f'variability="constant" start="{n}" description="Number of joints (fixed by '
+        'this description)"/>',
+        "  </ModelVariables>",
+        *_model_structure3(vs, by_field),
+        "  <Annotations>", '    <Annotation type="soacosim">',
+        *d2.robot_annotation(spec, "      "),
+        "    </Annotation>", "  </Annotations>",
         "</fmiModelDescription>", "",
     ]
     return "\n".join(out)

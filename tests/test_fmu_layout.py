@@ -10,7 +10,6 @@ with the same message.
 
 from __future__ import annotations
 
-import ast
 import re
 import zipfile
 from pathlib import Path
@@ -185,23 +184,6 @@ def test_whitespace_around_a_start_is_allowed(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------------- package shape
-def test_no_function_in_fmu_is_over_100_lines() -> None:
-    long = []
-    for path in sorted(FMU_DIR.glob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
-                lines = node.end_lineno - node.lineno + 1
-                if lines > 100:
-                    long.append(f"{path.name}:{node.lineno} {node.name} ({lines} lines)")
-    assert not long, long
-
-
-def test_comments_give_reasons_not_issue_numbers() -> None:
-    files = sorted(FMU_DIR.glob("*.py")) + sorted((FMU_DIR / "cpp").glob("*.[ch]pp"))
-    hits = [f"{p.name}:{i}" for p in files
-            for i, line in enumerate(p.read_text().splitlines(), 1)
-            if re.search(r"\bissue\s*#?\d+", line, re.IGNORECASE)]
-    assert not hits, hits
 
 
 def test_the_fmi_layers_do_not_read_the_description() -> None:

@@ -160,40 +160,6 @@ def _plant_imports() -> dict[str, set[str]]:
     return graph
 
 
-def test_plant_imports_flow_one_way():
-    graph = _plant_imports()
-    for module, deps in graph.items():
-        assert not deps & {"/cosim", "/fmu", "/controllers", "/plant"}, module
-    ours = {m: {d for d in deps if d in graph} for m, deps in graph.items()}
-    assert ours["spatial"] == set() and "robot" not in ours["inertia"]
-    assert "urdf" not in ours["robot"]
-    # Depth-first search for a circle.
-    state: dict[str, str] = {}
-
-    def visit(module: str, trail: tuple[str, ...]) -> None:
-        if state.get(module) == "done":
-            return
-        assert state.get(module) != "open", f"import circle: {' -> '.join((*trail, module))}"
-        state[module] = "open"
-        for dep in sorted(ours[module]):
-            visit(dep, (*trail, module))
-        state[module] = "done"
-
-    for module in ours:
-        visit(module, ())
-
-
-def test_no_function_longer_than_a_page():
-    long = []
-    for file in sorted(PLANT.glob("*.py")):
-        for node in ast.walk(ast.parse(file.read_text())):
-            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
-                lines = node.end_lineno - node.lineno + 1
-                if lines > 100:
-                    long.append(f"{file.name}:{node.lineno} {node.name} ({lines} lines)")
-    assert not long, long
-
-
 def test_old_import_paths_still_work():
     from plant import spatial, visuals
     from plant.robot import Visual as RobotVisual

@@ -64,11 +64,18 @@ constexpr unsigned kAllCategories = kCatWarning | kCatDiscard | kCatError | kCat
 const char* const kCategoryNames[] = {"logStatusWarning", "logStatusDiscard", "logStatusError",
                                       "logLimits", "logAll"};
 
+// FMI 2.0 numbering: a value reference names one scalar, Reals and Integers apart.
+bool decode2(Robot& r, unsigned vr, const std::string& type, int& group, int& index,
+             int& count) {
+  count = 1;
+  return type == "Integer" ? r.decode_integer(vr, group, index) : r.decode(vr, group, index);
+}
+
 struct Instance {
   Instance(const char* name, fmi2Type t, const fmi2CallbackFunctions* f, bool log,
            const char* resources, const char* guid)
       : instance_name(name), type(t), callbacks(*f), logging(log),
-        robot(resources, guid, kWindowsPaths) {}
+        robot(resources, guid, kWindowsPaths, soafmu::FmiVersion::k2, decode2) {}
   std::string instance_name;
   fmi2Type type;
   fmi2CallbackFunctions callbacks;

@@ -16,8 +16,6 @@
 #include <cstdlib>
 #include <cstring>
 #include <exception>
-#include <fstream>
-#include <sstream>
 #include <string>
 
 #include "fmi3Functions.h"
@@ -88,11 +86,15 @@ enum Kind { kModelExchange, kCoSimulation };
 // inputs and states, each once).
 constexpr int kMaxElements = 8 * soafmu::kMaxDof + 32;
 
+bool decode_start(Robot& r, unsigned vr, const std::string& type, int& group, int& index,
+                  int& count);
+
 struct Instance {
   Instance(const char* name, Kind k, fmi3InstanceEnvironment env, fmi3LogMessageCallback cb,
            bool log, bool event_mode, const char* resources, const char* token)
       : instance_name(name), kind(k), environment(env), logger(cb), logging(log),
-        event_mode_used(event_mode), robot(resources, token, kWindowsPaths) {}
+        event_mode_used(event_mode),
+        robot(resources, token, kWindowsPaths, soafmu::FmiVersion::k3, decode_start) {}
   std::string instance_name;
   Kind kind;
   fmi3InstanceEnvironment environment;
@@ -103,7 +105,6 @@ struct Instance {
   unsigned phase = kInstantiated;
   unsigned last_good = kInstantiated;
   Robot robot;
-  State defaults;  // robot.s after the start values of the FMI 3.0 modelDescription.xml
   // Scratch of the derivative calls, preallocated.
   unsigned unknown_vr[kMaxElements], known_vr[kMaxElements];
   double unit_seed[kMaxElements], column[kMaxElements];
@@ -361,76 +362,14 @@ fmi3Status set_values(Instance* inst, const char* fn, const fmi3ValueReference v
 }
 
 // ------------------------------------------------------------------ start values
-// Value of attribute `name` in the start tag `tag`, "" if absent.
-std::string attribute(const std::string& tag, const std::string& name) {
-  const std::string key = name + "=\"";
-  size_t pos = 0;
-  while ((pos = tag.find(key, pos)) != std::string::npos) {
-    if (pos > 0 && std::isspace(static_cast<unsigned char>(tag[pos - 1]))) {
-      const size_t end = tag.find('"', pos + key.size());
-      if (end != std::string::npos) return tag.substr(pos + key.size(), end - pos - key.size());
-    }
-    pos += key.size();
-  }
-  return std::string();
-}
-
-// The parameter start values of the FMI 3.0 modelDescription.xml beside the resources
-// (a start a tool edited there wins over robot.txt's copy); each goes through set_real's
-// checks. Throws std::runtime_error naming the variable.
-void apply_xml_starts(Robot& r, const std::string& resource_path) {
-  std::string dir = soafmu::path_from_uri(resource_path, kWindowsPaths);
-  const size_t slash = dir.find_last_of('/');
-  const std::string xml_path =
-      (slash == std::string::npos ? std::string(".") : dir.substr(0, slash)) +
-      "/modelDescription.xml";
-  std::ifstream in(xml_path, std::ios::binary);
-  if (!in) return;  // not unpacked as an FMU: robot.txt's starts
-  std::stringstream buf;
-  buf << in.rdbuf();
-  const std::string xml = buf.str();
-  static const char* const kTags[] = {"<Float64 ", "<Int32 ", "<Enumeration "};
-  static const Type kTypes[] = {Type::kFloat64, Type::kInt32, Type::kEnumeration};
-  for (int t = 0; t < 3; ++t) {
-    size_t pos = 0;
-    while ((pos = xml.find(kTags[t], pos)) != std::string::npos) {
-      const size_t end = xml.find('>', pos);
-      if (end == std::string::npos) break;
-      const std::string tag = xml.substr(pos, end - pos);
-      pos = end;
-      if (attribute(tag, "causality") != "parameter") continue;
-      const std::string name = attribute(tag, "name");
-      const std::string vr_text = attribute(tag, "valueReference");
-      const std::string start = attribute(tag, "start");
-      if (start.empty()) continue;
-      char* stop = nullptr;
-      const unsigned long vr = std::strtoul(vr_text.c_str(), &stop, 10);
-      int g, idx, count;
-      std::string why;
-      if (vr_text.empty() || *stop != '\0' ||
-          !decode3(r, static_cast<fmi3ValueReference>(vr), kTypes[t], g, idx, count, why) ||
-          soafmu::kGroups[g].causality != soafmu::kParameter)
-        throw std::runtime_error(xml_path + ": parameter '" + name + "' has value reference " +
-                                 vr_text + ", which is not a parameter of this FMU");
-      std::istringstream words(start);
-      std::string word;
-      int e = 0;
-      while (words >> word) {
-        const double value = std::strtod(word.c_str(), &stop);
-        if (stop == word.c_str() || *stop != '\0')
-          throw std::runtime_error(xml_path + ": parameter '" + name + "': bad start '" + word +
-                                   "'");
-        if (e >= count) break;
-        if (r.set_real(g, idx + e, value) != Status::kOk)
-          throw std::runtime_error(xml_path + ": start value of " + r.message);
-        ++e;
-      }
-      if (e != count)
-        throw std::runtime_error(xml_path + ": parameter '" + name + "' has " +
-                                 std::to_string(e) + " start values, expected " +
-                                 std::to_string(count));
-    }
-  }
+// The FMI 3.0 variable a start in modelDescription.xml declares (for Robot's reader).
+bool decode_start(Robot& r, unsigned vr, const std::string& type, int& group, int& index,
+                  int& count) {
+  const Type t = type == "Float64" ? Type::kFloat64
+                 : type == "Int32" ? Type::kInt32
+                                   : Type::kEnumeration;
+  std::string why;
+  return decode3(r, vr, t, group, index, count, why);
 }
 
 Instance* instantiate(const char* fn, Kind kind, fmi3String instanceName,
@@ -450,19 +389,8 @@ Instance* instantiate(const char* fn, Kind kind, fmi3String instanceName,
                        "from resources/robot.txt)");
       return nullptr;
     }
-    Instance* inst = new Instance(name, kind, env, logger, loggingOn, event_mode, resourcePath,
-                                  instantiationToken);
-    try {
-      apply_xml_starts(inst->robot, resourcePath);
-      inst->robot.apply_initial_state();
-      inst->defaults = inst->robot.s;
-      if (inst->robot.ensure_model() == Status::kError)
-        throw std::runtime_error(inst->robot.message);
-    } catch (...) {
-      delete inst;
-      throw;
-    }
-    return inst;
+    return new Instance(name, kind, env, logger, loggingOn, event_mode, resourcePath,
+                        instantiationToken);
   } catch (const std::exception& e) {
     log_raw(logger, env, fmi3Error, "logStatusError", prefix + e.what());
   } catch (...) {
@@ -644,9 +572,6 @@ fmi3Status fmi3Terminate(fmi3Instance instance) {
 fmi3Status fmi3Reset(fmi3Instance instance) {
   FMI_BEGIN("fmi3Reset", kAnyAlive, -1)
   inst->robot.reset();
-  inst->robot.s = inst->defaults;
-  inst->robot.s.params_dirty = 1;
-  inst->robot.apply_initial_state();
   inst->phase = kInstantiated;
   return fmi3OK;
   FMI_END

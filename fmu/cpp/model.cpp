@@ -4,6 +4,7 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -77,6 +78,52 @@ std::string xml_attr(const std::string& tag, const std::string& name) {
     pos += name.size();
   }
   return std::string();
+}
+
+// One parameter's start as modelDescription.xml declares it: attribute texts, unparsed.
+struct XmlStart {
+  std::string name, value_reference, type, start;  // type: the element, "Real", "Float64", ...
+};
+
+// The element name of the tag at xml[at] ("<Real start=..." -> "Real").
+std::string element_name(const std::string& xml, size_t at) {
+  const size_t end = xml.find_first_of(" \t\r\n/>", at + 1);
+  return xml.substr(at + 1, end == std::string::npos ? std::string::npos : end - at - 1);
+}
+
+// Every parameter of the description `xml` that declares a start, in the layout of
+// `version` (FMI 3.0: Float64s first, then Int32s, then Enumerations).
+std::vector<XmlStart> parameter_starts(const std::string& xml, FmiVersion version) {
+  // Plain arrays: a static with a destructor would run at exit, after an importer has
+  // unloaded this library.
+  static const char* const kTags[2][3] = {{"<ScalarVariable"},
+                                          {"<Float64 ", "<Int32 ", "<Enumeration "}};
+  const bool fmi2 = version == FmiVersion::k2;
+  std::vector<XmlStart> out;
+  for (const char* element : kTags[fmi2 ? 0 : 1]) {
+    if (!element) break;
+    size_t pos = 0;
+    while ((pos = xml.find(element, pos)) != std::string::npos) {
+      const size_t tag_end = xml.find('>', pos);
+      if (tag_end == std::string::npos) break;
+      const std::string tag = xml.substr(pos, tag_end - pos);
+      const size_t at = pos;
+      pos = tag_end;
+      if (xml_attr(tag, "causality") != "parameter") continue;
+      XmlStart p{xml_attr(tag, "name"), xml_attr(tag, "valueReference"), element_name(xml, at),
+                 xml_attr(tag, "start")};
+      if (fmi2) {  // the type element holds the start: <Real .../> before </ScalarVariable>
+        const size_t body_end = std::min(xml.find("</ScalarVariable>", tag_end), xml.size());
+        const size_t t = xml.find('<', tag_end);
+        if (tag.back() == '/' || t == std::string::npos || t >= body_end) continue;
+        p.type = element_name(xml, t);
+        p.start = xml_attr(xml.substr(t, xml.find('>', t) - t), "start");
+        if (p.type != "Real" && p.type != "Integer") continue;
+      }
+      if (!p.start.empty()) out.push_back(p);
+    }
+  }
+  return out;
 }
 
 std::string fmt(double v) {
@@ -203,7 +250,7 @@ bool deserialize_state(const unsigned char* in, size_t size, uint64_t guid_hash,
 
 // ------------------------------------------------------------------ resources
 Robot::Robot(const std::string& resource_location, const std::string& guid,
-             bool windows_paths) {
+             bool windows_paths, FmiVersion fmi, DecodeVariable numbering) {
   auto d = std::make_shared<Description>();
   const std::string resource_dir = path_from_uri(resource_location, windows_paths);
   const std::string path = resource_dir + "/robot.txt";
@@ -257,52 +304,13 @@ Robot::Robot(const std::string& resource_location, const std::string& guid,
   desc_ = d;
 
   // Parameter start values from modelDescription.xml (beside resources/): a start a tool
-  // edited there wins over robot.txt's copy. Each goes through set_real's checks.
+  // edited there wins over robot.txt's copy.
   const size_t slash = resource_dir.find_last_of('/');
   const std::string xml_path =
       (slash == std::string::npos ? std::string(".") : resource_dir.substr(0, slash)) +
       "/modelDescription.xml";
-  std::ifstream xin(xml_path, std::ios::binary);
-  if (xin) {
-    std::stringstream xbuf;
-    xbuf << xin.rdbuf();
-    const std::string xml = xbuf.str();
-    s = d->defaults;
-    size_t pos = 0;
-    while ((pos = xml.find("<ScalarVariable", pos)) != std::string::npos) {
-      const size_t tag_end = xml.find('>', pos);
-      const size_t var_end = xml.find("</ScalarVariable>", pos);
-      if (tag_end == std::string::npos) break;
-      const std::string tag = xml.substr(pos, tag_end - pos);
-      pos = tag_end;
-      if (xml_attr(tag, "causality") != "parameter") continue;
-      const std::string vr_text = xml_attr(tag, "valueReference");
-      const std::string name = xml_attr(tag, "name");
-      // The type element: <Real .../> or <Integer .../> before </ScalarVariable>.
-      const size_t body_end = var_end == std::string::npos ? xml.size() : var_end;
-      const size_t t = xml.find('<', tag_end);
-      if (t == std::string::npos || t >= body_end) continue;
-      const size_t t_end = xml.find('>', t);
-      const std::string type_tag = xml.substr(t, t_end - t);
-      const bool is_real = type_tag.rfind("<Real", 0) == 0;
-      const bool is_int = type_tag.rfind("<Integer", 0) == 0;
-      const std::string start = xml_attr(type_tag, "start");
-      if ((!is_real && !is_int) || start.empty() || vr_text.empty()) continue;
-      char* end = nullptr;
-      const unsigned long vr = std::strtoul(vr_text.c_str(), &end, 10);
-      int g = 0, idx = 0;
-      if (*end != '\0' || !(is_real ? decode(static_cast<unsigned>(vr), g, idx)
-                                     : decode_integer(static_cast<unsigned>(vr), g, idx)) ||
-          kGroups[g].causality != kParameter)
-        throw std::runtime_error(xml_path + ": parameter '" + name + "' has value reference " +
-                                 vr_text + ", which is not a parameter of this FMU");
-      const double value = std::strtod(start.c_str(), &end);
-      if (end == start.c_str() || *end != '\0')
-        throw std::runtime_error(xml_path + ": parameter '" + name + "': bad start '" + start +
-                                 "'");
-      if (set_real(g, idx, value) != Status::kOk)
-        throw std::runtime_error(xml_path + ": start value of " + message);
-    }
+  s = d->defaults;
+  if (read_start_values(xml_path, fmi, numbering)) {
     d->defaults = s;
     d->defaults.params_dirty = 1;
     d->starts_from_xml = true;
@@ -313,6 +321,42 @@ Robot::Robot(const std::string& resource_location, const std::string& guid,
   std::memset(zero_, 0, sizeof zero_);
   reset();
   if (ensure_model() == Status::kError) throw std::runtime_error(message);
+}
+
+bool Robot::read_start_values(const std::string& xml_path, FmiVersion version,
+                              DecodeVariable numbering) {
+  std::ifstream in(xml_path, std::ios::binary);
+  if (!in) return false;
+  std::stringstream buf;
+  buf << in.rdbuf();
+  for (const XmlStart& p : parameter_starts(buf.str(), version)) {
+    char* end = nullptr;
+    const unsigned long vr = std::strtoul(p.value_reference.c_str(), &end, 10);
+    int g = 0, idx = 0, count = 0;
+    if (p.value_reference.empty() || *end != '\0' ||
+        !numbering(*this, static_cast<unsigned>(vr), p.type, g, idx, count) ||
+        kGroups[g].causality != kParameter)
+      throw std::runtime_error(xml_path + ": parameter '" + p.name + "' has value reference " +
+                               p.value_reference + ", which is not a parameter of this FMU");
+    // A scalar's start is one number, an array's one per element.
+    std::istringstream words(p.start);
+    std::string word;
+    int e = 0;
+    while (words >> word) {
+      const double value = std::strtod(word.c_str(), &end);
+      if (end == word.c_str() || *end != '\0')
+        throw std::runtime_error(xml_path + ": parameter '" + p.name + "': bad start '" + word +
+                                 "'");
+      if (e < count && set_real(g, idx + e, value) != Status::kOk)
+        throw std::runtime_error(xml_path + ": start value of " + message);
+      ++e;
+    }
+    if (e != count)
+      throw std::runtime_error(xml_path + ": parameter '" + p.name + "' has " +
+                               std::to_string(e) + " start values, expected " +
+                               std::to_string(count));
+  }
+  return true;
 }
 
 void Robot::reset() {
