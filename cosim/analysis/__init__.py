@@ -14,10 +14,11 @@ its `margin` reads the -180 deg phase of a double integrator at DC as a phase cr
 our own crossing search on the state-space frequency response, checked against the
 closed-loop eigenvalues on both sides of every reported margin.
 
+Modules: `linearize` (operating points, plant), `loop` (per-joint loop), `mimo` (the CTC
+law linearised, MIMO loop), `prediction` (simulation oracle, step prediction), `report`
+(analyze(), its figures and table).
+
 Parts:
-Modules: `linearize` (operating points, plant), `mimo` (the CTC law linearised, MIMO loop),
-`loop` (per-joint loop), `prediction` (simulation oracle, step prediction), `report`
-(analyze(), figures).
 
 1. `linearize_fmu` / `linearize_core`: A, B of the plant at an operating point from the FMU's
    model-exchange directional derivatives, and from central differences of the core.
@@ -27,7 +28,9 @@ Modules: `linearize` (operating points, plant), `mimo` (the CTC law linearised, 
    mismatched) model; its eigenvalues.
 4. `step_prediction`: a small reference step run through a fixed-step sampled loop over the
    FMU (or the core) beside the exact linear prediction of the sampled loop.
-The `soacosim analyze` command that drives them is cosim/cli/analyze.py.
+
+The `soacosim analyze` command that drives them is cosim/cli/analyze.py; the library does
+not import it (a command-line module sits above every library room).
 """
 
 from __future__ import annotations
@@ -35,8 +38,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-# name -> submodule. The names load on first use (PEP 562), so `soacosim` and its
-# `analyze` command do not import python-control and scipy until they run.
+# submodule -> the names this package gives of it. They load on first use (PEP 562), so
+# `soacosim` and its `analyze` command do not import python-control and scipy until they run.
 _EXPORTS = {
     "linearize": ("_MARGIN_CHECK", "NOMINAL_POSE_6", "OperatingPoint", "_FmuME", "_gain",
                   "_plant_ss", "_vector", "default_pose", "linearize_core", "linearize_fmu",

@@ -142,16 +142,8 @@ def _refine(fun: Callable[[float], float], grid: np.ndarray, values: np.ndarray)
     return roots
 
 
-def joint_loop(kp: float, kv: float, *, alpha: float = 1.0, ts: float | None = None,
-               delay: int = 0) -> JointLoop:
-    """Analyse one joint of the CTC loop: plant q'' = alpha u (exact-structure model scaled
-    by alpha, notes section 3), outer loop u = K_p e + K_v e' (eq. 4.12 with e = q_d - q),
-    sampled with a zero-order hold at `ts` and a computational delay of `delay` samples
-    when `ts` is given.
-
-    Gain margins come from the frequencies where the loop's phase crosses -180 deg
-    (k = -1/L there); each reported margin is confirmed by the closed-loop eigenvalues just
-    inside and just outside it. alpha_max is the upper gain margin of the loop at alpha = 1."""
+def _checked_delay(kp: float, kv: float, alpha: float, ts: float | None, delay: int) -> int:
+    """The loop settings checked (ValueError naming the bad one); the delay as an int."""
     for what, v in (("kp", kp), ("kv", kv), ("alpha", alpha)):
         if not np.isfinite(v):
             raise ValueError(f"{what} must be finite, got {v}")
@@ -164,50 +156,46 @@ def joint_loop(kp: float, kv: float, *, alpha: float = 1.0, ts: float | None = N
     delay = int(delay)
     if ts is None and delay:
         raise ValueError("a computational delay needs a sample time ts")
-    kp, kv, alpha = float(kp), float(kv), float(alpha)
-    A, B, C = _loop_matrices(kp, kv, ts, delay)
-    discrete = ts is not None
-    dt = ts if discrete else 0
-    loop = ct.ss(A, B, alpha * C, 0.0, dt, inputs=["u"], outputs=["v"], name="alpha_L")
-    # closed loop from q_d: u = alpha (kp (q_d - q) - kv qd); outputs q and e = q_d - q
+    return delay
+
+
+def _closed_matrices(A: np.ndarray, B: np.ndarray, C: np.ndarray, kp: float, alpha: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of the closed loop from q_d: u = alpha (kp (q_d - q) - kv qd); outputs q and
+    e = q_d - q."""
     Acl = A - alpha * B @ C
     Bcl = alpha * kp * B
     Ccl = np.zeros((2, A.shape[0]))
     Ccl[0, 0] = 1.0
     Ccl[1, 0] = -1.0
-    closed = ct.ss(Acl, Bcl, Ccl, np.array([[0.0], [1.0]]), dt, inputs=["q_d"],
-                   outputs=["q", "e"], name="ctc_joint")
-    poles = np.linalg.eigvals(Acl)
-    if discrete:
-        with np.errstate(divide="ignore"):
-            s = np.log(poles.astype(complex)) / ts
-        wn = np.abs(s)
-        zeta = np.where(np.isfinite(wn) & (wn > 0), -s.real / np.where(wn > 0, wn, 1.0), 1.0)
-    else:
-        wn = np.abs(poles)
-        zeta = np.where(wn > 0, -poles.real / np.where(wn > 0, wn, 1.0), 1.0)
-    stable = _is_stable(Acl, discrete)
-    res = JointLoop(kp, kv, alpha, ts, delay, loop, closed, poles, wn, zeta, stable)
-    if not stable:
-        res.flags.append(
-            f"UNSTABLE closed loop (kp={kp}, kv={kv}, alpha={alpha}): poles "
-            f"{np.round(poles, 6).tolist()}; margins, alpha_max and bandwidth are not defined"
-        )
-        return res
+    return Acl, Bcl, Ccl
 
-    # frequency grid: from well below the loop's corner to Nyquist (or far above it)
+
+def _response_at(A: np.ndarray, B: np.ndarray, C: np.ndarray, ts: float | None,
+                 w: np.ndarray) -> np.ndarray:
+    """C (x I - A)^-1 B at the frequencies w [rad/s]: x = exp(j w ts) sampled, j w
+    continuous (ts None)."""
+    x = np.exp(1j * w * ts) if ts is not None else 1j * w
+    return _freq_response(A, B, C, x)
+
+
+def _frequency_grid(kp: float, kv: float, ts: float | None) -> np.ndarray:
+    """From well below the loop's corner to Nyquist (or far above the corner)."""
     w_corner = max(math.sqrt(abs(kp)), abs(kv), 1e-3)
-    w_hi = math.pi / ts if discrete else 1e4 * w_corner
+    w_hi = math.pi / ts if ts is not None else 1e4 * w_corner
     w = np.geomspace(1e-4 * w_corner, w_hi, 20000)
-    if discrete:
+    if ts is not None:
         w[-1] = math.pi / ts
+    return w
 
-    def L_at(wv: np.ndarray) -> np.ndarray:
-        x = np.exp(1j * wv * ts) if discrete else 1j * wv
-        return _freq_response(A, B, C, x)            # unit-gain loop; alpha applied below
 
-    Lw = L_at(w)
-    # gain margins: -1/L real and positive where Im L = 0 and Re L < 0
+def _set_gain_margins(res: JointLoop, A: np.ndarray, B: np.ndarray, C: np.ndarray,
+                      L_at: Callable[[np.ndarray], np.ndarray], w: np.ndarray,
+                      Lw: np.ndarray) -> None:
+    """The upper and lower gain margins, alpha_max and alpha_min: the critical factors k
+    (-1/L real and positive where Im L = 0 and Re L < 0) nearest alpha where the stability
+    really changes."""
+    alpha, ts, discrete = res.alpha, res.ts, res.discrete
     crit: list[tuple[float, float]] = []
     for wc in _refine(lambda v: float(L_at(np.array([v]))[0].imag), w, Lw.imag):
         val = L_at(np.array([wc]))[0]
@@ -248,7 +236,11 @@ def joint_loop(kp: float, kv: float, *, alpha: float = 1.0, ts: float | None = N
     if math.isinf(res.gain_margin):
         res.flags.append("no phase crossover: the gain margin is infinite")
 
-    # phase margin: where |alpha L| = 1
+
+def _set_phase_margin(res: JointLoop, L_at: Callable[[np.ndarray], np.ndarray],
+                      w: np.ndarray, Lw: np.ndarray) -> None:
+    """The phase margin where |alpha L| = 1 (the crossing nearest 0 deg of margin)."""
+    alpha = res.alpha
     mag = np.log(np.abs(alpha * Lw))
     pms = []
     for wc in _refine(lambda v: float(np.log(abs(alpha * L_at(np.array([v]))[0]))), w, mag):
@@ -259,10 +251,14 @@ def joint_loop(kp: float, kv: float, *, alpha: float = 1.0, ts: float | None = N
     else:
         res.flags.append("no gain crossover below the Nyquist frequency: no phase margin")
 
-    # bandwidth of q/q_d: first frequency where |T| falls to |T(0)| / sqrt(2)
+
+def _set_bandwidth(res: JointLoop, Acl: np.ndarray, Bcl: np.ndarray, Ccl: np.ndarray,
+                   w: np.ndarray) -> None:
+    """The bandwidth of q/q_d: the first frequency where |T| falls to |T(0)| / sqrt(2)."""
+    ts, discrete = res.ts, res.discrete
+
     def T_at(wv: np.ndarray) -> np.ndarray:
-        x = np.exp(1j * wv * ts) if discrete else 1j * wv
-        return _freq_response(Acl, Bcl, Ccl[:1], x)
+        return _response_at(Acl, Bcl, Ccl[:1], ts, wv)
 
     t0 = abs(_freq_response(Acl, Bcl, Ccl[:1], np.array([1.0 if discrete else 0.0]))[0])
     gap = np.abs(T_at(w)) - t0 / math.sqrt(2.0)
@@ -274,6 +270,54 @@ def joint_loop(kp: float, kv: float, *, alpha: float = 1.0, ts: float | None = N
             xtol=1e-12)
     else:
         res.flags.append("|q/q_d| stays above -3 dB up to the Nyquist frequency")
+
+
+def joint_loop(kp: float, kv: float, *, alpha: float = 1.0, ts: float | None = None,
+               delay: int = 0) -> JointLoop:
+    """Analyse one joint of the CTC loop: plant q'' = alpha u (exact-structure model scaled
+    by alpha, notes section 3), outer loop u = K_p e + K_v e' (eq. 4.12 with e = q_d - q),
+    sampled with a zero-order hold at `ts` and a computational delay of `delay` samples
+    when `ts` is given.
+
+    Gain margins come from the frequencies where the loop's phase crosses -180 deg
+    (k = -1/L there); each reported margin is confirmed by the closed-loop eigenvalues just
+    inside and just outside it. alpha_max is the upper gain margin of the loop at alpha = 1."""
+    delay = _checked_delay(kp, kv, alpha, ts, delay)
+    kp, kv, alpha = float(kp), float(kv), float(alpha)
+    A, B, C = _loop_matrices(kp, kv, ts, delay)
+    discrete = ts is not None
+    dt = ts if discrete else 0
+    loop = ct.ss(A, B, alpha * C, 0.0, dt, inputs=["u"], outputs=["v"], name="alpha_L")
+    Acl, Bcl, Ccl = _closed_matrices(A, B, C, kp, alpha)
+    closed = ct.ss(Acl, Bcl, Ccl, np.array([[0.0], [1.0]]), dt, inputs=["q_d"],
+                   outputs=["q", "e"], name="ctc_joint")
+    poles = np.linalg.eigvals(Acl)
+    if discrete:
+        with np.errstate(divide="ignore"):
+            s = np.log(poles.astype(complex)) / ts
+        wn = np.abs(s)
+        zeta = np.where(np.isfinite(wn) & (wn > 0), -s.real / np.where(wn > 0, wn, 1.0), 1.0)
+    else:
+        wn = np.abs(poles)
+        zeta = np.where(wn > 0, -poles.real / np.where(wn > 0, wn, 1.0), 1.0)
+    stable = _is_stable(Acl, discrete)
+    res = JointLoop(kp, kv, alpha, ts, delay, loop, closed, poles, wn, zeta, stable)
+    if not stable:
+        res.flags.append(
+            f"UNSTABLE closed loop (kp={kp}, kv={kv}, alpha={alpha}): poles "
+            f"{np.round(poles, 6).tolist()}; margins, alpha_max and bandwidth are not defined"
+        )
+        return res
+
+    w = _frequency_grid(kp, kv, ts)
+
+    def L_at(wv: np.ndarray) -> np.ndarray:
+        return _response_at(A, B, C, ts, wv)          # unit-gain loop; alpha applied below
+
+    Lw = L_at(w)
+    _set_gain_margins(res, A, B, C, L_at, w, Lw)
+    _set_phase_margin(res, L_at, w, Lw)
+    _set_bandwidth(res, Acl, Bcl, Ccl, w)
     if res.phase_margin is not None and res.phase_margin < 30.0:
         res.flags.append(f"small phase margin ({res.phase_margin:.1f} deg)")
     return res

@@ -310,20 +310,8 @@ def step_prediction(plant: Robot | str | Path, model: Robot, *, kp: Any, kv: Any
     n = model.dof
     kp_v = _gain(kp, n, "kp")
     kv_v = _gain(kv, n, "kv")
-    op0 = operating_point(true_robot, q0)
-    q0 = op0.q
-    if start == "hold":
-        r0 = q0.copy()
-    elif start == "settled":
-        r0 = holding_reference(true_robot, model, q0, kp_v)
-    else:
-        raise ValueError(f"start must be 'hold' or 'settled', got {start!r}")
-    ref = r0 + _vector(step, n, "step")
-    lim = true_robot.joint_limits.position
-    for k in range(n):
-        if not lim[k, 0] <= ref[k] <= lim[k, 1]:
-            raise ValueError(f"the stepped reference q_d[{k + 1}] = {ref[k]:.6g} is outside "
-                             f"the joint range [{lim[k, 0]:.6g}, {lim[k, 1]:.6g}]")
+    q0 = operating_point(true_robot, q0).q
+    r0, ref = _step_references(true_robot, model, q0, kp_v, step, start)
     tau_hold = true_robot.gravity_torques(q0)
     if through == "master":
         if isinstance(plant, Robot) or delay != 0 or torque_limits is not None:
@@ -338,7 +326,47 @@ def step_prediction(plant: Robot | str | Path, model: Robot, *, kp: Any, kv: Any
     else:
         raise ValueError(f"through must be 'loop' or 'master', got {through!r}")
     steps = run.t.size - 1
+    X, Xc = _linear_step_response(plant, true_robot, model, q0, ref, kp_v, kv_v, ts, delay,
+                                  tau_hold, steps)
+    e0 = r0 - q0                            # error before the step (0 for 'hold')
+    e_sim = (ref - run.q) - e0
+    e_pred = (ref - (q0 + X[:, :n])) - e0
+    e_cont = (ref - (q0 + Xc[:, :n])) - e0
+    e_joint = None
+    if alpha is not None:
+        e_joint = _joint_ode_errors(true_robot, q0, tau_hold, kp_v, kv_v, alpha, start,
+                                    ref - r0, ts, steps)
+    return _compared(start, alpha, run, e_sim, e_pred, e_cont, e_joint, ts)
 
+
+def _step_references(true_robot: Robot, model: Robot, q0: np.ndarray, kp_v: np.ndarray,
+                     step: Any, start: str) -> tuple[np.ndarray, np.ndarray]:
+    """(the reference before the step, the stepped one) for step_prediction's `start`; the
+    stepped one checked against the joint ranges."""
+    n = model.dof
+    if start == "hold":
+        r0 = q0.copy()
+    elif start == "settled":
+        r0 = holding_reference(true_robot, model, q0, kp_v)
+    else:
+        raise ValueError(f"start must be 'hold' or 'settled', got {start!r}")
+    ref = r0 + _vector(step, n, "step")
+    lim = true_robot.joint_limits.position
+    for k in range(n):
+        if not lim[k, 0] <= ref[k] <= lim[k, 1]:
+            raise ValueError(f"the stepped reference q_d[{k + 1}] = {ref[k]:.6g} is outside "
+                             f"the joint range [{lim[k, 0]:.6g}, {lim[k, 1]:.6g}]")
+    return r0, ref
+
+
+def _linear_step_response(plant: Robot | str | Path, true_robot: Robot, model: Robot,
+                          q0: np.ndarray, ref: np.ndarray, kp_v: np.ndarray,
+                          kv_v: np.ndarray, ts: float, delay: int, tau_hold: np.ndarray,
+                          steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The state deviations (steps + 1, 2n) from (q0, at rest) predicted by the closed loop
+    linearised once about q0 and the stepped reference: the sampled loop (ZOH plant, static
+    law, the simulation's delay line) and the same linearisation closed in continuous time."""
+    n = model.dof
     law = linearize_law(model, q0, np.zeros(n), ref, kp_v, kv_v)
     op = OperatingPoint(q0, np.zeros(n), law.tau0)
     lin = linearize_core(true_robot, op) if isinstance(plant, Robot) else linearize_fmu(
@@ -359,26 +387,36 @@ def step_prediction(plant: Robot | str | Path, model: Robot, *, kp: Any, kv: Any
     Xc = np.zeros_like(X)
     for k in range(steps):
         Xc[k + 1] = Phi @ Xc[k] + c_cl
+    return X, Xc
 
-    e0 = r0 - q0                            # error before the step (0 for 'hold')
-    e_sim = (ref - run.q) - e0
-    e_pred = (ref - (q0 + X[:, :n])) - e0
-    e_cont = (ref - (q0 + Xc[:, :n])) - e0
-    e_joint = None
-    if alpha is not None:
-        # eq. 4.14 with alpha: e'' + alpha kv e' + alpha kp e = (1 - alpha) M^-1 g (constant)
-        e_joint = np.zeros_like(e_sim)
-        if start == "hold":
-            d = (1.0 - alpha) * np.linalg.solve(true_robot.mass_matrix(q0), tau_hold)
-        else:
-            d = np.zeros(n)
-        for j in range(n):
-            Aj = np.array([[0.0, 1.0], [-alpha * kp_v[j], -alpha * kv_v[j]]])
-            Pj, _, cj = _affine_zoh(Aj, np.zeros((2, 1)), np.array([0.0, d[j]]), ts)
-            z = np.array([ref[j] - r0[j], 0.0])
-            for k in range(steps + 1):
-                e_joint[k, j] = z[0]
-                z = Pj @ z + cj
+
+def _joint_ode_errors(true_robot: Robot, q0: np.ndarray, tau_hold: np.ndarray,
+                      kp_v: np.ndarray, kv_v: np.ndarray, alpha: float, start: str,
+                      step: np.ndarray, ts: float, steps: int) -> np.ndarray:
+    """The textbook per-joint prediction, eq. 4.14 with alpha:
+    e'' + alpha kv e' + alpha kp e = (1 - alpha) M^-1 g (constant), from e = step at rest."""
+    n = kp_v.size
+    e_joint = np.zeros((steps + 1, n))
+    if start == "hold":
+        d = (1.0 - alpha) * np.linalg.solve(true_robot.mass_matrix(q0), tau_hold)
+    else:
+        d = np.zeros(n)
+    for j in range(n):
+        Aj = np.array([[0.0, 1.0], [-alpha * kp_v[j], -alpha * kv_v[j]]])
+        Pj, _, cj = _affine_zoh(Aj, np.zeros((2, 1)), np.array([0.0, d[j]]), ts)
+        z = np.array([step[j], 0.0])
+        for k in range(steps + 1):
+            e_joint[k, j] = z[0]
+            z = Pj @ z + cj
+    return e_joint
+
+
+def _compared(start: str, alpha: float | None, run: CtcRun, e_sim: np.ndarray,
+              e_pred: np.ndarray, e_cont: np.ndarray, e_joint: np.ndarray | None,
+              ts: float) -> StepComparison:
+    """The comparison over the span before the first saturation (where the linear
+    prediction stops holding), flagged when there is one."""
+    steps = run.t.size - 1
     valid = steps + 1 if run.first_saturation is None else int(
         round(run.first_saturation[0] / ts)) + 1
     flags = []

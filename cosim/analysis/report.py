@@ -1,4 +1,5 @@
-"""analyze(): the analysis as a JSON-able dict, its figures, and `soacosim analyze`.
+"""analyze(): the analysis as a JSON-able dict, its figures and its table, and the keys it
+reads from a scenario; `soacosim analyze` (cosim/cli/analyze.py) prints and writes them.
 
 Part of cosim.analysis (see its package docstring).
 """
@@ -16,12 +17,12 @@ import numpy as np
 
 from plant.robot import Robot
 
-from .linearize import _gain, linearize_core, linearize_fmu, operating_point
+from .linearize import OperatingPoint, _gain, linearize_core, linearize_fmu, operating_point
 from .loop import JointLoop, _freq_response, _loop_matrices, alpha_locus, joint_loop
 from .mimo import mimo_closed_loop, sampled_mimo_eigenvalues
 from .prediction import StepComparison, holding_reference, step_prediction
 
-# ====================================================================== report, figures, CLI
+# ====================================================================== report, figures
 DEFAULTS = {"kp": 100.0, "kv": 20.0, "ts": 1e-3, "delay": 1, "alpha": 1.0, "step": 0.01,
             "duration": 1.5}
 
@@ -71,9 +72,54 @@ def analyze(robot: Robot, *, kp: Any = 100.0, kv: Any = 20.0, ts: float = 1e-3,
     op = operating_point(robot, q)
     model = robot.scaled(alpha)
     flags: list[str] = list(notes)
+    joints, loops = _joint_entries(robot, kp_v, kv_v, alpha, ts, delay, flags)
+    plant_source = "fmu" if fmu_path is not None else "core central differences"
+    lin, fmu_check = _plant_linearization(robot, op, fmu_path, flags)
+    mimo = _mimo_entry(robot, model, lin, op, kp_v, kv_v, ts, delay, alpha, flags)
+
+    comparison = None
+    if step > 0.0 and not all(jl.stable for jl in loops):
+        flags.append("step run skipped: the sampled loop is unstable")
+    elif step > 0.0:
+        plant: Robot | Path = Path(fmu_path) if fmu_path is not None else robot
+        comparison = step_prediction(plant, model, kp=kp_v, kv=kv_v, ts=ts, delay=delay,
+                                     q0=op.q, step=step, duration=duration, start="settled",
+                                     robot=robot, alpha=alpha)
+        flags.extend(comparison.flags)
+
+    result: dict[str, Any] = {
+        "robot": robot.name,
+        "settings": {"kp": kp_v.tolist(), "kv": kv_v.tolist(), "ts": ts, "delay": delay,
+                     "alpha": alpha, "step": step, "duration": duration},
+        "operating_point": {"q": op.q.tolist(), "qd": op.qd.tolist(), "tau": op.tau.tolist()},
+        "plant_linearization": plant_source,
+        "fmu_vs_core": fmu_check,
+        "joints": joints,
+        # the robot's alpha_max is the smallest joint's; undefined if any loop is unstable
+        "alpha_max": None if any(j["alpha_max"] is None for j in joints) else _json_num(
+            min(math.inf if j["alpha_max"] == "inf" else float(j["alpha_max"])
+                for j in joints)),
+        "mimo": mimo,
+        "step": None if comparison is None else _json_num(comparison.summary()),
+        "flags": flags,
+    }
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        result["figures"] = write_figures(out, kp_v, kv_v, ts, delay, alpha, loops, comparison)
+        (out / "analysis.json").write_text(json.dumps(_json_num(result), indent=2) + "\n")
+    return _json_num(result)
+
+
+def _joint_entries(robot: Robot, kp_v: np.ndarray, kv_v: np.ndarray, alpha: float,
+                   ts: float, delay: int, flags: list[str]
+                   ) -> tuple[list[dict[str, Any]], list[JointLoop]]:
+    """Per joint: its report entry (the sampled and continuous loops at alpha, alpha_max and
+    alpha_min of the sampled loop at alpha = 1) and its sampled loop; the joints' flags
+    appended to `flags`."""
     joints = []
     loops = []
-    for j in range(n):
+    for j in range(robot.dof):
         sampled = joint_loop(kp_v[j], kv_v[j], alpha=alpha, ts=ts, delay=delay)
         nominal = joint_loop(kp_v[j], kv_v[j], alpha=1.0, ts=ts, delay=delay)
         cont = joint_loop(kp_v[j], kv_v[j], alpha=alpha)
@@ -88,19 +134,37 @@ def analyze(robot: Robot, *, kp: Any = 100.0, kv: Any = 20.0, ts: float = 1e-3,
         if nominal.stable and nominal.alpha_max is not None and alpha >= nominal.alpha_max:
             flags.append(f"joint {j + 1}: UNSTABLE: alpha = {alpha} >= alpha_max = "
                          f"{nominal.alpha_max:.4g}")
+    return joints, loops
 
-    plant_source = "fmu" if fmu_path is not None else "core central differences"
+
+def _plant_linearization(robot: Robot, op: OperatingPoint, fmu_path: str | Path | None,
+                         flags: list[str]) -> tuple[ct.StateSpace, dict[str, float] | None]:
+    """The plant's A, B at `op`: from the FMU (and its largest relative differences from the
+    core's central differences), or from the core alone, flagged, without an FMU."""
     if fmu_path is None:
         flags.append("no plant FMU: the linearisation and the step run use the core")
-        lin = linearize_core(robot, op)
-        fmu_check = None
-    else:
-        lin = linearize_fmu(fmu_path, op, robot=robot)
-        ref = linearize_core(robot, op)
-        fmu_check = {
-            "A_max_rel_diff": float(np.max(np.abs(lin.A - ref.A)) / np.max(np.abs(ref.A))),
-            "B_max_rel_diff": float(np.max(np.abs(lin.B - ref.B)) / np.max(np.abs(ref.B))),
-        }
+        return linearize_core(robot, op), None
+    lin = linearize_fmu(fmu_path, op, robot=robot)
+    ref = linearize_core(robot, op)
+    fmu_check = {
+        "A_max_rel_diff": float(np.max(np.abs(lin.A - ref.A)) / np.max(np.abs(ref.A))),
+        "B_max_rel_diff": float(np.max(np.abs(lin.B - ref.B)) / np.max(np.abs(ref.B))),
+    }
+    return lin, fmu_check
+
+
+def _eig_list(e: np.ndarray) -> list[list[float]]:
+    e = np.sort_complex(e)
+    return [[float(v.real), float(v.imag)] for v in e]
+
+
+def _mimo_entry(robot: Robot, model: Robot, lin: ct.StateSpace, op: OperatingPoint,
+                kp_v: np.ndarray, kv_v: np.ndarray, ts: float, delay: int, alpha: float,
+                flags: list[str]) -> dict[str, Any]:
+    """The report's "mimo": the linearised plant closed by the mismatched model's CTC law,
+    continuous and sampled, beside the exact model's loop and its expected eigenvalues;
+    instability appended to `flags`."""
+    n = robot.dof
     # the mismatched loop rests at op only with the reference that holds it there
     mimo = mimo_closed_loop(lin, model, op, kp_v, kv_v,
                             q_d=holding_reference(robot, model, op.q, kp_v))
@@ -113,52 +177,16 @@ def analyze(robot: Robot, *, kp: Any = 100.0, kv: Any = 20.0, ts: float = 1e-3,
         flags.append(f"UNSTABLE sampled MIMO linearisation (Ts = {ts}, delay {delay}, "
                      f"alpha = {alpha}): max |z| = {np.max(np.abs(z_mimo)):.6g}")
     expected = np.concatenate([np.roots([1.0, kv_v[j], kp_v[j]]) for j in range(n)])
-
-    comparison = None
-    if step > 0.0 and not all(jl.stable for jl in loops):
-        flags.append("step run skipped: the sampled loop is unstable")
-    elif step > 0.0:
-        plant: Robot | Path = Path(fmu_path) if fmu_path is not None else robot
-        comparison = step_prediction(plant, model, kp=kp_v, kv=kv_v, ts=ts, delay=delay,
-                                     q0=op.q, step=step, duration=duration, start="settled",
-                                     robot=robot, alpha=alpha)
-        flags.extend(comparison.flags)
-
-    def eig_list(e: np.ndarray) -> list[list[float]]:
-        e = np.sort_complex(e)
-        return [[float(v.real), float(v.imag)] for v in e]
-
-    result: dict[str, Any] = {
-        "robot": robot.name,
-        "settings": {"kp": kp_v.tolist(), "kv": kv_v.tolist(), "ts": ts, "delay": delay,
-                     "alpha": alpha, "step": step, "duration": duration},
-        "operating_point": {"q": op.q.tolist(), "qd": op.qd.tolist(), "tau": op.tau.tolist()},
-        "plant_linearization": plant_source,
-        "fmu_vs_core": fmu_check,
-        "joints": joints,
-        # the robot's alpha_max is the smallest joint's; undefined if any loop is unstable
-        "alpha_max": None if any(j["alpha_max"] is None for j in joints) else _json_num(
-            min(math.inf if j["alpha_max"] == "inf" else float(j["alpha_max"])
-                for j in joints)),
-        "mimo": {
-            "eigenvalues": eig_list(mimo.eigenvalues),
-            "stable": mimo.stable,
-            "law_linearization": mimo.law.method,
-            "exact_model_eigenvalues": eig_list(exact.eigenvalues),
-            "expected_exact": eig_list(expected),
-            "sampled_eigenvalues_z": eig_list(z_mimo),
-            "sampled_max_abs_z": float(np.max(np.abs(z_mimo))),
-            "sampled_stable": sampled_stable,
-        },
-        "step": None if comparison is None else _json_num(comparison.summary()),
-        "flags": flags,
+    return {
+        "eigenvalues": _eig_list(mimo.eigenvalues),
+        "stable": mimo.stable,
+        "law_linearization": mimo.law.method,
+        "exact_model_eigenvalues": _eig_list(exact.eigenvalues),
+        "expected_exact": _eig_list(expected),
+        "sampled_eigenvalues_z": _eig_list(z_mimo),
+        "sampled_max_abs_z": float(np.max(np.abs(z_mimo))),
+        "sampled_stable": sampled_stable,
     }
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        result["figures"] = write_figures(out, kp_v, kv_v, ts, delay, alpha, loops, comparison)
-        (out / "analysis.json").write_text(json.dumps(_json_num(result), indent=2) + "\n")
-    return _json_num(result)
 
 
 def _save(fig: Any, out: Path, name: str) -> str:
@@ -178,11 +206,22 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    written = []
     # joints with identical gains share one curve
     distinct = sorted({(float(kp[j]), float(kv[j])) for j in range(kp.size)})
+    written = [_root_locus_figure(out, distinct, kp, kv, ts, delay, alpha),
+               _bode_figure(out, distinct, ts, delay, alpha),
+               _step_figure(out, distinct, ts, delay, alpha)]
+    if comparison is not None:
+        written.append(_prediction_figure(out, comparison))
+    return written
+
+
+def _root_locus_figure(out: Path, distinct: list[tuple[float, float]], kp: np.ndarray,
+                       kv: np.ndarray, ts: float, delay: int, alpha: float) -> str:
+    """The poles over alpha: sampled (z and s = ln(z)/Ts near the origin) and continuous."""
+    import matplotlib.pyplot as plt
+
     fig, (ax_z, ax_zoom, ax_s) = plt.subplots(1, 3, figsize=(15, 5))
     th = np.linspace(0, 2 * np.pi, 400)
     ax_z.plot(np.cos(th), np.sin(th), "k:", lw=0.8)
@@ -217,7 +256,13 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
         handles, labels = ax_.get_legend_handles_labels()
         keep = {lab: h for h, lab in zip(handles, labels, strict=True)}
         ax_.legend(keep.values(), keep.keys(), fontsize=7)
-    written.append(_save(fig, out, "root_locus.png"))
+    return _save(fig, out, "root_locus.png")
+
+
+def _bode_figure(out: Path, distinct: list[tuple[float, float]], ts: float, delay: int,
+                 alpha: float) -> str:
+    """Bode of alpha L, sampled and continuous, with the margins where they are read."""
+    import matplotlib.pyplot as plt
 
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for kpj, kvj in distinct:
@@ -242,7 +287,13 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
     ax_m.set(ylabel="|alpha L| [dB]", title=f"loop at the plant input, alpha={alpha:g}")
     ax_p.set(ylabel="phase [deg]", xlabel="omega [rad/s]")
     ax_m.legend(fontsize=7)
-    written.append(_save(fig, out, "bode.png"))
+    return _save(fig, out, "bode.png")
+
+
+def _step_figure(out: Path, distinct: list[tuple[float, float]], ts: float, delay: int,
+                 alpha: float) -> str:
+    """The sampled loop's response to a step of q_d at a few mass factors and at alpha."""
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 5))
     # 1 s, and at least 20 samples: a slow sample time (an unstable loop) still plots
@@ -254,78 +305,54 @@ def write_figures(out: Path, kp: np.ndarray, kv: np.ndarray, ts: float, delay: i
             ax.plot(resp.time, resp.outputs[0, 0], label=f"alpha={a:g}, kp={kpj:g}, kv={kvj:g}")
     ax.set(xlabel="t [s]", ylabel="q / step", title="sampled loop: step of q_d")
     ax.legend(fontsize=7)
-    written.append(_save(fig, out, "step.png"))
+    return _save(fig, out, "step.png")
 
-    if comparison is not None:
-        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
-        for j in range(comparison.e_sim.shape[1]):
-            line, = ax1.plot(comparison.t, comparison.e_sim[:, j], label=f"joint {j + 1}")
-            ax1.plot(comparison.t, comparison.e_pred[:, j], "--", color=line.get_color())
-            ax2.plot(comparison.t, comparison.e_sim[:, j] - comparison.e_pred[:, j],
-                     color=line.get_color())
-        if comparison.run.first_saturation is not None:
-            for ax_ in (ax1, ax2):
-                ax_.axvline(comparison.run.first_saturation[0], color="r", lw=1.0)
-        ax1.set(ylabel="error deviation [rad]",
-                title=f"step: simulation (solid) vs linear prediction (dashed), "
-                      f"start={comparison.start}")
-        ax2.set(xlabel="t [s]", ylabel="simulation - prediction")
-        ax1.legend(fontsize=7)
-        written.append(_save(fig, out, "prediction.png"))
-    return written
+
+def _prediction_figure(out: Path, comparison: StepComparison) -> str:
+    """The step run's error beside its linear prediction, and their difference."""
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    for j in range(comparison.e_sim.shape[1]):
+        line, = ax1.plot(comparison.t, comparison.e_sim[:, j], label=f"joint {j + 1}")
+        ax1.plot(comparison.t, comparison.e_pred[:, j], "--", color=line.get_color())
+        ax2.plot(comparison.t, comparison.e_sim[:, j] - comparison.e_pred[:, j],
+                 color=line.get_color())
+    if comparison.run.first_saturation is not None:
+        for ax_ in (ax1, ax2):
+            ax_.axvline(comparison.run.first_saturation[0], color="r", lw=1.0)
+    ax1.set(ylabel="error deviation [rad]",
+            title=f"step: simulation (solid) vs linear prediction (dashed), "
+                  f"start={comparison.start}")
+    ax2.set(xlabel="t [s]", ylabel="simulation - prediction")
+    ax1.legend(fontsize=7)
+    return _save(fig, out, "prediction.png")
 
 
 def _read_scenario(path: str | Path) -> dict[str, Any]:
     """The keys `analyze` reads from a scenario: [controller] kp, kv, mass_factor, type;
-    [plant] mass_factor, fmu; [robot] model, urdf; [master] step. Missing keys keep the
-    defaults. The loop's alpha is controller.mass_factor / plant.mass_factor: scaling every
-    mass of plant and model alike leaves M_hat^-1 M and M^-1 g, so the loop, unchanged.
-    Uses cosim.scenario (names of shipped scenarios work, the whole file is checked) when
-    it is importable, else reads the TOML directly."""
+    [plant] mass_factor, fmu; [robot] model, urdf; [master] step. The loop's alpha is
+    controller.mass_factor / plant.mass_factor: scaling every mass of plant and model alike
+    leaves M_hat^-1 M and M^-1 g, so the loop, unchanged. Read through cosim.scenario:
+    names of shipped scenarios work, the whole file is checked, a key it leaves out has the
+    scenario's default."""
+    from ..scenario import load, robot_of
+
     got: dict[str, Any] = {}
-    try:
-        from ..scenario import load, robot_of
-    except ImportError:  # pragma: no cover - analysis without the master
-        load = None
-    if load is not None:
-        sc = load(path)
-        ctrl, plant, master = sc["controller"], sc["plant"], sc["master"]
-        got["robot"] = robot_of(sc)
-        if plant["fmu"] != "default":
-            fmu_file = Path(plant["fmu"])
-            if not fmu_file.is_absolute() and sc.path is not None:
-                fmu_file = sc.path.parent / fmu_file
-            got["fmu"] = fmu_file
-        elif sc["robot"]["model"] != "irb6620":
-            got["fmu"] = None
-        got["controller_type"] = ctrl["type"]
-        got["kp"], got["kv"] = ctrl["kp"], ctrl["kv"]
-        got["alpha"] = float(ctrl["mass_factor"]) / float(plant["mass_factor"])
-        got["ts"] = master["step"]
-        return got
-    try:  # pragma: no cover - exercised only without cosim.scenario
-        import tomllib as toml_reader
-    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-        try:
-            import tomli as toml_reader  # type: ignore[no-redef]
-        except ModuleNotFoundError:
-            raise ValueError("reading a scenario needs Python >= 3.11 (tomllib) or the "
-                             "'tomli' package") from None
-    p = Path(path)  # pragma: no cover
-    if not p.is_file():
-        raise ValueError(f"scenario file not found: {p}")
-    try:
-        doc = toml_reader.loads(p.read_text())
-    except toml_reader.TOMLDecodeError as exc:
-        raise ValueError(f"{p}: not valid TOML ({exc})") from None
-    ctrl = doc.get("controller", {})
-    for key, dst in (("kp", "kp"), ("kv", "kv"), ("type", "controller_type")):
-        if key in ctrl:
-            got[dst] = ctrl[key]
-    got["alpha"] = float(ctrl.get("mass_factor", 1.0)) / float(
-        doc.get("plant", {}).get("mass_factor", 1.0))
-    if "step" in doc.get("master", {}):
-        got["ts"] = doc["master"]["step"]
+    sc = load(path)
+    ctrl, plant, master = sc["controller"], sc["plant"], sc["master"]
+    got["robot"] = robot_of(sc)
+    if plant["fmu"] != "default":
+        fmu_file = Path(plant["fmu"])
+        if not fmu_file.is_absolute() and sc.path is not None:
+            fmu_file = sc.path.parent / fmu_file
+        got["fmu"] = fmu_file
+    elif sc["robot"]["model"] != "irb6620":
+        got["fmu"] = None
+    got["controller_type"] = ctrl["type"]
+    got["kp"], got["kv"] = ctrl["kp"], ctrl["kv"]
+    got["alpha"] = float(ctrl["mass_factor"]) / float(plant["mass_factor"])
+    got["ts"] = master["step"]
     return got
 
 

@@ -15,6 +15,7 @@ import numpy as np  # noqa: E402
 
 from ..results.outputs import atomic_file  # noqa: E402
 from ..results.result import Result  # noqa: E402
+from .metrics import flange_paths, record_controller, torque_signal  # noqa: E402
 
 
 def _joint_grid(n: int, title: str) -> tuple[Any, np.ndarray]:
@@ -36,11 +37,10 @@ def _joint_grid(n: int, title: str) -> tuple[Any, np.ndarray]:
 
 
 def _tau_signal(res: Result) -> str:
-    for name in ("plant.tau_applied", "limit.tau", "inner.tau", "actc.tau", "slotine.tau",
-                 "pd.tau"):
-        if name in res:
-            return name
-    raise KeyError("no torque signal in the result")
+    name = torque_signal(res)
+    if name is None:
+        raise KeyError("no torque signal in the result")
+    return name
 
 
 def _torque_panel(ax: Any, t: np.ndarray, tau: np.ndarray, limit: float | None,
@@ -124,8 +124,6 @@ def run_figures(res: Result, ctx: dict[str, Any], out: Path, title: str) -> list
         paths.append(_save(fig, out / "masses.png"))
 
     if ctx.get("study") == "operational":
-        from .metrics import flange_paths
-
         p_des, p_act = flange_paths(ctx["robot"], res)
         fig = plt.figure(figsize=(6, 5))
         ax = fig.add_subplot(projection="3d")
@@ -166,28 +164,22 @@ def summary_figure(records: list[dict[str, Any]], out: Path) -> Path:
     fig, axes = plt.subplots(len(studies), 2, figsize=(11, 3.4 * len(studies) + 0.6),
                              squeeze=False)
 
-    def label(r: dict[str, Any]) -> str:
-        # records name the scaled gradient law "actc-scaled" themselves; older records
-        # said "actc" with gamma_mode "scaled" (Slotine-Li's scaled gain is no other label)
-        scaled = r["controller"] == "actc" and r.get("gamma_mode") == "scaled"
-        return "actc-scaled" if scaled else r["controller"]
-
     order = {"ctc": 0, "actc": 1, "actc-scaled": 2}
-    ctrls = sorted({label(r) for r in records}, key=lambda c: (order.get(c, 9), c))
+    ctrls = sorted({record_controller(r) for r in records}, key=lambda c: (order.get(c, 9), c))
     colours = {c: f"C{i}" for i, c in enumerate(ctrls)}
     metrics = (("whole run", lambda r: float(r["rms_error_rad"])),
                ("settled (after the transient)", settled_rms))
     for row, study in zip(axes, studies, strict=True):
         rows = [r for r in records if r["study"] == study]
         factors = sorted({r["mass_factor"] for r in rows})
-        here = [c for c in ctrls if any(label(r) == c for r in rows)]
+        here = [c for c in ctrls if any(record_controller(r) == c for r in rows)]
         width = 0.8 / len(here)
         values = [v for r in rows for v in (float(r["rms_error_rad"]), settled_rms(r))
                   if v > 0]
         lo, hi = (min(values), max(values)) if values else (1e-6, 1.0)
         for ax, (what, value) in zip(row, metrics, strict=True):
             for i, c in enumerate(here):
-                vals = [next((value(r) for r in rows if label(r) == c
+                vals = [next((value(r) for r in rows if record_controller(r) == c
                               and r["mass_factor"] == f), np.nan) for f in factors]
                 ax.bar(np.arange(len(factors)) + i * width, vals, width, color=colours[c],
                        label=_CONTROLLER_NAMES.get(c, c))

@@ -12,17 +12,23 @@ from typing import Any
 
 from ..results.outputs import atomic_write_text
 from .animate import LIBRARY_NAME, write_animation, write_library
-from .metrics import fastest_joint
+from .assets import inline
+from .metrics import fastest_joint, record_controller
 
 ANIMATION = "animation.html"
 COMPARE_DIR = "compare"
+# The page's style and program, in static/. Sorting: numbers by value (data-num), text by
+# text (data-text), empty cells last. Lazy loading: a run's images and animation get their
+# src when it is opened.
+STYLE_FILE = "report.css"
+SCRIPT_FILE = "report.js"
 
 # (header, record -> sort value, shown text); None sorts last.
 _COLUMNS: list[tuple[str, Any, Any]] = [
     ("scenario", lambda r: r["scenario"], None),
     ("study", lambda r: r["study"], None),
     ("mass factor", lambda r: r["mass_factor"], lambda v: f"x{v:g}"),
-    ("controller", lambda r: _controller(r), None),
+    ("controller", record_controller, None),
     ("RMS error [rad]", lambda r: r["rms_error_rad"], lambda v: f"{v:.3e}"),
     ("settled RMS [rad]", lambda r: _settled(r), lambda v: f"{v:.3e}"),
     ("max error [rad]", lambda r: r["max_error_rad"], lambda v: f"{v:.3e}"),
@@ -39,11 +45,9 @@ def _max_speed_ratio(r: dict[str, Any]) -> float | None:
     return None if fastest is None else fastest[1]
 
 
-def _controller(r: dict[str, Any]) -> str:
-    # records name the scaled gradient law "actc-scaled" themselves; older records said
-    # "actc" with gamma_mode "scaled" (Slotine-Li's scaled gain is no other label)
-    scaled = r["controller"] == "actc" and r.get("gamma_mode") == "scaled"
-    return "actc-scaled" if scaled else r["controller"]
+# The name this module gave the record's controller before metrics.py held it (kept for the
+# code and tests that import it from here).
+_controller = record_controller
 
 
 def _settled(r: dict[str, Any]) -> float | None:
@@ -90,7 +94,7 @@ def write_comparisons(out: Path, records: list[dict[str, Any]]) -> dict[str, str
     compare/<study>_x<factor>.html; returns {label: relative path}."""
     pairs: dict[tuple[str, float], dict[str, dict[str, Any]]] = {}
     for r in records:
-        pairs.setdefault((r["study"], r["mass_factor"]), {})[_controller(r)] = r
+        pairs.setdefault((r["study"], r["mass_factor"]), {})[record_controller(r)] = r
     found: dict[str, str] = {}
     for (study, factor), by in sorted(pairs.items()):
         runs = [by[c]["scenario"] for c in ("ctc", "actc") if c in by]
@@ -171,8 +175,8 @@ def report_html(out: Path, records: list[dict[str, Any]], checks: dict[str, bool
         parts.append("</details>")
     body = "\n".join(parts)
     return (f"<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
-            f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>\n"
-            f"{body}\n<script>{_SCRIPT}</script></body></html>\n")
+            f"<title>{html.escape(title)}</title><style>\n{inline(STYLE_FILE)}</style>"
+            f"</head><body>\n{body}\n<script>\n{inline(SCRIPT_FILE)}</script></body></html>\n")
 
 
 def write_report_html(out: str | Path, records: list[dict[str, Any]],
@@ -195,70 +199,3 @@ def write_report_html(out: str | Path, records: list[dict[str, Any]],
     path = out / "report.html"
     atomic_write_text(path, page)
     return path
-
-
-_STYLE = """
-body{font:14px system-ui,sans-serif;margin:1.5em auto;max-width:1200px;padding:0 1em;color:#222}
-#checks{border-left:6px solid;padding:.2em 1em;margin-bottom:1em}
-#checks.pass{border-color:#2a2;background:#f2fbf2} #checks.fail{border-color:#d22;
-background:#fdf2f2}
-li.pass{color:#161} li.fail,p.fail{color:#b11;font-weight:bold}
-table{border-collapse:collapse;font-variant-numeric:tabular-nums}
-th,td{border:1px solid #ccc;padding:3px 7px;text-align:right}
-td:nth-child(-n+4),th:nth-child(-n+4){text-align:left} td:first-child{white-space:nowrap}
-th{background:#eee;cursor:pointer;user-select:none}
-th[aria-sort=ascending]::after{content:" \\25B2"} th[aria-sort=descending]::after{content:" \\25BC"}
-img{max-width:100%} img.summary{max-width:900px}
-details.run{border:1px solid #ddd;margin:.4em 0;padding:.3em .6em}
-details.run img{max-width:49%;vertical-align:top}
-iframe.anim{width:100%;height:560px;border:1px solid #ccc}
-"""
-
-# Sorting: numbers by value (data-num), text by text (data-text); empty cells last.
-# Lazy loading: a run's images and animation get their src when it is opened.
-_SCRIPT = r"""
-(function () {
-  "use strict";
-  const table = document.getElementById("summary");
-  const body = table.tBodies[0];
-  function key(td) {
-    if (td.hasAttribute("data-num")) {
-      const v = td.getAttribute("data-num");
-      return v === "" ? null : parseFloat(v);
-    }
-    const v = td.getAttribute("data-text");
-    return v === "" ? null : v;
-  }
-  table.querySelectorAll("th").forEach(th => {
-    const sort = () => {
-      const col = Number(th.dataset.col);
-      const asc = th.getAttribute("aria-sort") !== "ascending";
-      table.querySelectorAll("th").forEach(h => h.removeAttribute("aria-sort"));
-      th.setAttribute("aria-sort", asc ? "ascending" : "descending");
-      const rows = Array.from(body.rows);
-      rows.sort((a, b) => {
-        const x = key(a.cells[col]), y = key(b.cells[col]);
-        if (x === null || y === null) return (x === null) - (y === null);
-        const c = typeof x === "number" ? x - y : String(x).localeCompare(String(y));
-        return asc ? c : -c;
-      });
-      rows.forEach(r => body.appendChild(r));
-    };
-    th.addEventListener("click", sort);
-    th.addEventListener("keydown", e => { if (e.key === "Enter") sort(); });
-  });
-  function load(d) {
-    d.querySelectorAll("[data-src]").forEach(el => {
-      if (!el.getAttribute("src")) el.setAttribute("src", el.dataset.src);
-    });
-  }
-  document.querySelectorAll("details.run").forEach(d =>
-    d.addEventListener("toggle", () => { if (d.open) load(d); }));
-  function openHash() {
-    const d = document.getElementById(decodeURIComponent(location.hash.slice(1)));
-    if (d && d.tagName === "DETAILS") { d.open = true; load(d); }
-  }
-  window.addEventListener("hashchange", openHash);
-  openHash();
-})();
-"""

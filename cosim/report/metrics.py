@@ -2,22 +2,28 @@
 
 Besides the whole-run error, the record carries the *settled* error (by default over the
 last half of the run): the whole-run RMS of an adaptive controller is dominated by its
-first seconds of adaptation, the settled figure is what it converges to (issue 12). It
+first seconds of adaptation, the settled figure is what it converges to. It
 also carries the per-link estimate ratios and a divergence flag (see `divergence`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..results.result import Result
-from ..scenario import Scenario
+
+if TYPE_CHECKING:  # a type only: the figures and the animation import this module
+    from ..scenario import Scenario
 
 # Estimate blocks whose `m_hat` output the metrics read, in the diagram's names.
 ESTIMATE_SIGNALS = ("actc.m_hat", "slotine.m_hat")
+# The joint torque the plant received, in the diagram's names: the plant's own record where
+# the log has it, else the output of the last block before the plant.
+TORQUE_SIGNALS = ("plant.tau_applied", "limit.tau", "inner.tau", "actc.tau", "slotine.tau",
+                  "pd.tau")
 
 # Divergence test (docs/references.md §3, "stability of the sampled update"): a run has
 # diverged when an estimate sits on a bound of its projection for at least PINNED_SHARE of
@@ -43,6 +49,20 @@ def flange_paths(robot: Any, res: Result) -> tuple[np.ndarray, np.ndarray]:
     """Desired and actual flange positions from the logged joint signals (the same
     kinematics as the FMU's p_tip output)."""
     return robot.tip_positions(res["traj.q_d"]), robot.tip_positions(res["plant.q"])
+
+
+def torque_signal(res: Result) -> str | None:
+    """The logged signal of the torque the plant received (see TORQUE_SIGNALS); None when
+    the log has none."""
+    return next((name for name in TORQUE_SIGNALS if name in res), None)
+
+
+def record_controller(record: dict[str, Any]) -> str:
+    """The controller a summary record is shown under. Records name the scaled gradient law
+    "actc-scaled" themselves; older records said "actc" with gamma_mode "scaled"
+    (Slotine-Li's scaled gain is no other label)."""
+    scaled = record["controller"] == "actc" and record.get("gamma_mode") == "scaled"
+    return "actc-scaled" if scaled else record["controller"]
 
 
 def controller_label(controller: dict[str, Any]) -> str:
@@ -137,8 +157,8 @@ def payload_metrics(ctx: dict[str, Any], pi_hat: np.ndarray) -> dict[str, Any]:
 
 
 def joint_limit_metrics(robot: Any, res: Result) -> dict[str, Any]:
-    """How close the plant came to its datasheet's joint limits (issue "Nothing lost, nothing
-    silent": a run that leaves the robot's speed or range is flagged, not averaged in).
+    """How close the plant came to its datasheet's joint limits (nothing lost, nothing
+    silent: a run that leaves the robot's speed or range is flagged, not averaged in).
 
     `speed_ratio_per_joint`: max over the run of |q̇_i| / q̇_max,i (None for a joint without a
     speed limit); `position_excess_rad`: how far q_i went outside [lower, upper] (0 inside)."""
