@@ -1,5 +1,5 @@
-"""The native engine (cosim/core/native_engine.py, cosim/cpp/engine.cpp) against the Python master, the
-reference (issue 13): every shipped scenario, NaN stop, failing blocks, log_every and log
+"""The native engine (cosim/core/native_engine.py, cosim/cpp/engine.cpp) against the Python
+master, the reference: every shipped scenario, NaN stop, failing blocks, log_every and log
 selection, streamed logs, SIGINT, mixed diagrams, and what engine="native" refuses.
 
 The norm of "the same log": identical time arrays, identical NaN positions, and per logged

@@ -142,17 +142,21 @@ def test_resume_verifies_run_folders_and_overwrite_replaces_whole(tmp_path):
 
 def test_worker_memo_of_the_ellipse_preset_and_the_guard_gives_the_same_floats():
     """A study's worker builds the preset ellipse (401 IK nodes) and an adaptive run's
-    stability guard once per robot and settings (cosim/scenario/schema.py): a hit gives exactly
+    stability guard once per robot and settings (cosim/scenario/trajectory.py and
+    controllers.py): a hit gives exactly
     what computing again gives, in a block of its own."""
     import numpy as np
 
     import controllers as ctl
     from cosim import scenario as S
+    from cosim.scenario import controllers as C
+    from cosim.scenario import robots as R
+    from cosim.scenario import trajectory as T
 
     sc = S.load("ellipse_actc_x1.5")
     robot = S.robot_of(sc)
     fresh = ctl.EllipseTrajectory.irb6620_default(robot)
-    first, again = S._ellipse_preset(robot), S._ellipse_preset(robot)
+    first, again = T._ellipse_preset(robot), T._ellipse_preset(robot)
     times = np.linspace(0.0, 8.0, 97)
     for a, b, c in zip(fresh.sample(times), first.sample(times), again.sample(times),
                        strict=True):
@@ -160,18 +164,18 @@ def test_worker_memo_of_the_ellipse_preset_and_the_guard_gives_the_same_floats()
     assert first is not again and first.outputs(0.0, {})["q_d"] is not again._q
     assert again._robot is robot
     # another robot (other masses) is another key
-    assert S._robot_key(robot.scaled(1.5)) != S._robot_key(robot)
+    assert R._robot_key(robot.scaled(1.5)) != R._robot_key(robot)
     traj = S.make_trajectory(sc, robot)
     kp, kv = np.full(6, 100.0), np.full(6, 20.0)
     plant = S.plant_robot(sc, robot)
-    times = np.linspace(0.0, sc["master"]["duration"], S.GUARD_SAMPLES)
+    times = np.linspace(0.0, sc["master"]["duration"], C.GUARD_SAMPLES)
     want = ctl.sampled_gain_limit(plant, kp, kv, 500.0, zip(*traj.sample(times), strict=True),
                                   sc["master"]["step"])
-    S._GUARDS.clear()
-    assert S._gain_guard(sc, plant, kp, kv, 500.0, traj, "t") == want
-    (key,) = S._GUARDS
-    S._GUARDS[key] = 0.5 * want  # a hit returns the memo's value, not a new one
-    assert S._gain_guard(sc, plant, kp, kv, 500.0, traj, "t") == 0.5 * want
+    C._GUARDS.clear()
+    assert C._gain_guard(sc, plant, kp, kv, 500.0, traj, "t") == want
+    (key,) = C._GUARDS
+    C._GUARDS[key] = 0.5 * want  # a hit returns the memo's value, not a new one
+    assert C._gain_guard(sc, plant, kp, kv, 500.0, traj, "t") == 0.5 * want
 
 
 def test_inertial_flag_adds_the_inertial_runs_after_their_peers(tmp_path):
