@@ -1,5 +1,7 @@
-"""The `soacosim` command line. Each subcommand is a module of this package with the same
-`register(subparsers)` shape; the `fmu` command is fmu/cli.py's."""
+"""The `soacosim` command line. Each subcommand is a module of this package, named after it:
+its docstring names the command, `register(sub)` adds its parser to the subcommands `sub`,
+and `cmd_<command>` handles it. The argument types and the flags several commands share are
+cli/args.py; the `fmu` command is fmu/cli.py's (same shape)."""
 
 from __future__ import annotations
 
@@ -41,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `soacosim` with `argv` (default: the process's); returns the exit status: 2 for
+    a refused argument, scenario or file, 0 when stdout's reader left early."""
     from ..scenario import ScenarioError
 
     parser = build_parser()

@@ -1,9 +1,9 @@
-"""`soacosim analyze`: flags, their checks, and the handler.
+"""`soacosim analyze`: the linear analysis of the computed-torque loop (cosim.analysis, see
+its package docstring) on the command line: flags, their checks, and the handler.
 
-Part of cosim.analysis (see its package docstring). Parsing imports nothing heavy, so every
-`soacosim` command starts fast; the analysis (python-control, scipy) is imported when the
-command runs. Every bad value is refused before any work or output, naming its flag (or its
-scenario field).
+Parsing imports nothing heavy, so every `soacosim` command starts fast; the analysis
+(python-control, scipy) is imported when the command runs. Every bad value is refused before
+any work or output, naming its flag (or its scenario field).
 """
 
 from __future__ import annotations
@@ -23,15 +23,9 @@ from .args import (
 )
 
 
-def _cli_vector(text: str) -> list[float]:
-    """Finite numbers, comma-separated (gains may be negative: that loop is analysed and
-    flagged unstable)."""
-    return numbers(text)
-
-
-def register(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the `analyze` command to a `soacosim` argparse subparsers object."""
-    p = subparsers.add_parser(
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `soacosim analyze` to the subcommands `sub`."""
+    p = sub.add_parser(
         "analyze",
         help="linear analysis of the computed-torque loop (margins, alpha_max, poles)",
         description=(
@@ -77,30 +71,11 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                    help="use the core's dynamics instead of the FMU (no FMU needed)")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="output directory for analysis.json and the figures")
-    p.set_defaults(func=run_cli)
+    p.set_defaults(func=cmd_analyze)
     return p
 
 
-def _count(value: Any, n: int, name: str) -> None:
-    size = len(value) if isinstance(value, list) else 1
-    if size not in (1, n):
-        raise ValueError(f"{name} needs 1 or {n} values, got {size}")
-
-
-def _step_run_happens(settings: dict[str, Any], n: int) -> bool:
-    """analyze() runs the step only when every per-joint sampled loop is stable."""
-    import numpy as np
-
-    from ..analysis.loop import joint_loop
-
-    kp = np.broadcast_to(np.asarray(settings["kp"], dtype=float), (n,))
-    kv = np.broadcast_to(np.asarray(settings["kv"], dtype=float), (n,))
-    return all(joint_loop(kp[j], kv[j], alpha=float(settings["alpha"]),
-                          ts=float(settings["ts"]), delay=int(settings["delay"])).stable
-               for j in range(n))
-
-
-def run_cli(args: argparse.Namespace) -> int:
+def cmd_analyze(args: argparse.Namespace) -> int:
     """The `analyze` handler: returns the exit status (1 if the loop is flagged unstable)."""
     from fmu.description import readable_fmu
     from plant.robot import Robot
@@ -169,8 +144,34 @@ def run_cli(args: argparse.Namespace) -> int:
     return 1 if unstable else 0
 
 
+def _cli_vector(text: str) -> list[float]:
+    """Finite numbers, comma-separated (gains may be negative: that loop is analysed and
+    flagged unstable)."""
+    return numbers(text)
+
+
+def _count(value: Any, n: int, name: str) -> None:
+    size = len(value) if isinstance(value, list) else 1
+    if size not in (1, n):
+        raise ValueError(f"{name} needs 1 or {n} values, got {size}")
+
+
+def _step_run_happens(settings: dict[str, Any], n: int) -> bool:
+    """analyze() runs the step only when every per-joint sampled loop is stable."""
+    import numpy as np
+
+    from ..analysis.loop import joint_loop
+
+    kp = np.broadcast_to(np.asarray(settings["kp"], dtype=float), (n,))
+    kv = np.broadcast_to(np.asarray(settings["kv"], dtype=float), (n,))
+    return all(joint_loop(kp[j], kv[j], alpha=float(settings["alpha"]),
+                          ts=float(settings["ts"]), delay=int(settings["delay"])).stable
+               for j in range(n))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry point (`python -m cosim.analysis analyze ...`)."""
+    """`soacosim analyze ...` alone, without the other commands: `argv` as for
+    `soacosim` (["analyze", ...]); returns the exit status."""
     parser = Parser(prog="soacosim")
     sub = parser.add_subparsers(dest="command", required=True)
     register(sub)

@@ -8,21 +8,30 @@ from pathlib import Path
 from typing import Any
 
 
-def animate_quietly(cmd: str, runs: list[Any], out: Path, **kwargs: Any) -> None:
-    """write_animation, its warnings (a mesh not found, a URDF changed since the run) as
-    one line each on stderr."""
-    import warnings
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `soacosim animate` to the subcommands `sub`."""
+    p = sub.add_parser("animate", help="3D animation of one run, or two side by side",
+                       description="Write a self-contained HTML page (three.js inlined, opens "
+                                   "offline) showing the robot of a run folder in 3D: links "
+                                   "(its URDF meshes where it has them), joint axes, flange "
+                                   "frame, desired (green) and actual (red) flange paths, "
+                                   "torque bars, time and error; play/pause, time slider, "
+                                   "speed. Two folders: side by side (or --overlay).")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
+                   help="folder written by `soacosim run ... --out RUN_DIR` (one or two)")
+    p.add_argument("--out", help="HTML file (default RUN_DIR/animation.html; for two runs "
+                                 "A_vs_B.html beside A)")
+    p.add_argument("--overlay", action="store_true",
+                   help="two runs in one scene instead of side by side")
+    p.add_argument("--fps", type=float, default=25.0,
+                   help="frames per simulated second kept from the log (default 25; at most "
+                        "2001 frames per run)")
+    p.set_defaults(func=cmd_animate)
+    return p
 
-    from ..report.animate import write_animation
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", UserWarning)
-        write_animation(runs, out, **kwargs)
-    for w in caught:
-        print(f"{cmd}: warning: {w.message}", file=sys.stderr)
-
-
-def _cmd_animate(args: argparse.Namespace) -> int:
+def cmd_animate(args: argparse.Namespace) -> int:
+    """The `animate` handler: writes the page; exit 2 for a bad folder or --out."""
     if len(args.runs) > 2:
         print(f"soacosim animate: one or two RUN_DIRs, got {len(args.runs)}", file=sys.stderr)
         return 2
@@ -48,27 +57,20 @@ def _cmd_animate(args: argparse.Namespace) -> int:
         return 2
     out.parent.mkdir(parents=True, exist_ok=True)
     animate_quietly("soacosim animate", runs, out, layout="overlay" if args.overlay else "side",
-             fps=args.fps)
+                    fps=args.fps)
     print(f"animation in {out} ({out.stat().st_size / 1e6:.1f} MB; opens offline in a browser)")
     return 0
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    """Add `soacosim animate` to the subcommands `sub`."""
-    p = sub.add_parser("animate", help="3D animation of one run, or two side by side",
-                       description="Write a self-contained HTML page (three.js inlined, opens "
-                                   "offline) showing the robot of a run folder in 3D: links "
-                                   "(its URDF meshes where it has them), joint axes, flange "
-                                   "frame, desired (green) and actual (red) flange paths, "
-                                   "torque bars, time and error; play/pause, time slider, "
-                                   "speed. Two folders: side by side (or --overlay).")
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR",
-                   help="folder written by `soacosim run ... --out RUN_DIR` (one or two)")
-    p.add_argument("--out", help="HTML file (default RUN_DIR/animation.html; for two runs "
-                                 "A_vs_B.html beside A)")
-    p.add_argument("--overlay", action="store_true",
-                   help="two runs in one scene instead of side by side")
-    p.add_argument("--fps", type=float, default=25.0,
-                   help="frames per simulated second kept from the log (default 25; at most "
-                        "2001 frames per run)")
-    p.set_defaults(func=_cmd_animate)
+def animate_quietly(cmd: str, runs: list[Any], out: Path, **kwargs: Any) -> None:
+    """write_animation, its warnings (a mesh not found, a URDF changed since the run) as
+    one line each on stderr."""
+    import warnings
+
+    from ..report.animate import write_animation
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        write_animation(runs, out, **kwargs)
+    for w in caught:
+        print(f"{cmd}: warning: {w.message}", file=sys.stderr)

@@ -1,4 +1,6 @@
-"""Command-line argument types and the parser of every `soacosim` command.
+"""What the `soacosim` subcommands share: argument types, the parser class with one-line
+errors, and the flags and messages of the multi-run commands (thesis, sweep). Each command's
+own flags are in its module; the `soacosim` parser is assembled in cli/__init__.py.
 
 A bad value is refused while parsing, before any work, with one line on stderr that names
 the flag and the allowed values, and exit code 2 (argparse's own usage block is not
@@ -10,7 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from typing import NoReturn
+from typing import Any, NoReturn
 
 
 class Parser(argparse.ArgumentParser):
@@ -102,8 +104,30 @@ def add_study_output_flags(p: argparse.ArgumentParser) -> None:
                         "port)")
 
 
+ENGINES = ("auto", "native", "python")  # the master's engines (cosim.Master)
 ENGINE_HELP = ("the master's engine of every run: auto runs natively what it can (a block "
-                "without a native kernel is called back in Python), native fails a run it "
-                "cannot run natively, python is the reference loop; the logs agree to 1e-12 "
-                "(docs/engine.md) [auto, or a scenario's own [master] engine where it sets "
-                "one]")
+               "without a native kernel is called back in Python), native fails a run it "
+               "cannot run natively, python is the reference loop; the logs agree to 1e-12 "
+               "(docs/engine.md) [auto, or a scenario's own [master] engine where it sets "
+               "one]")
+
+
+def add_engine_flag(p: argparse.ArgumentParser, help_text: str = ENGINE_HELP) -> None:
+    """--engine: the master's engine of the command's runs (None: each scenario's own)."""
+    p.add_argument("--engine", choices=ENGINES, default=None, help=help_text)
+
+
+def add_scheduler_flag(p: argparse.ArgumentParser, local: str) -> None:
+    """--scheduler ADDR of the multi-run commands; `local` says what runs without one."""
+    p.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="run on an existing Dask cluster, e.g. tcp://host:8786 (default: "
+                        f"$DASK_SCHEDULER_ADDRESS, else {local})")
+
+
+def study_interrupted(command: str, stop: Any, kept: str, files: str, out: str) -> int:
+    """A multi-run command stopped by SIGINT or SIGTERM (`stop`, a StudyInterrupted): one
+    line on stderr saying what is `kept` and which `files` are in `out`, and how to go on;
+    returns the exit code (130 or 143)."""
+    print(f"\nsoacosim {command}: {stop}; {kept}; {files} in {out}/; continue with --resume",
+          file=sys.stderr)
+    return stop.exit_code

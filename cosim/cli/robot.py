@@ -18,8 +18,72 @@ from pathlib import Path
 from typing import Any
 
 
-def load_robot(args: argparse.Namespace) -> Any:
-    """The Robot the options describe (shared with `fmu build --urdf`)."""
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `soacosim robot` (with `info`) to the subcommands `sub`."""
+    p = sub.add_parser("robot", help="inspect a robot description (URDF)",
+                       description=__doc__.splitlines()[0])
+    commands = p.add_subparsers(dest="robot_command", required=True, metavar="{info}")
+    i = commands.add_parser("info", help="chain, limits, masses, frames, merges, locks, warnings")
+    i.add_argument("file", type=Path, help="a URDF file")
+    add_urdf_options(i)
+    i.add_argument("--json", action="store_true", help="print JSON instead")
+    i.set_defaults(func=cmd_info)
+    return p
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """The `robot info` handler: the summary as text or, with --json, as JSON."""
+    s = summary(load_robot(args))
+    if args.json:
+        print(json.dumps(s, indent=1))
+        return 0
+    print(f"{s['name']}: {s['dof']} joints from '{s['base']}' to tip '{s['tip']}' "
+          f"({s['file']})")
+    head = ("joint", "type", "axis", "range", "speed", "torque", "link", "mass [kg]",
+            "inertia")
+    rows = [head] + [(j["joint"], j["type"], _fmt(j["axis"]), _fmt(j["range"]),
+                      _fmt(j["velocity_limit"]), _fmt(j["torque_limit"]), j["link"],
+                      _fmt(j["mass"]), j["inertia_source"]) for j in s["joints"]]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    for r in rows:
+        print("  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+    print(f"total moving mass {s['total_mass']:.6g} kg"
+          + (f" + payload {s['payload_mass']:.6g} kg" if s["payload_mass"] else ""))
+    print("(speed [rad/s or m/s] and torque [N m or N] 'unlimited': the URDF <limit> gives "
+          "none, or 0)")
+    for j in s["joints"]:
+        if j["merged"]:
+            print(f"merged into {j['link']}: {', '.join(j['merged'])}")
+    if s["base_links"]:
+        print(f"base (fixed to the world): {', '.join(s['base_links'])}")
+    print(f"locked: {', '.join(f'{k}={v:g}' for k, v in s['locked'].items()) or 'none'}")
+    print(f"frames: {', '.join(s['frames'])}")
+    for w in s["warnings"]:
+        print(f"warning: {w}")
+    return 0
+
+
+def add_urdf_options(p: argparse.ArgumentParser) -> None:
+    """The options that select a model from a URDF (see Robot.from_urdf)."""
+    p.add_argument("--tip", help="the flange link (default: tool0, or the chain's end)")
+    p.add_argument("--lock", action="append", metavar="JOINT=VALUE",
+                   help="hold a joint at a value (repeatable; default 0 clipped into range)")
+    p.add_argument("--base", help="the chain's first link (default: the root)")
+    est = p.add_mutually_exclusive_group()
+    est.add_argument("--estimate-mass", type=float, metavar="KG",
+                     help="estimate missing inertias from geometry, moving links total KG")
+    est.add_argument("--estimate-density", type=float, metavar="KG_PER_M3",
+                     help="estimate missing inertias from geometry at this density")
+    p.add_argument("--repair-inertia", action="store_true",
+                   help="replace non-physical inertias by the nearest consistent ones")
+    p.add_argument("--package-dir", action="append", type=Path, metavar="DIR",
+                   help="where package:// mesh names are found (repeatable)")
+
+
+def load_robot(args: argparse.Namespace, file: str | Path | None = None) -> Any:
+    """The Robot of a URDF file (`file`, default `args.file`) and the options
+    add_urdf_options adds; an option the command does not have takes Robot.from_urdf's
+    default (`soacosim excitation --robot FILE.urdf` has only --tip)."""
     from plant import Robot
     from plant.urdf import parse_locks
 
@@ -28,10 +92,12 @@ def load_robot(args: argparse.Namespace) -> Any:
         estimate = {"total_mass": args.estimate_mass}
     if getattr(args, "estimate_density", None) is not None:
         estimate = {"density": args.estimate_density}
-    return Robot.from_urdf(args.file, base=args.base, tip=args.tip,
-                           lock=parse_locks(args.lock), estimate_inertia=estimate,
-                           repair_inertia=args.repair_inertia,
-                           package_dirs=args.package_dir)
+    return Robot.from_urdf(args.file if file is None else file,
+                           base=getattr(args, "base", None), tip=getattr(args, "tip", None),
+                           lock=parse_locks(getattr(args, "lock", None)),
+                           estimate_inertia=estimate,
+                           repair_inertia=getattr(args, "repair_inertia", False),
+                           package_dirs=getattr(args, "package_dir", None))
 
 
 def _limit(x: float) -> str | float:
@@ -76,66 +142,3 @@ def _fmt(v: Any) -> str:
     if isinstance(v, list):
         return "[" + ", ".join(_fmt(x) for x in v) + "]"
     return str(v)
-
-
-def cmd_info(args: argparse.Namespace) -> int:
-    s = summary(load_robot(args))
-    if args.json:
-        print(json.dumps(s, indent=1))
-        return 0
-    print(f"{s['name']}: {s['dof']} joints from '{s['base']}' to tip '{s['tip']}' "
-          f"({s['file']})")
-    head = ("joint", "type", "axis", "range", "speed", "torque", "link", "mass [kg]",
-            "inertia")
-    rows = [head] + [(j["joint"], j["type"], _fmt(j["axis"]), _fmt(j["range"]),
-                      _fmt(j["velocity_limit"]), _fmt(j["torque_limit"]), j["link"],
-                      _fmt(j["mass"]), j["inertia_source"]) for j in s["joints"]]
-    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
-    for r in rows:
-        print("  " + "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
-    print(f"total moving mass {s['total_mass']:.6g} kg"
-          + (f" + payload {s['payload_mass']:.6g} kg" if s["payload_mass"] else ""))
-    print("(speed [rad/s or m/s] and torque [N m or N] 'unlimited': the URDF <limit> gives "
-          "none, or 0)")
-    for j in s["joints"]:
-        if j["merged"]:
-            print(f"merged into {j['link']}: {', '.join(j['merged'])}")
-    if s["base_links"]:
-        print(f"base (fixed to the world): {', '.join(s['base_links'])}")
-    print(f"locked: {', '.join(f'{k}={v:g}' for k, v in s['locked'].items()) or 'none'}")
-    print(f"frames: {', '.join(s['frames'])}")
-    for w in s["warnings"]:
-        print(f"warning: {w}")
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add the `robot` command (with `info`) to `subparsers`."""
-    p = subparsers.add_parser("robot", help="inspect a robot description (URDF)",
-                              description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="robot_command", required=True, metavar="{info}")
-    i = sub.add_parser("info", help="chain, limits, masses, frames, merges, locks, warnings")
-    i.add_argument("file", type=Path, help="a URDF file")
-    add_urdf_options(i)
-    i.add_argument("--json", action="store_true", help="print JSON instead")
-    i.set_defaults(func=cmd_info)
-    return p
-
-
-def add_urdf_options(p: argparse.ArgumentParser, tip_only: bool = False) -> None:
-    """The options that select a model from a URDF (see Robot.from_urdf)."""
-    p.add_argument("--tip", help="the flange link (default: tool0, or the chain's end)")
-    p.add_argument("--lock", action="append", metavar="JOINT=VALUE",
-                   help="hold a joint at a value (repeatable; default 0 clipped into range)")
-    if tip_only:
-        return
-    p.add_argument("--base", help="the chain's first link (default: the root)")
-    est = p.add_mutually_exclusive_group()
-    est.add_argument("--estimate-mass", type=float, metavar="KG",
-                     help="estimate missing inertias from geometry, moving links total KG")
-    est.add_argument("--estimate-density", type=float, metavar="KG_PER_M3",
-                     help="estimate missing inertias from geometry at this density")
-    p.add_argument("--repair-inertia", action="store_true",
-                   help="replace non-physical inertias by the nearest consistent ones")
-    p.add_argument("--package-dir", action="append", type=Path, metavar="DIR",
-                   help="where package:// mesh names are found (repeatable)")

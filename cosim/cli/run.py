@@ -8,9 +8,38 @@ import sys
 from pathlib import Path
 
 from .animate import animate_quietly
+from .args import add_engine_flag
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `soacosim run` to the subcommands `sub`."""
+    p = sub.add_parser("run", help="run one scenario",
+                       description="Run one scenario (a TOML file or a shipped name) into a "
+                                   "new folder: result.parquet (or the --format files), "
+                                   "metadata.json, summary.json, manifest.json. Ctrl-C or "
+                                   "SIGTERM keep the partial log (exit 130 / 143).")
+    p.add_argument("scenario", nargs="?", help="scenario file or shipped scenario name")
+    p.add_argument("--out", help="output directory (must not exist or be empty)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --out folder whole")
+    p.add_argument("--format", metavar="LIST",
+                   help="result files, comma-separated: parquet, csv, mat (result.parquet, "
+                        "the streamed log, is always written) [the scenario's [master] "
+                        "formats: parquet]")
+    add_engine_flag(p, "the master's engine (overrides the scenario's [master] engine; "
+                       "default auto: native where it can run)")
+    p.add_argument("--plot", action="store_true", help="also write the run's figures (PNG)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.add_argument("--animate", action="store_true",
+                   help="also write animation.html (the robot in 3D, offline)")
+    p.set_defaults(func=cmd_run)
+    return p
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """The `run` handler: the run's summary on stdout; exit 1 when it failed, 2 when refused,
+    130 / 143 when stopped by a signal."""
     from ..core.master import SimulationError, SimulationInterrupted
     from ..core.native_engine import EngineUnavailable
     from ..results.outputs import (
@@ -75,29 +104,3 @@ def _cmd_run(args: argparse.Namespace) -> int:
     files = sorted(p.name for p in Path(args.out).iterdir())
     print(f"results in {args.out}/ ({', '.join(files)})")
     return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    """Add `soacosim run` to the subcommands `sub`."""
-    p = sub.add_parser("run", help="run one scenario",
-                       description="Run one scenario (a TOML file or a shipped name) into a "
-                                   "new folder: result.parquet (or the --format files), "
-                                   "metadata.json, summary.json, manifest.json. Ctrl-C or "
-                                   "SIGTERM keep the partial log (exit 130 / 143).")
-    p.add_argument("scenario", nargs="?", help="scenario file or shipped scenario name")
-    p.add_argument("--out", help="output directory (must not exist or be empty)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing --out folder whole")
-    p.add_argument("--format", metavar="LIST",
-                   help="result files, comma-separated: parquet, csv, mat (result.parquet, "
-                        "the streamed log, is always written) [the scenario's [master] "
-                        "formats: parquet]")
-    p.add_argument("--engine", choices=("auto", "native", "python"), default=None,
-                   help="the master's engine (overrides the scenario's [master] engine; "
-                        "default auto: native where it can run)")
-    p.add_argument("--plot", action="store_true", help="also write the run's figures (PNG)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--list", action="store_true", help="list the shipped scenarios")
-    p.add_argument("--animate", action="store_true",
-                   help="also write animation.html (the robot in 3D, offline)")
-    p.set_defaults(func=_cmd_run)

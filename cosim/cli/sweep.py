@@ -5,10 +5,34 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .args import ENGINE_HELP, add_study_output_flags
+from .args import add_engine_flag, add_scheduler_flag, add_study_output_flags, study_interrupted
 
 
-def _cmd_sweep(args: argparse.Namespace) -> int:
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `soacosim sweep` to the subcommands `sub`."""
+    p = sub.add_parser("sweep", help="a sweep or Monte Carlo study on Dask",
+                       description="Run every combination of a sweep file (TOML: a base "
+                                   "scenario, [set], [grid], [random]; docs/sweeps.md) on "
+                                   "Dask and write results.parquet (one row per run), "
+                                   "figures and report.md.")
+    p.add_argument("file", nargs="?", help="sweep file or shipped sweep name")
+    p.add_argument("--out", help="output directory")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: one per core)")
+    add_scheduler_flag(p, "a local cluster")
+    p.add_argument("--keep-logs", action="store_true",
+                   help="also keep each run's result folder in runs/<name>/")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list the shipped sweeps")
+    add_engine_flag(p)
+    add_study_output_flags(p)
+    p.set_defaults(func=cmd_sweep)
+    return p
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """The `sweep` handler: the counts on stdout; 130 / 143 when stopped by a signal."""
     from ..studies.pool import StudyInterrupted, scheduler_address
     from ..studies.sweep import load_sweep, resolve, run_sweep, shipped_sweeps
 
@@ -30,40 +54,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                         plot=not args.no_plots, progress=not args.quiet,
                         dashboard_address=args.dashboard_address, engine=args.engine)
     except StudyInterrupted as stop:
-        o = stop.outcome
-        c = o["counts"]
-        print(f"\nsoacosim sweep: {stop}; {c['complete']} runs complete, {c['failed']} "
-              f"failed, {c['interrupted']} not computed; results.parquet, report.md and "
-              f"manifest.json in {args.out}/; continue with --resume", file=sys.stderr)
-        return stop.exit_code
+        c = stop.outcome["counts"]
+        return study_interrupted(
+            "sweep", stop, f"{c['complete']} runs complete, {c['failed']} failed, "
+            f"{c['interrupted']} not computed", "results.parquet, report.md and manifest.json",
+            args.out)
     c = out["counts"]
     print(f"{out['runs']} runs: {c['complete']} complete, {c['failed']} failed; computed "
           f"{out['computed']}, reused {out['reused']}; {out['wall_time_s']:.1f} s")
     print(f"results in {args.out}/ (results.parquet, report.md"
           + (", " + ", ".join(out["figures"]) if out["figures"] else "") + ")")
     return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    """Add `soacosim sweep` to the subcommands `sub`."""
-    p = sub.add_parser("sweep", help="a sweep or Monte Carlo study on Dask",
-                       description="Run every combination of a sweep file (TOML: a base "
-                                   "scenario, [set], [grid], [random]; docs/sweeps.md) on "
-                                   "Dask and write results.parquet (one row per run), "
-                                   "figures and report.md.")
-    p.add_argument("file", nargs="?", help="sweep file or shipped sweep name")
-    p.add_argument("--out", help="output directory")
-    p.add_argument("--workers", type=int, default=None,
-                   help="local worker processes (default: one per core)")
-    p.add_argument("--scheduler", default=None, metavar="ADDR",
-                   help="run on an existing Dask cluster, e.g. tcp://host:8786 (default: "
-                        "$DASK_SCHEDULER_ADDRESS, else a local cluster)")
-    p.add_argument("--keep-logs", action="store_true",
-                   help="also keep each run's result folder in runs/<name>/")
-    p.add_argument("--no-plots", action="store_true", help="skip the figures")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--list", action="store_true", help="list the shipped sweeps")
-    p.add_argument("--engine", choices=("auto", "native", "python"), default=None,
-                   help=ENGINE_HELP)
-    add_study_output_flags(p)
-    p.set_defaults(func=_cmd_sweep)

@@ -2,7 +2,7 @@
 complete; every output folder carries `manifest.json` saying what it holds and whether the
 work that wrote it finished.
 
-The contract (issue "Nothing lost, nothing silent", item 1):
+The contract, so that nothing a run wrote is lost and no failure goes unsaid:
 - `manifest.json`: `status` ("running" while work is under way, then "complete", "failed"
   or "interrupted"), `command`, `version`, `started`, `finished`, `files` (a list of
   `{path, size, sha256}`, paths relative to the folder, POSIX separators) and, for a study,

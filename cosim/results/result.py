@@ -1,7 +1,7 @@
 """Simulation results: time + named signals, saved as Parquet (the default: compressed,
 columnar, streamed to disk in row groups while the run goes), CSV and .mat, with
 metadata.json. Every file is written under a temporary name and renamed when complete
-(cosim/outputs.py); `Result.load(dir)` reads any of them back bit for bit."""
+(results/outputs.py); `Result.load(dir)` reads any of them back bit for bit."""
 
 from __future__ import annotations
 

@@ -1,9 +1,10 @@
 """The pool that runs many scenarios for studies and sweeps (Dask): content hashes, execution,
-output folders. The thesis study on it is studies/study.py, sweeps studies/sweep.py.
+output folders. The thesis study on it is studies/study.py, sweeps studies/sweep.py. (The
+"engine" of a run is the master's, python or native; this is the pool its runs go to.)
 
 Every multi-run command runs its runs as Dask tasks: on a `LocalCluster` of worker
 processes (one thread each) by default, or on an existing cluster by scheduler address.
-The engine gives them the same guarantees (issue "Nothing lost, nothing silent", item 2):
+The pool gives every run the same guarantees, so that nothing is lost and nothing silent:
 - a worker process that dies is reported by name and its run retried once (the local
   scheduler's `allowed-failures` = 1); the other workers' runs continue;
 - SIGINT and SIGTERM stop the study cleanly: the caller writes what finished and marks the
@@ -60,7 +61,7 @@ def scenario_hash(data: dict[str, Any], path: Path | None = None) -> str:
     return content_hash(fields)
 
 
-# ------------------------------------------------------------------ the engine
+# ------------------------------------------------------------------ the pool
 
 
 class StudyInterrupted(KeyboardInterrupt):
@@ -74,7 +75,7 @@ class StudyInterrupted(KeyboardInterrupt):
         self.outcome = outcome
 
 
-class EngineError(OSError):
+class PoolError(OSError):
     """The Dask cluster could not be started or reached."""
 
 
@@ -86,7 +87,7 @@ class _Stop(BaseException):
 
 @dataclass
 class Task:
-    """One run for the engine: `fn(*args)` on a worker; `name` is what the user sees."""
+    """One run for the pool: `fn(*args)` on a worker; `name` is what the user sees."""
 
     name: str
     key: Any  # a Dask key: ("group", i) lets the scheduler queue the runs of one study
@@ -96,7 +97,7 @@ class Task:
 
 @dataclass
 class Execution:
-    """What the engine did: results by task name (None: lost to the infrastructure, see
+    """What the pool did: results by task name (None: lost to the infrastructure, see
     `errors`), the signal that stopped it (None if it ran to the end), worker deaths."""
 
     results: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -130,7 +131,7 @@ def _signals_raise() -> Iterator[None]:
 
 @contextlib.contextmanager
 def _quiet_distributed(level: int = logging.CRITICAL) -> Iterator[None]:
-    """Dask logs every worker restart and every cancelled task at WARNING; the engine
+    """Dask logs every worker restart and every cancelled task at WARNING; the pool
     reports those itself, in one line each."""
     names = ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.worker",
              "distributed.core", "distributed.client", "distributed.comm",
@@ -196,6 +197,21 @@ def _worker_env() -> dict[str, str]:
             "MPLBACKEND": "Agg"}
 
 
+@dataclass
+class _Session:
+    """One `execute` call's cluster, client and runs in flight: its stages fill it in as they
+    go, so that the clean-up closes whatever was opened when a signal stopped it."""
+
+    address: str | None                  # the scheduler's; None: a local cluster
+    by_key: dict[Any, Task]
+    cluster: Any = None
+    client: Any = None
+    futures: list[Any] = field(default_factory=list)
+    bar: Any = None                      # the progress bar, with `progress`
+    deaths: queue.Queue[dict[str, Any]] = field(default_factory=queue.Queue)
+    known: dict[str, tuple[str, int | None]] = field(default_factory=dict)  # address -> (name, pid)
+
+
 def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | None = None,
             dashboard_address: str = ":8787", echo: Callable[[str], Any] = print,
             progress: bool = False, label: str = "runs",
@@ -204,9 +220,6 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
     """Run `tasks` on Dask and call `on_result(task, result, error)` in this thread as each
     ends (error: the infrastructure lost it, e.g. its worker died twice). SIGINT/SIGTERM
     stop it: running tasks are cancelled and `Execution.signum` says which signal."""
-    import dask
-    import distributed
-
     ex = Execution()
     t0 = time.perf_counter()
     if not tasks:
@@ -215,115 +228,151 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
     n = workers if workers is not None else default_workers()
     if n < 1:
         raise ValueError(f"--workers must be >= 1, got {n}")
-    deaths: queue.Queue[dict[str, Any]] = queue.Queue()
-    by_key = {t.key: t for t in tasks}
-    known: dict[str, tuple[str, int | None]] = {}  # worker address -> (name, pid)
-    cluster = client = None
-    bar = None
-    futures: list[Any] = []
-    pids: dict[str, int] = {}
+    s = _Session(address, {t.key: t for t in tasks})
     with _signals_raise(), _quiet_distributed():
         try:
-            if address is None:
-                with dask.config.set(LOCAL_CLUSTER_CONFIG):
-                    # Ctrl-C in a terminal signals the whole process group: the local
-                    # workers ignore SIGINT (inherited while they start, and set by
-                    # IgnoreSigint in those the nanny restarts); this process stops them.
-                    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
-                    try:
-                        cluster = distributed.LocalCluster(
-                            n_workers=n, threads_per_worker=1, processes=True,
-                            dashboard_address=dashboard_address,
-                            silence_logs=logging.CRITICAL, env=_worker_env())
-                    except Exception as exc:
-                        raise EngineError(f"cannot start a local Dask cluster of {n} "
-                                          f"worker(s): {type(exc).__name__}: {exc}") from None
-                    finally:
-                        signal.signal(signal.SIGINT, handler)
-                client = distributed.Client(cluster)
-                client.register_plugin(IgnoreSigint(), name="soacosim-ignore-sigint")
-            else:
-                try:
-                    client = distributed.Client(address, timeout="20s")
-                except OSError as exc:
-                    raise EngineError(f"--scheduler {address}: cannot connect: {exc}") from None
-            ex.dashboard = client.dashboard_link if _has_dashboard(client) else None
-            info = client.scheduler_info()
-            with contextlib.suppress(Exception):
-                pids = client.run(os.getpid)
-            for addr, w in info.get("workers", {}).items():
-                known[addr] = (str(w.get("name", addr)), pids.get(addr))
-            ex.workers = len(known)
-            where = "local cluster" if address is None else f"scheduler {address}"
-            echo(f"{len(tasks)} {label} on a {where} with {ex.workers} worker(s)"
-                 + (f"; dashboard {ex.dashboard}" if ex.dashboard else ""))
-
-            def on_event(event: Any) -> None:
-                msg = event[1] if isinstance(event, tuple) else event
-                if (isinstance(msg, dict) and msg.get("action") == "remove-worker"
-                        and not msg.get("expected")):
-                    deaths.put(msg)
-
-            client.subscribe_topic("all", on_event)
-            futures = [client.submit(t.fn, *t.args, key=t.key, pure=False) for t in tasks]
+            _connect(s, n, dashboard_address)
+            _announce(s, ex, f"{len(tasks)} {label}", echo)
+            _submit(s, tasks)
             if progress:
                 from tqdm import tqdm
 
-                bar = tqdm(total=len(tasks), unit="run", file=sys.stderr, dynamic_ncols=True,
-                           desc=label)
-            n_failed = 0
-            ac = distributed.as_completed(futures)
-            remaining = len(futures)
-            while remaining:
-                batch = ac.next_batch(block=False) if ac.has_ready() else []
-                _report_deaths(deaths, known, by_key, ex, echo, bar)
-                if not batch:
-                    time.sleep(0.05)
-                    continue
-                for fut in batch:
-                    remaining -= 1
-                    task = by_key[fut.key]
-                    res: dict[str, Any] | None = None
-                    err: str | None = None
-                    try:
-                        res = fut.result()
-                    except Exception as exc:  # the infrastructure lost the run
-                        err = _lost_message(exc)
-                    fut.release()
-                    if res is not None:
-                        ex.results[task.name] = res
-                        w = res.get("worker")
-                        if w:  # workers restarted after a death are new to `known`
-                            known[w] = (str(res.get("worker_name", w)), res.get("worker_pid"))
-                        if res.get("status") != "complete":
-                            n_failed += 1
-                    else:
-                        ex.errors[task.name] = err or "lost"
-                        n_failed += 1
-                    if on_result is not None:
-                        on_result(task, res, err)
-                    if bar is not None:
-                        bar.set_postfix_str(f"failed {n_failed}", refresh=False)
-                        bar.update(1)
-            _report_deaths(deaths, known, by_key, ex, echo, bar)
+                s.bar = tqdm(total=len(tasks), unit="run", file=sys.stderr, dynamic_ncols=True,
+                             desc=label)
+            _collect(s, ex, echo, on_result)
         except _Stop as stop:
             ex.signum = stop.signum
         finally:
-            if bar is not None:
-                bar.close()
-            if client is not None:
-                with contextlib.suppress(Exception):
-                    client.unsubscribe_topic("all")
-                if ex.signum is not None and address is not None:
-                    with contextlib.suppress(Exception):
-                        client.cancel([f for f in futures if not f.done()], force=True)
-                with contextlib.suppress(Exception):
-                    client.close(timeout=10)
-            if cluster is not None:
-                with contextlib.suppress(Exception):
-                    cluster.close(timeout=10)
+            _close(s, stopped=ex.signum is not None)
     ex.wall_time_s = time.perf_counter() - t0
     return ex
+
+
+def _connect(s: _Session, n: int, dashboard_address: str) -> None:
+    """A client of a new local cluster of `n` workers, or of the scheduler at `s.address`."""
+    import dask
+    import distributed
+
+    if s.address is not None:
+        try:
+            s.client = distributed.Client(s.address, timeout="20s")
+        except OSError as exc:
+            raise PoolError(f"--scheduler {s.address}: cannot connect: {exc}") from None
+        return
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        # Ctrl-C in a terminal signals the whole process group: the local workers ignore
+        # SIGINT (inherited while they start, and set by IgnoreSigint in those the nanny
+        # restarts); this process stops them.
+        handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            s.cluster = distributed.LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True,
+                dashboard_address=dashboard_address,
+                silence_logs=logging.CRITICAL, env=_worker_env())
+        except Exception as exc:
+            raise PoolError(f"cannot start a local Dask cluster of {n} "
+                            f"worker(s): {type(exc).__name__}: {exc}") from None
+        finally:
+            signal.signal(signal.SIGINT, handler)
+    s.client = distributed.Client(s.cluster)
+    s.client.register_plugin(IgnoreSigint(), name="soacosim-ignore-sigint")
+
+
+def _announce(s: _Session, ex: Execution, what: str, echo: Callable[[str], Any]) -> None:
+    """Learn the workers (names and pids, so that a death is reported by name) and say where
+    `what` runs."""
+    client = s.client
+    ex.dashboard = client.dashboard_link if _has_dashboard(client) else None
+    info = client.scheduler_info()
+    pids: dict[str, int] = {}
+    with contextlib.suppress(Exception):
+        pids = client.run(os.getpid)
+    for addr, w in info.get("workers", {}).items():
+        s.known[addr] = (str(w.get("name", addr)), pids.get(addr))
+    ex.workers = len(s.known)
+    where = "local cluster" if s.address is None else f"scheduler {s.address}"
+    echo(f"{what} on a {where} with {ex.workers} worker(s)"
+         + (f"; dashboard {ex.dashboard}" if ex.dashboard else ""))
+
+
+def _submit(s: _Session, tasks: list[Task]) -> None:
+    """Listen for workers that leave unexpectedly, then submit every task."""
+
+    def on_event(event: Any) -> None:
+        msg = event[1] if isinstance(event, tuple) else event
+        if (isinstance(msg, dict) and msg.get("action") == "remove-worker"
+                and not msg.get("expected")):
+            s.deaths.put(msg)
+
+    s.client.subscribe_topic("all", on_event)
+    s.futures = [s.client.submit(t.fn, *t.args, key=t.key, pure=False) for t in tasks]
+
+
+def _collect(s: _Session, ex: Execution, echo: Callable[[str], Any],
+             on_result: Callable[[Task, dict[str, Any] | None, str | None], Any] | None
+             ) -> None:
+    """Take each run's result as it ends, in this thread, reporting worker deaths between."""
+    import distributed
+
+    n_failed = 0
+    ac = distributed.as_completed(s.futures)
+    remaining = len(s.futures)
+    while remaining:
+        batch = ac.next_batch(block=False) if ac.has_ready() else []
+        _report_deaths(s.deaths, s.known, s.by_key, ex, echo, s.bar)
+        if not batch:
+            time.sleep(0.05)
+            continue
+        for fut in batch:
+            remaining -= 1
+            task = s.by_key[fut.key]
+            res, err = _outcome(fut)
+            if res is not None:
+                ex.results[task.name] = res
+                w = res.get("worker")
+                if w:  # workers restarted after a death are new to `known`
+                    s.known[w] = (str(res.get("worker_name", w)), res.get("worker_pid"))
+                if res.get("status") != "complete":
+                    n_failed += 1
+            else:
+                ex.errors[task.name] = err or "lost"
+                n_failed += 1
+            if on_result is not None:
+                on_result(task, res, err)
+            if s.bar is not None:
+                s.bar.set_postfix_str(f"failed {n_failed}", refresh=False)
+                s.bar.update(1)
+    _report_deaths(s.deaths, s.known, s.by_key, ex, echo, s.bar)
+
+
+def _outcome(fut: Any) -> tuple[dict[str, Any] | None, str | None]:
+    """A finished future's result, or why the infrastructure lost it; then released."""
+    res: dict[str, Any] | None = None
+    err: str | None = None
+    try:
+        res = fut.result()
+    except Exception as exc:  # the infrastructure lost the run
+        err = _lost_message(exc)
+    fut.release()
+    return res, err
+
+
+def _close(s: _Session, stopped: bool) -> None:
+    """Close the bar, the client and the local cluster; on a remote cluster a stopped
+    pool's unfinished runs are cancelled (a local cluster goes with its workers)."""
+    if s.bar is not None:
+        s.bar.close()
+    if s.client is not None:
+        with contextlib.suppress(Exception):
+            s.client.unsubscribe_topic("all")
+        if stopped and s.address is not None:
+            with contextlib.suppress(Exception):
+                s.client.cancel([f for f in s.futures if not f.done()], force=True)
+        with contextlib.suppress(Exception):
+            s.client.close(timeout=10)
+    if s.cluster is not None:
+        with contextlib.suppress(Exception):
+            s.cluster.close(timeout=10)
 
 
 def _has_dashboard(client: Any) -> bool:
@@ -363,6 +412,9 @@ def _report_deaths(deaths: queue.Queue[dict[str, Any]], known: dict[str, tuple[s
             echo(line)
 
 
+# ------------------------------------------------------------------ one run, on its worker
+
+
 def worker_identity() -> dict[str, Any]:
     """Which Dask worker runs the calling task (address, name, pid); empty outside Dask."""
     try:
@@ -372,6 +424,18 @@ def worker_identity() -> dict[str, Any]:
     except (ImportError, ValueError):
         return {}
     return {"worker": str(w.address), "worker_name": str(w.name), "worker_pid": os.getpid()}
+
+
+def run_to_folder(sc: Any, target: Path, *, plot: bool, engine: str | None = None
+                  ) -> dict[str, Any]:
+    """One run of a study or a sweep, on its worker: the scenario `sc` into its own run
+    folder `target` (replaced whole; owned and atomic, results/outputs.py RunFolder), and
+    its summary record. `engine` (None: the scenario's) as run_scenario's."""
+    from .runner import run_scenario
+
+    _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False,
+                          engine=engine)
+    return rec
 
 
 # ------------------------------------------------------------------ output folders

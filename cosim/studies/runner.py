@@ -1,10 +1,23 @@
-"""Run one scenario: build its diagram, simulate, save results, compute metrics, plot.
+"""One run of a scenario, as a pipeline whose every stage happens once, in its own room:
 
-With an output folder the run owns it (cosim/outputs.py RunFolder): everything is written
-into a fresh temporary folder beside the target, the log streamed to `result.parquet` while
-the run goes (memory bounded by one chunk), and the folder renamed into place whatever the
-outcome, with manifest.json saying `complete`, `failed` or `interrupted`. The fields of
-summary.json are described in docs/results.md.
+    load, check    cosim.scenario (`load`, `check`): the caller's; a checked `Scenario`
+                   comes in, and an engine override replaces that one field
+                   (`Scenario.with_engine`) instead of checking the whole scenario again
+    build          cosim.scenario.build_diagram: the diagram and its context, which carries
+                   what the later stages need (robots, trajectory, logged signals, the
+                   estimates' bounds, the stability guard's gain margin computed once,
+                   torque limits, the scenario's name, study and controller settings)
+    run            cosim.core.master.Master: with an output folder the log is streamed to
+                   `result.parquet` while the run goes
+    measure        cosim.report.metrics: the summary record, from the log and the context
+    write, report  result files, metadata.json, summary.json, the figures
+                   (cosim.report.figures) and manifest.json
+
+With an output folder the run owns it (cosim/results/outputs.py RunFolder): everything is
+written into a fresh temporary folder beside the target, the log streamed (memory bounded by
+one chunk), and the folder renamed into place whatever the outcome, with manifest.json
+saying `complete`, `failed` or `interrupted`. The fields of summary.json are described in
+docs/results.md.
 """
 
 from __future__ import annotations
@@ -48,12 +61,8 @@ def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool
     "auto", "native" or "python") overrides the scenario's `[master] engine`; the engine
     that ran is `engine` in metadata.json."""
     if engine is not None:
-        sc = sc.with_changes(master={"engine": engine})
-    asked = parse_formats(formats) if formats is not None else parse_formats(
-        sc["master"]["formats"], "[master].formats")
-    # result.parquet is the streamed log itself, always kept: CSV and .mat are exports of
-    # it, and the returned Result reads its signals from it when asked for.
-    fmts = ("parquet", *(f for f in asked if f != "parquet"))
+        sc = sc.with_engine(engine)
+    fmts = _formats(sc, formats)
     if out is None:
         return _run_in_memory(sc, progress)
     try:
@@ -61,40 +70,59 @@ def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool
     except OutputExistsError:
         raise OutputExistsError(f"--out {out}: exists and is not empty; pass --overwrite to "
                                 f"replace it whole") from None
-    target = folder.target
     diagram, ctx = build_diagram(sc)
-    ctx["study"] = sc.data["study"]
-    plant = diagram.blocks["plant"]
     try:
-        m = sc["master"]
-        master = Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
-                        progress=progress, engine=m["engine"])
-        values = master.log_rows(m["duration"]) * len(master.log_columns())
-        need = int(values * sum(BYTES_PER_VALUE[f] for f in fmts)) + 1_000_000
-        check_free_space(target.parent, need,
-                         f"the log ({master.log_rows(m['duration'])} samples x "
-                         f"{len(master.log_columns())} columns as {', '.join(fmts)})")
+        master = _master(sc, diagram, ctx, progress)
+        _check_room(sc, master, folder.target, fmts)
         with folder:  # creates the temporary folder: refused here when not writable
             try:
                 return _run_into(sc, folder, master, ctx, fmts, plot)
             except OutputError as exc:  # name the file where it will be, not the tmp one
                 raise OutputError(str(exc.strerror or exc).replace(
-                    str(folder.tmp), str(target))) from exc
+                    str(folder.tmp), str(folder.target))) from exc
     finally:
-        plant.close()
+        diagram.blocks["plant"].close()
+
+
+def _formats(sc: Scenario, formats: str | Iterable[str] | None) -> tuple[str, ...]:
+    """The result files to write: `formats` or the scenario's (checked by `check`), with
+    result.parquet first. It is the streamed log itself, always kept: CSV and .mat are
+    exports of it, and the returned Result reads its signals from it when asked for."""
+    asked = parse_formats(formats) if formats is not None else tuple(sc["master"]["formats"])
+    return ("parquet", *(f for f in asked if f != "parquet"))
+
+
+def _master(sc: Scenario, diagram: Any, ctx: dict[str, Any], progress: bool | None) -> Master:
+    m = sc["master"]
+    return Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
+                  progress=progress, engine=m["engine"])
+
+
+def _check_room(sc: Scenario, master: Master, target: Path, fmts: tuple[str, ...]) -> None:
+    """Refuse the run before it starts when the target's file system cannot hold its log."""
+    duration = sc["master"]["duration"]
+    values = master.log_rows(duration) * len(master.log_columns())
+    need = int(values * sum(BYTES_PER_VALUE[f] for f in fmts)) + 1_000_000
+    check_free_space(target.parent, need,
+                     f"the log ({master.log_rows(duration)} samples x "
+                     f"{len(master.log_columns())} columns as {', '.join(fmts)})")
+
+
+def _measure(sc: Scenario, res: Result, ctx: dict[str, Any], wall: float) -> dict[str, Any]:
+    """The measure stage: the summary record of a finished run."""
+    rec = metrics(sc, res, ctx)
+    rec["wall_time_s"] = wall
+    return rec
 
 
 def _run_in_memory(sc: Scenario, progress: bool | None) -> tuple[Result, dict[str, Any]]:
     diagram, ctx = build_diagram(sc)
-    ctx["study"] = sc.data["study"]
-    m = sc["master"]
     t0 = time.perf_counter()
     meta = _metadata(sc, diagram, ctx)
     try:
-        master = Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
-                        progress=progress, engine=m["engine"])
+        master = _master(sc, diagram, ctx, progress)
         try:
-            res = master.run(m["duration"])
+            res = master.run(sc["master"]["duration"])
         except (SimulationError, SimulationInterrupted) as exc:
             meta["engine"] = exc.result.engine
             exc.result.metadata = meta
@@ -104,9 +132,7 @@ def _run_in_memory(sc: Scenario, progress: bool | None) -> tuple[Result, dict[st
     meta["wall_time_s"] = time.perf_counter() - t0
     meta["engine"] = res.engine
     res.metadata = meta
-    rec = metrics(sc, res, ctx)
-    rec["wall_time_s"] = meta["wall_time_s"]
-    return res, rec
+    return res, _measure(sc, res, ctx, meta["wall_time_s"])
 
 
 def _metadata(sc: Scenario, diagram: Any, ctx: dict[str, Any]) -> dict[str, Any]:
@@ -122,6 +148,7 @@ def _metadata(sc: Scenario, diagram: Any, ctx: dict[str, Any]) -> dict[str, Any]
 
 def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, Any],
               fmts: tuple[str, ...], plot: bool) -> tuple[Result, dict[str, Any]]:
+    """Run, measure, write and report into the run folder's temporary folder."""
     tmp = folder.tmp
     meta = _metadata(sc, master.diagram, ctx)
     meta["formats"] = list(fmts)
@@ -143,8 +170,7 @@ def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, An
     res.save(tmp, formats=fmts)
     rec: dict[str, Any] = {}
     if stopped is None:
-        rec = metrics(sc, res, ctx)
-        rec["wall_time_s"] = wall
+        rec = _measure(sc, res, ctx, wall)
         if plot:
             from ..report.figures import run_figures
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ from .pool import (
     execute,
     prepare_target,
     remove_stale_temporaries,
+    run_to_folder,
     scenario_hash,
     worker_identity,
 )
@@ -34,19 +36,9 @@ from .thesis import (
     PAYLOAD_CASES,
     RECOMMENDED_CASES,
     THESIS_CASES,
-    _report,
     acceptance,
+    report_text,
 )
-
-
-def _run_into(sc: Any, target: Path, plot: bool, engine: str | None = None) -> dict[str, Any]:
-    """One scenario into its own run folder (owned and atomic, cosim/outputs.py); `engine`
-    (None: the scenario's) as run_scenario's."""
-    from .runner import run_scenario
-
-    _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False,
-                          engine=engine)
-    return rec
 
 
 def study_scenario(name: str, duration: float | None = None) -> Any:
@@ -67,7 +59,7 @@ def study_task(name: str, out: str, plot: bool, duration: float | None = None,
     ident = worker_identity()
     try:
         sc = study_scenario(name, duration)
-        rec = _run_into(sc, Path(out) / name, plot, engine)
+        rec = run_to_folder(sc, Path(out) / name, plot=plot, engine=engine)
     except SimulationError as exc:
         return {"status": "failed", "error": str(exc), **ident,
                 "wall_time_s": time.perf_counter() - t0}
@@ -118,6 +110,67 @@ def study_cases(cases: list[str] | None = None, recommended: bool = True,
             *(INERTIAL_CASES if inertial else [])]
 
 
+@dataclass
+class _StudyRuns:
+    """Where every run of a study stands: what its manifest lists after each run ends."""
+
+    out: Path
+    names: list[str]                     # every run, in report order
+    hashes: dict[str, str]
+    started: str
+    echo: Any
+    status: dict[str, str] = field(default_factory=dict)
+    records: dict[str, dict[str, Any]] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+    reused: list[str] = field(default_factory=list)
+    done: int = 0                        # runs ended or reused, for the [i/n] lines
+
+    def __post_init__(self) -> None:
+        self.status = {n: "interrupted" for n in self.names}
+
+    def reuse(self, old: dict[str, Any] | None) -> None:
+        """Keep the runs of an earlier study in `out` that --resume may keep."""
+        for n in self.names:
+            rec = _reusable(self.out, n, self.hashes[n], old)
+            if rec is not None:
+                self.records[n] = rec
+                self.status[n] = "complete"
+                self.reused.append(n)
+        if self.reused:
+            self.echo(f"resume: {len(self.reused)} of {len(self.names)} runs complete and "
+                      f"verified, {len(self.names) - len(self.reused)} to compute")
+        self.done = len(self.reused)
+
+    def runs_list(self) -> list[dict[str, Any]]:
+        return [{"name": n, "status": self.status[n], "hash": self.hashes[n],
+                 **({"error": self.errors[n]} if n in self.errors else {})}
+                for n in self.names]
+
+    def checkpoint(self, status: str = "running") -> None:
+        """manifest.json as the runs stand (`running` until the study ends)."""
+        write_manifest(self.out, status=status, started=self.started, runs=self.runs_list(),
+                       kind="study")
+
+    def on_result(self, task: Task, res: dict[str, Any] | None, err: str | None) -> None:
+        """One run ended: its line, and the manifest updated."""
+        self.done += 1
+        n = task.name
+        if res is not None and res.get("status") == "complete":
+            self.records[n] = res["record"]
+            self.status[n] = "complete"
+            r = self.records[n]
+            self.echo(f"[{self.done}/{len(self.names)}] {n}: rms error "
+                      f"{r['rms_error_rad']:.3e} rad ({r['wall_time_s']:.1f} s)")
+        else:
+            self.status[n] = "failed"
+            self.errors[n] = (res or {}).get("error") or err or "failed"
+            self.echo(f"[{self.done}/{len(self.names)}] {n}: FAILED: {self.errors[n]}")
+        self.checkpoint()
+
+    def missing(self) -> list[str]:
+        return [n for n in self.names if self.status[n] != "complete"]
+
+
 def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
               recommended: bool = True, cases: list[str] | None = None,
               echo: Any = print, overwrite: bool = False, resume: bool = False,
@@ -144,61 +197,45 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     old = prepare_target(out, overwrite=overwrite, resume=resume)
     if old is not None and old.get("kind") not in (None, "study"):
         raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a study")
-    started = now()
+    runs = _StudyRuns(out, all_names, hashes, now(), echo)
     t0 = time.perf_counter()
-    status: dict[str, str] = {n: "interrupted" for n in all_names}
-    records: dict[str, dict[str, Any]] = {}
-    errors: dict[str, str] = {}
-    reused = []
-    for n in all_names:
-        rec = _reusable(out, n, hashes[n], old)
-        if rec is not None:
-            records[n] = rec
-            status[n] = "complete"
-            reused.append(n)
-    if reused:
-        echo(f"resume: {len(reused)} of {len(all_names)} runs complete and verified, "
-             f"{len(all_names) - len(reused)} to compute")
-
-    def runs_list() -> list[dict[str, Any]]:
-        return [{"name": n, "status": status[n], "hash": hashes[n],
-                 **({"error": errors[n]} if n in errors else {})} for n in all_names]
-
-    def checkpoint() -> None:
-        write_manifest(out, status="running", started=started, runs=runs_list(), kind="study")
-
-    checkpoint()
-    todo = [n for n in all_names if n not in records]
-    done_count = [len(reused)]
-
-    def on_result(task: Task, res: dict[str, Any] | None, err: str | None) -> None:
-        done_count[0] += 1
-        n = task.name
-        if res is not None and res.get("status") == "complete":
-            records[n] = res["record"]
-            status[n] = "complete"
-            r = records[n]
-            echo(f"[{done_count[0]}/{len(all_names)}] {n}: rms error "
-                 f"{r['rms_error_rad']:.3e} rad ({r['wall_time_s']:.1f} s)")
-        else:
-            status[n] = "failed"
-            errors[n] = (res or {}).get("error") or err or "failed"
-            echo(f"[{done_count[0]}/{len(all_names)}] {n}: FAILED: {errors[n]}")
-        checkpoint()
-
+    runs.reuse(old)
+    runs.checkpoint()
+    todo = [n for n in all_names if n not in runs.records]
     tasks = [Task(n, ("soacosim-study", i), study_task,
                   (n, str(out.resolve()), plot, duration, engine))
              for i, n in enumerate(todo)]
     ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
-                 echo=echo, progress=progress, label="runs", on_result=on_result)
+                 echo=echo, progress=progress, label="runs", on_result=runs.on_result)
     remove_stale_temporaries(out)
     sim_wall = time.perf_counter() - t0
-    # One summary of every controller (field `controller`), thesis cases first (issue 12).
-    everything = [records[n] for n in all_names if n in records]
+    interrupted = ex.signum is not None
+    everything, checks = _write_study_files(runs, plot, interrupted, sim_wall)
+    final = ("interrupted" if interrupted else "failed" if runs.missing() else "complete")
+    runs.checkpoint(final)
+    outcome = {"records": everything, "checks": checks,
+               "wall_time_s": time.perf_counter() - t0, "simulation_wall_time_s": sim_wall,
+               "computed": [n for n in todo if n in ex.results or n in ex.errors],
+               "reused": runs.reused, "failed": dict(runs.errors),
+               "not_complete": runs.missing(), "worker_deaths": ex.deaths,
+               "status": final}
+    if interrupted:
+        assert ex.signum is not None
+        raise StudyInterrupted(ex.signum, outcome)
+    return outcome
+
+
+def _write_study_files(runs: _StudyRuns, plot: bool, interrupted: bool, sim_wall: float
+                       ) -> tuple[list[dict[str, Any]], dict[str, bool]]:
+    """summary.json, summary.png, report.md and (when it ran to the end) report.html of the
+    runs that are complete; returns their records and the study's checks."""
+    out = runs.out
+    # One summary of every controller (field `controller`), thesis cases first: the
+    # report's table and checks compare each adaptive law with CTC in the same case.
+    everything = [runs.records[n] for n in runs.names if n in runs.records]
     atomic_write_json(out / "summary.json", everything)
     (out / "summary_recommended.json").unlink(missing_ok=True)  # written by earlier versions
     figures = []
-    interrupted = ex.signum is not None
     if plot and not interrupted and everything:
         from ..report.figures import summary_figure
 
@@ -206,27 +243,17 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     else:
         (out / "summary.png").unlink(missing_ok=True)
     checks = acceptance(everything)
-    report = _report(everything, [], checks, figures, sim_wall)
-    missing = [n for n in all_names if status[n] != "complete"]
+    report = report_text(everything, [], checks, figures, sim_wall)
+    missing = runs.missing()
     if missing:
         report += ("\n## Not complete\n\n" + "".join(
-            f"- {n}: {status[n]}" + (f" ({errors[n]})" if n in errors else "") + "\n"
-            for n in missing))
+            f"- {n}: {runs.status[n]}" + (f" ({runs.errors[n]})" if n in runs.errors else "")
+            + "\n" for n in missing))
     atomic_write_text(out / "report.md", report)
     if not interrupted:
-        from ..report.html import write_report_html  # report.html beside report.md (issue 15)
+        # the same results as a page, beside report.md: figures, checks and animations
+        from ..report.html import write_report_html
 
         write_report_html(out, everything, checks, title=report.splitlines()[0].lstrip("# "),
                           animate=plot)
-    final = ("interrupted" if interrupted else "failed" if missing else "complete")
-    write_manifest(out, status=final, started=started, runs=runs_list(), kind="study")
-    outcome = {"records": everything, "checks": checks,
-               "wall_time_s": time.perf_counter() - t0, "simulation_wall_time_s": sim_wall,
-               "computed": [n for n in todo if n in ex.results or n in ex.errors],
-               "reused": reused, "failed": {n: errors[n] for n in errors},
-               "not_complete": missing, "worker_deaths": ex.deaths,
-               "status": final}
-    if interrupted:
-        assert ex.signum is not None
-        raise StudyInterrupted(ex.signum, outcome)
-    return outcome
+    return everything, checks

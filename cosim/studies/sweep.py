@@ -1,5 +1,5 @@
 """Sweeps and Monte Carlo studies: a TOML file names a base scenario and the axes over its
-fields; `run_sweep` runs every combination on Dask (cosim/study.py's engine) and writes one
+fields; `run_sweep` runs every combination on the Dask pool (studies/pool.py) and writes one
 Parquet dataset, figures and a short report. docs/sweeps.md describes the file.
 
     base = "joint_actc-scaled_x1.5"      # a shipped scenario name or a path
@@ -51,6 +51,7 @@ from .pool import (
     execute,
     prepare_target,
     remove_stale_temporaries,
+    run_to_folder,
     scenario_hash,
     worker_identity,
 )
@@ -235,7 +236,7 @@ def _draw(rng: np.random.Generator, f: RandomField, n: int) -> Any:
 
 def _given(sc: Scenario) -> dict[str, Any]:
     """The fields a scenario sets explicitly: what a changed copy is checked from, so that
-    the strictness check (cosim/scenario.py, USED_BY) sees only fields someone set."""
+    the strictness check (scenario/schema.py, USED_BY) sees only fields someone set."""
     return sc.given if sc.given is not None else _explicit(sc.data)
 
 
@@ -430,9 +431,7 @@ def sweep_task(data: dict[str, Any], base_path: str | None, keep: str | None,
             if keep is None:
                 _, rec = run_scenario(sc, progress=False, engine=engine)
             else:
-                from .pool import _run_into
-
-                rec = _run_into(sc, Path(keep), plot=False, engine=engine)
+                rec = run_to_folder(sc, Path(keep), plot=False, engine=engine)
         rec = {k: v for k, v in rec.items() if k != "wall_time_s"}
         if metrics is not None:
             rec = {k: rec.get(k) for k in metrics}
@@ -531,6 +530,62 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
         raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a sweep")
     started = now()
     t0 = time.perf_counter()
+    rows, reused = _reusable_rows(sw, out, old, keep_logs)
+    if reused:
+        echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
+             f"{len(sw.runs) - len(reused)} to compute")
+    if sw.path is not None:
+        atomic_write_text(out / "sweep.toml", sw.path.read_text())
+    # The journal holds the rows finished in this session until results.parquet does.
+    if reused:
+        write_results(out, sw, list(rows.values()))
+    (out / JOURNAL).unlink(missing_ok=True)
+    status = {run.name: ("complete" if run.name in rows else "interrupted")
+              for run in sw.runs}
+    _write_sweep_manifest(out, sw, status, started, "running")
+    runs_dir = out / "runs"
+    if keep_logs:
+        runs_dir.mkdir(exist_ok=True)
+    todo = [run for run in sw.runs if run.name not in rows]
+    tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
+                  (run.data, str(run.path.resolve()) if run.path else None,
+                   str((runs_dir / run.name).resolve()) if keep_logs else None, sw.metrics,
+                   engine, run.index))
+             for run in todo]
+    with open(out / JOURNAL, "a") as journal:
+        ex = execute(tasks, workers=workers, scheduler=scheduler,
+                     dashboard_address=dashboard_address, echo=echo, progress=progress,
+                     label=f"sweep {sw.name}",
+                     on_result=_journal_rows(sw, journal, rows, status))
+    if keep_logs:
+        remove_stale_temporaries(runs_dir)
+    write_results(out, sw, list(rows.values()))
+    (out / JOURNAL).unlink(missing_ok=True)
+    interrupted = ex.signum is not None
+    figures: list[str] = []
+    if plot and not interrupted:
+        figures = [p.name for p in sweep_figures(sw, list(rows.values()), out)]
+    counts = {s: sum(1 for v in status.values() if v == s)
+              for s in ("complete", "failed", "interrupted")}
+    atomic_write_text(out / "report.md", sweep_report(sw, list(rows.values()), figures,
+                                                      counts, interrupted))
+    _write_sweep_manifest(out, sw, status, started,
+                          "interrupted" if interrupted else "complete", counts=counts)
+    outcome = {"runs": len(sw.runs), "computed": len(ex.results) + len(ex.errors),
+               "reused": len(reused), "counts": counts, "dashboard": ex.dashboard,
+               "worker_deaths": ex.deaths, "wall_time_s": time.perf_counter() - t0,
+               "results": str(out / RESULTS), "figures": figures}
+    if interrupted:
+        assert ex.signum is not None
+        raise StudyInterrupted(ex.signum, outcome)
+    return outcome
+
+
+def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool
+                   ) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """The rows an earlier sweep in `out` left complete (in results.parquet or the journal
+    of a session that was stopped) for runs of the same hash, with their kept run folder
+    verified when `keep_logs`; by run name, and the names."""
     by_hash = {}
     if old is not None:
         for r in read_results(out) + _read_journal(out):
@@ -546,28 +601,21 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
             rows[run.name] = {**r, "run": run.name, "index": run.index, "sample": run.sample,
                               **run.values}
             reused.append(run.name)
-    if reused:
-        echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
-             f"{len(sw.runs) - len(reused)} to compute")
-    if sw.path is not None:
-        atomic_write_text(out / "sweep.toml", sw.path.read_text())
-    # The journal holds the rows finished in this session until results.parquet does.
-    if reused:
-        write_results(out, sw, list(rows.values()))
-    (out / JOURNAL).unlink(missing_ok=True)
-    status = {run.name: ("complete" if run.name in rows else "interrupted")
-              for run in sw.runs}
+    return rows, reused
+
+
+def _write_sweep_manifest(out: Path, sw: Sweep, status: dict[str, str], started: str,
+                          state: str, **extra: Any) -> None:
     hashes = {run.name: run.hash for run in sw.runs}
+    write_manifest(out, status=state, started=started, kind="sweep",
+                   runs=[{"name": n, "status": s, "hash": hashes[n]} for n, s in status.items()],
+                   **extra)
 
-    def runs_list() -> list[dict[str, Any]]:
-        return [{"name": n, "status": s, "hash": hashes[n]} for n, s in status.items()]
 
-    write_manifest(out, status="running", started=started, runs=runs_list(), kind="sweep")
-    runs_dir = out / "runs"
-    if keep_logs:
-        runs_dir.mkdir(exist_ok=True)
-    journal = open(out / JOURNAL, "a")  # noqa: SIM115 - closed below
-    n_failed = [0]
+def _journal_rows(sw: Sweep, journal: Any, rows: dict[str, dict[str, Any]],
+                  status: dict[str, str]) -> Any:
+    """execute's `on_result`: each finished run's row into `rows` and, synced, one line of
+    the journal, so that a kill loses no finished run."""
 
     def on_result(task: Task, res: dict[str, Any] | None, err: str | None) -> None:
         run = sw.runs[task.args[-1]]
@@ -577,47 +625,11 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
                    **run.values)
         rows[run.name] = row
         status[run.name] = row["status"]
-        if row["status"] != "complete":
-            n_failed[0] += 1
         journal.write(json.dumps(row) + "\n")
         journal.flush()
         os.fsync(journal.fileno())
 
-    todo = [run for run in sw.runs if run.name not in rows]
-    tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
-                  (run.data, str(run.path.resolve()) if run.path else None,
-                   str((runs_dir / run.name).resolve()) if keep_logs else None, sw.metrics,
-                   engine, run.index))
-             for run in todo]
-    try:
-        ex = execute(tasks, workers=workers, scheduler=scheduler,
-                     dashboard_address=dashboard_address, echo=echo, progress=progress,
-                     label=f"sweep {sw.name}", on_result=on_result)
-    finally:
-        journal.close()
-    if keep_logs:
-        remove_stale_temporaries(runs_dir)
-    write_results(out, sw, list(rows.values()))
-    (out / JOURNAL).unlink(missing_ok=True)
-    interrupted = ex.signum is not None
-    figures: list[str] = []
-    if plot and not interrupted:
-        figures = [p.name for p in sweep_figures(sw, list(rows.values()), out)]
-    counts = {s: sum(1 for v in status.values() if v == s)
-              for s in ("complete", "failed", "interrupted")}
-    atomic_write_text(out / "report.md", sweep_report(sw, list(rows.values()), figures,
-                                                      counts, interrupted))
-    final = "interrupted" if interrupted else "complete"
-    write_manifest(out, status=final, started=started, runs=runs_list(), kind="sweep",
-                   counts=counts)
-    outcome = {"runs": len(sw.runs), "computed": len(ex.results) + len(ex.errors),
-               "reused": len(reused), "counts": counts, "dashboard": ex.dashboard,
-               "worker_deaths": ex.deaths, "wall_time_s": time.perf_counter() - t0,
-               "results": str(out / RESULTS), "figures": figures}
-    if interrupted:
-        assert ex.signum is not None
-        raise StudyInterrupted(ex.signum, outcome)
-    return outcome
+    return on_result
 
 
 def _task_entry(data: dict[str, Any], base_path: str | None, keep: str | None,

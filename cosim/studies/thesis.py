@@ -7,7 +7,7 @@ same summary: ACTC with the recommended default adaptation (`actc-recommended`: 
 least squares on the torque prediction error, docs/references.md §3) and Slotine-Li
 (`slotine-li`, K_D scaled by the model's inertia) in the same seven cases; the payload
 case; and the excitation case (`study: "excitation"`): CTC and the default adaptive
-setting on the optimised Fourier-series trajectory (cosim/trajectories/, issue 12 item 7).
+setting on the optimised Fourier-series trajectory (cosim/trajectories/).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ PAYLOAD_CASES = [f"payload_{c}" for c in ("ctc", "actc-recommended", "payload-ad
 PAYLOAD_MASS_TOLERANCE = 0.05   # relative
 PAYLOAD_COM_TOLERANCE_M = 0.01
 PAYLOAD_SETTLED_GAIN = 10.0
-# The excitation study (issue 12, item 7): the optimised excitation trajectory
+# The excitation study: the optimised excitation trajectory
 # (controllers.optimise_excitation), on which every link estimate of the default adaptive
 # setting must converge; beside it the gradient law with Gamma_i = 5 m_i^2 (`actc-scaled`),
 # whose estimates show what the excitation changes (on the joint sines its link-1 estimate
@@ -38,8 +38,8 @@ EXCITATION_FACTORS = ("1.5", "2", "0.5")
 EXCITATION_CASES = [f"excitation_{c}_x{f}" for f in EXCITATION_FACTORS
                     for c in ("ctc", "actc-recommended")] + [
     f"excitation_actc-scaled_x{f}" for f in ("1.5", "2")]
-# Full inertial adaptation (issue 12, item 6) beside its masses-only peer in the mismatched
-# cases. Not in the default study: numpy only, ~25 s of wall time a 20 s run (README);
+# Full inertial adaptation beside its masses-only peer in the mismatched cases: it must do
+# no worse. Not in the default study: numpy only, ~25 s of wall time a 20 s run (README);
 # run_study(out, cases=INERTIAL_CASES + the peers and CTC) measures the claim, and
 # `acceptance` checks it whenever the rows are present.
 INERTIAL_PEERS = {"actc-inertial": "actc-recommended", "slotine-li-inertial": "slotine-li"}
@@ -51,7 +51,7 @@ INERTIAL_CASES = [f"joint_{c}_x{f}" for c in INERTIAL_PEERS for f in ("1.5", "2"
 INERTIAL_NO_WORSE = 1.01
 ADAPTIVE = ("actc", "actc-recommended", "slotine-li", *INERTIAL_PEERS)
 
-# Acceptance (issue 12): against CTC in the same mismatched case.
+# Acceptance: each adaptive law against CTC in the same mismatched case.
 WHOLE_GAIN = 10.0          # actc-recommended: whole-run RMS at least 10x below CTC's
 SETTLED_GAIN = 100.0       # actc-recommended: settled RMS at least 100x below CTC's
 SLOTINE_SETTLED_GAIN = 10.0
@@ -95,7 +95,8 @@ def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
                     out[f"{case}: actc-recommended links 3-6 within "
                         f"{ESTIMATE_TOLERANCE:.0%} of the truth"] = all(
                         abs(ratios[k] - 1.0) <= ESTIMATE_TOLERANCE for k in CONVERGED_LINKS)
-                # stricter than issue 12 asks of this trajectory: links 1 and 2 too
+                # links 1 and 2 too: stricter than the claim above (links 3-6), which is
+                # all these trajectories are required to excite
                 out[f"{case}: actc-recommended all six links within "
                     f"{ESTIMATE_TOLERANCE:.0%} of the truth"] = all(
                     abs(x - 1.0) <= ESTIMATE_TOLERANCE for x in ratios[:6])
@@ -112,7 +113,7 @@ def acceptance(records: list[dict[str, Any]]) -> dict[str, bool]:
                 out[f"{case}: {ctrl} physically consistent at every logged step"] = bool(
                     r.get("inertial_consistent"))
                 out[f"{case}: {ctrl} never saturates"] = r["saturation_ratio"] == 0.0
-                if p is not None:  # issue 12: no worse than masses-only
+                if p is not None:  # the extra parameters must not cost accuracy
                     for key, what in (("rms_error_rad", "whole"),
                                       ("rms_error_settled_rad", "settled")):
                         out[f"{case}: {ctrl} no worse than {peer} ({what} RMS)"] = (
@@ -197,7 +198,7 @@ def _speed(r: dict[str, Any]) -> str:
     return f"**{worst:.2f} (joint {joint} over its limit)**" if worst > 1.0 else f"{worst:.2f}"
 
 
-def _report(records: list[dict[str, Any]], extra: list[dict[str, Any]],
+def report_text(records: list[dict[str, Any]], extra: list[dict[str, Any]],
             checks: dict[str, bool], figures: list[str], wall: float) -> str:
     lines = ["# CTC against adaptive CTC on the ABB IRB 6620 (thesis chapter 6)", "",
              "Settings: Kp = 100, Kv = 20 (thesis §6.4), ACTC Gamma = 500 I (thesis §6.5), "
