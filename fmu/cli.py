@@ -6,7 +6,7 @@
     soacosim fmu info IRB6620.fmu
     soacosim fmu validate IRB6620.fmu
 
-`register(subparsers)` adds the `fmu` command to an argparse parser (cosim/cli.py);
+`register(subparsers)` adds the `fmu` command to an argparse parser (cosim/cli/__init__.py);
 `python -m fmu ...` runs it alone.
 """
 

@@ -1,4 +1,4 @@
-"""The thesis study on the Dask engine (issue 9 item 2, issue 14 item 6), on real
+"""The thesis study on the Dask pool (issue 9 item 2, issue 14 item 6), on real
 processes: kill -9 of one worker mid-study (its run retried, the others unharmed, the summary
 complete), SIGINT to `soacosim thesis --jobs 2` then --resume (only the unfinished runs are
 computed), a reused folder refused, --overwrite replacing it whole.
