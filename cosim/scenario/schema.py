@@ -3,6 +3,9 @@
 A scenario is checked field by field before anything runs; an error gives the field
 path and the allowed values (the diagram built from it is scenario/build.py). See
 docs/scenarios.md for every field.
+
+Checking is the first stage of a run, and the only one: every later stage reads the checked
+`Scenario`, whose fields all hold a value of their kind (defaults filled in).
 """
 
 from __future__ import annotations
@@ -59,7 +62,8 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "h_internal": (0.0, "float", None),
         "start": ("trajectory", "any", None),
         "start_offset": (0.0, "vec", None),
-        # A URDF robot (issue 10): Robot.from_urdf(urdf, tip=, lock=, estimate_inertia=).
+        # A URDF robot instead of the IRB 6620: Robot.from_urdf(urdf, tip=, lock=,
+        # estimate_inertia=).
         "urdf": ("", "str", None),
         "tip": ("", "str", None),
         "lock": ({}, "any", None),
@@ -199,11 +203,16 @@ class Scenario:
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.data[section]
 
+    def _given_copy(self) -> dict[str, Any]:
+        """The given fields (those of checked data that differ from their defaults, for a
+        Scenario made without them), to change and check again."""
+        return copy.deepcopy(self.given if self.given is not None else _explicit(self.data))
+
     def with_changes(self, **sections: dict[str, Any]) -> Scenario:
         """A copy with some fields replaced, e.g. with_changes(controller={"type": "actc"}).
         A field set to None is removed (back to its default), e.g. when the new controller
         type does not use it: with_changes(controller={"type": "ctc", "gamma": None})."""
-        raw = copy.deepcopy(self.given if self.given is not None else _explicit(self.data))
+        raw = self._given_copy()
         for sec, fields in sections.items():
             if sec in ("name", "description", "study"):
                 raw[sec] = fields
@@ -218,6 +227,17 @@ class Scenario:
                     else:
                         target[key] = value
         return check(raw, self.path)
+
+    def with_engine(self, engine: str) -> Scenario:
+        """A copy that runs on another master engine (`[master] engine`). No other field's
+        check reads the engine, so only its value is checked, not the whole scenario again:
+        the copy equals `with_changes(master={"engine": engine})`."""
+        value = _value(engine, SCHEMA["master"]["engine"], "[master].engine", _where(self.path))
+        data = copy.deepcopy(self.data)
+        data["master"]["engine"] = value
+        given = self._given_copy()
+        given.setdefault("master", {})["engine"] = value
+        return Scenario(data, self.path, given)
 
 
 def _explicit(data: dict[str, Any]) -> dict[str, Any]:
@@ -240,16 +260,42 @@ def _where(path: Path | None) -> str:
 
 
 def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
-    """Validate a parsed scenario, filling defaults; ScenarioError names the field."""
+    """Validate a parsed scenario, filling defaults; ScenarioError names the field.
+
+    The checks run in this order, each a function of its own: the fields and their kinds
+    (`_fill`), then each section's ranges, then the cross-field rules (steps, fields the
+    chosen parts leave unused), last the FMU file."""
     where = _where(path)
+    data = _fill(raw, path, where)
+    _check_master(data["master"], where)
+    _check_mass_factors(data, where)
+    _check_plant(data["plant"], where)
+    _check_trajectory(data["trajectory"], path, where)
+    _check_controller(data["controller"], where)
+    _check_robot(data["robot"], where)
+    _check_limits(data["limits"], where)
+    _check_start(data["plant"], where)
+    _check_steps(data, where)
+    _check_used(data, raw, where)
+    _check_fmu_file(data["plant"], path, where)
+    return Scenario(data, path, copy.deepcopy(raw))
+
+
+def _unknown(key: str, allowed: list[str], field: str, where: str) -> ScenarioError:
+    """An unknown field's error: the nearest allowed name, and all of them."""
+    close = difflib.get_close_matches(key, allowed, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return ScenarioError(f"{where}: unknown field {field}{hint}; allowed: {', '.join(allowed)}")
+
+
+def _fill(raw: dict[str, Any], path: Path | None, where: str) -> dict[str, Any]:
+    """Every field of the schema, from `raw` or its default, of its kind; an unknown field
+    or section is an error with the nearest allowed name."""
     data: dict[str, Any] = {}
     sections = [s for s in SCHEMA if s]
     for key in raw:
         if key not in SCHEMA[""] and key not in sections:
-            close = difflib.get_close_matches(key, sections + list(SCHEMA[""]), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ScenarioError(f"{where}: unknown field {key!r}{hint}; allowed: "
-                                f"{', '.join(list(SCHEMA['']) + sections)}")
+            raise _unknown(key, list(SCHEMA[""]) + sections, repr(key), where)
     for key, spec in SCHEMA[""].items():
         data[key] = _value(raw.get(key, spec[0]), spec, key, where)
     if not data["name"]:
@@ -260,13 +306,13 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
             raise ScenarioError(f"{where}: [{sec}] must be a table")
         for key in given:
             if key not in SCHEMA[sec]:
-                close = difflib.get_close_matches(key, list(SCHEMA[sec]), n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise ScenarioError(f"{where}: unknown field [{sec}].{key}{hint}; allowed: "
-                                    f"{', '.join(SCHEMA[sec])}")
+                raise _unknown(key, list(SCHEMA[sec]), f"[{sec}].{key}", where)
         data[sec] = {key: _value(given.get(key, spec[0]), spec, f"[{sec}].{key}", where)
                      for key, spec in SCHEMA[sec].items()}
-    m = data["master"]
+    return data
+
+
+def _check_master(m: dict[str, Any], where: str) -> None:
     for key in ("step", "duration"):
         if m[key] <= 0:
             raise ScenarioError(f"{where}: [master].{key} must be > 0, got {m[key]}")
@@ -279,10 +325,15 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         m["formats"] = list(parse_formats(m["formats"], "[master].formats"))
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
+
+
+def _check_mass_factors(data: dict[str, Any], where: str) -> None:
     for sec, key in (("plant", "mass_factor"), ("controller", "mass_factor")):
         if data[sec][key] <= 0:
             raise ScenarioError(f"{where}: [{sec}].{key} must be > 0, got {data[sec][key]}")
-    p = data["plant"]
+
+
+def _check_plant(p: dict[str, Any], where: str) -> None:
     for key in ("payload_mass", "h_internal"):
         if p[key] < 0:
             raise ScenarioError(f"{where}: [plant].{key} must be >= 0 (0 = none / the FMU's "
@@ -293,7 +344,9 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     for key in ("viscous", "coulomb"):
         if np.any(np.asarray(p[key]) < 0):
             raise ScenarioError(f"{where}: [plant].{key} must be >= 0, got {p[key]}")
-    tr = data["trajectory"]
+
+
+def _check_trajectory(tr: dict[str, Any], path: Path | None, where: str) -> None:
     if tr["period"] is not None and tr["period"] <= 0:
         raise ScenarioError(f"{where}: [trajectory].period must be > 0, got {tr['period']}")
     if tr["frequency_hz"] is not None and np.any(np.asarray(tr["frequency_hz"]) < 0):
@@ -304,7 +357,10 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         raise ScenarioError(f"{where}: [trajectory].semi_axes must be two lengths > 0, got "
                             f"{tr['semi_axes']}")
     _check_fourier(tr, path, where)
-    c = data["controller"]
+
+
+def _check_controller(c: dict[str, Any], where: str) -> None:
+    """Gains > 0, and the combinations of type, adaptation, estimate and gamma that exist."""
     for key in ("kp", "kv", "lambda", "kd"):
         if c[key] is not None and np.any(np.asarray(c[key]) <= 0):
             raise ScenarioError(f"{where}: [controller].{key} must be > 0, got {c[key]}")
@@ -330,32 +386,42 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
         raise ScenarioError(
             f"{where}: need 0 < [controller].m_min_factor < m_max_factor, got "
             f"{c['m_min_factor']} and {c['m_max_factor']}")
-    if data["robot"]["model"] == "urdf" and not data["robot"]["urdf"]:
+
+
+def _check_robot(r: dict[str, Any], where: str) -> None:
+    if r["model"] == "urdf" and not r["urdf"]:
         raise ScenarioError(f"{where}: [robot].model = 'urdf' needs [robot].urdf = 'file.urdf'")
-    lim = data["limits"]["torque"]
+
+
+def _check_limits(limits: dict[str, Any], where: str) -> None:
+    lim = limits["torque"]
     if not isinstance(lim, bool | list):
         raise ScenarioError(f"{where}: [limits].torque must be true, false or a list of "
                             f"numbers, got {lim!r}")
     if isinstance(lim, list):
-        data["limits"]["torque"] = _value(lim, (None, "list", None), "[limits].torque", where)
-        if np.any(np.asarray(data["limits"]["torque"]) <= 0):
+        limits["torque"] = _value(lim, (None, "list", None), "[limits].torque", where)
+        if np.any(np.asarray(limits["torque"]) <= 0):
             raise ScenarioError(f"{where}: [limits].torque must be > 0, got {lim}")
-    start = data["plant"]["start"]
+
+
+def _check_start(p: dict[str, Any], where: str) -> None:
+    start = p["start"]
     if not (start == "trajectory" or isinstance(start, list)):
         raise ScenarioError(f"{where}: [plant].start must be 'trajectory' or a list of joint "
                             f"positions, got {start!r}")
     if isinstance(start, list):
-        data["plant"]["start"] = _value(start, (None, "list", None), "[plant].start", where)
-    _check_steps(data, where)
-    _check_used(data, raw, where)
-    if data["plant"]["fmu"] != "default":
+        p["start"] = _value(start, (None, "list", None), "[plant].start", where)
+
+
+def _check_fmu_file(p: dict[str, Any], path: Path | None, where: str) -> None:
+    """A `[plant] fmu` other than the default must be a readable FMU, before anything runs."""
+    if p["fmu"] != "default":
         from fmu.description import readable_fmu
 
         try:
-            readable_fmu(_relative_to(path, data["plant"]["fmu"]), "[plant].fmu =")
+            readable_fmu(_relative_to(path, p["fmu"]), "[plant].fmu =")
         except ValueError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
-    return Scenario(data, path, copy.deepcopy(raw))
 
 
 def _check_fourier(tr: dict[str, Any], path: Path | None, where: str) -> None:
