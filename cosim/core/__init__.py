@@ -1,5 +1,11 @@
 """The execution core: the block protocol, library blocks, the diagram, the Python master, the
-native engine and its kernels, and the FMU block."""
+native engine and its kernels, and the FMU block.
+
+Bottom-up: protocol (what a block is) -> library, diagram -> run (a run's errors,
+messages, stop flag, progress and log buffer) -> plan (a diagram compiled for a run) ->
+native_engine (the C++ loop) -> master (the Python loop, which hands a run to the native
+engine where it can); the native engine takes a Plan, never the master. fmi (one adapter
+per FMI version) -> fmu_block."""
 
 import sysconfig as _sysconfig
 from pathlib import Path as _Path

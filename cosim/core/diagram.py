@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .protocol import Block
+from .protocol import Block, not_a_block
 
 
 class DiagramError(ValueError):
@@ -54,12 +54,9 @@ class Diagram:
 
     def add(self, *blocks: Block) -> Diagram:
         for block in blocks:
-            for attr in ("name", "input_ports", "output_ports", "sample_time", "outputs",
-                         "update", "reset"):
-                if not hasattr(block, attr):
-                    raise DiagramError(
-                        f"{getattr(block, 'name', block)!r} is not a block: it has no '{attr}'"
-                    )
+            why = not_a_block(block)
+            if why is not None:
+                raise DiagramError(why)
             if not isinstance(block.name, str) or not block.name or any(
                     c in block.name for c in ".,\"\n"):
                 raise DiagramError(f"block name {block.name!r}: use a non-empty name without "

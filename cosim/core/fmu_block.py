@@ -1,20 +1,17 @@
-"""An FMI 2.0 or 3.0 co-simulation FMU as a diagram block (through fmpy's FMU2Slave or
-FMU3Slave).
+"""An FMI 2.0 or 3.0 co-simulation FMU as a diagram block.
 
 Ports come from modelDescription.xml: FMI 2.0 scalar variables named `base[i]` (1-based)
 form a vector port `base`; an FMI 3.0 variable is one port (an array variable a vector
 port of its size). An output's direct feedthrough comes from <ModelStructure>. The FMU
 advances with its own internal solver in `update` (fmi2DoStep / fmi3DoStep over the
-block's step). Hot path: raw ctypes calls on preallocated buffers, one fmi2GetReal /
-fmi3GetFloat64 per schedule call. An FMI 3.0 instance binds its own variants of the hot
-methods at construction, so the FMI 2.0 path tests no version per call.
+block's step). Everything that differs between the two versions is in the block's adapter
+(cosim/core/fmi.py), so this block is written once. Hot path: raw ctypes calls on
+preallocated buffers, one fmi2GetReal / fmi3GetFloat64 per schedule call.
 """
 
 from __future__ import annotations
 
 import ctypes
-import difflib
-import re
 import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -22,14 +19,12 @@ from typing import Any
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
-from fmpy.fmi3 import FMU3Slave
 
 from fmu.description import remembered
 
+from .fmi import Adapter, adapter, size
 from .protocol import Port
 
-_INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
 _DESCRIPTIONS: dict[tuple[Any, ...], Any] = {}  # modelDescription.xml by file version
 
 
@@ -49,28 +44,57 @@ class FMUError(RuntimeError):
     """An FMI call failed; the message names the block, the call and the time."""
 
 
-def _size(v: Any) -> int:
-    """Number of elements of a variable (FMI 3.0 arrays; 1 for a scalar)."""
-    return int(np.prod(v.shape)) if getattr(v, "shape", None) else 1
+def _port_groups(md: Any, fmi: Adapter, inputs: Sequence[str] | None, name: str
+                 ) -> tuple[dict[str, list[Any]], dict[str, list[Any]], dict[str, set[str]]]:
+    """(input groups, output groups, feedthrough): the variables of each exposed input and
+    each output port, and the inputs each output depends on directly. Old names kept as
+    local aliases of an input or output (f_tip of moment_tip and force_tip, v_tip of
+    omega_tip and velocity_tip) are ports too."""
+    primary = {(v.type, v.valueReference): v for v in md.modelVariables
+               if v.causality in ("input", "output")}
+    alias_of = {id(v): primary[(v.type, v.valueReference)]
+                for v in md.modelVariables if v.causality == "local"
+                and (v.type, v.valueReference) in primary}
 
+    def causality(v: Any) -> str:
+        return alias_of[id(v)].causality if id(v) in alias_of else v.causality
 
-def _group(variables: Sequence[Any], fmi3: bool = False) -> dict[str, list[Any]]:
-    """Group scalar variables into vector ports by their `name[i]` base, in index order
-    (FMI 3.0: each variable is its own port, arrays included)."""
-    if fmi3:
-        return {v.name: [v] for v in variables}
-    groups: dict[str, list[tuple[int, Any]]] = {}
-    for v in variables:
-        m = _INDEXED.match(v.name)
-        base, idx = (m.group(1), int(m.group(2))) if m else (v.name, 1)
-        groups.setdefault(base, []).append((idx, v))
-    out: dict[str, list[Any]] = {}
-    for base, items in groups.items():
-        items.sort(key=lambda iv: iv[0])
-        if [i for i, _ in items] != list(range(1, len(items) + 1)):
-            raise ValueError(f"FMU variables {base}[...] are not indexed 1..{len(items)}")
-        out[base] = [v for _, v in items]
-    return out
+    in_groups = fmi.group([v for v in md.modelVariables if causality(v) == "input"])
+    out_groups = fmi.group([v for v in md.modelVariables if causality(v) == "output"])
+    if isinstance(inputs, str):
+        inputs = (inputs,)
+    if inputs is not None:
+        for p in inputs:
+            if p not in in_groups:
+                raise ValueError(
+                    f"block {name!r}: the FMU has no input {p!r} (inputs: "
+                    f"{', '.join(in_groups)})"
+                )
+        in_groups = {p: in_groups[p] for p in inputs}
+    else:  # by default the old names (aliases) stand for the inputs they cover
+        covered = {(v.type, v.valueReference) for vs in in_groups.values() for v in vs
+                   if id(v) in alias_of}
+        in_groups = {b: vs for b, vs in in_groups.items()
+                     if any(id(v) in alias_of for v in vs)
+                     or not all((v.type, v.valueReference) in covered for v in vs)}
+    input_of: dict[Any, Any] = {id(v): base for base, vs in in_groups.items() for v in vs}
+    for base, vs in in_groups.items():  # a dependency on a primary reaches its aliases
+        for v in vs:
+            if id(v) in alias_of:
+                input_of.setdefault(("alias", id(alias_of[id(v)])), set()).add(base)
+    feed: dict[str, set[str]] = {base: set() for base in out_groups}
+    all_inputs = set(in_groups)
+    unknown_of = {id(u.variable): u for u in md.outputs}
+    for base, vs in out_groups.items():
+        for v in vs:
+            u = unknown_of.get(id(alias_of.get(id(v), v)))
+            if u is None or u.dependencies is None:  # FMI: absent = depends on all
+                feed[base] |= all_inputs
+            else:
+                feed[base] |= {input_of[id(d)] for d in u.dependencies if id(d) in input_of}
+                for d in u.dependencies:
+                    feed[base] |= input_of.get(("alias", id(d)), set())
+    return in_groups, out_groups, feed
 
 
 class FMUBlock:
@@ -79,6 +103,7 @@ class FMUBlock:
     `inputs`: the input ports to expose (default: all); the others keep their start
     values. `parameters`: name -> value; a vector value for a base name `x` sets
     `x[1]`, `x[2]`, ... Unknown names raise ValueError with the closest matches.
+    `fmi` is the instance's adapter (its `version`, 2 or 3).
     """
 
     def __init__(
@@ -98,67 +123,17 @@ class FMUBlock:
         self.md = remembered(_DESCRIPTIONS, self.path, lambda p: read_model_description(str(p)))
         if self.md.coSimulation is None:
             raise ValueError(f"block {name!r}: {self.path.name} has no co-simulation interface")
-        self.fmi3 = self.md.fmiVersion.startswith("3.")
-        if self.fmi3:
-            bad = [v.name for v in self.md.modelVariables if v.causality in ("input", "output")
-                   and v.type != "Float64"]
-            if bad:
-                raise ValueError(f"block {name!r}: only Float64 inputs and outputs are "
-                                 f"supported, not {', '.join(bad)}")
+        self.fmi = adapter(self.md)
+        bad = self.fmi.unsupported()
+        if bad:
+            raise ValueError(f"block {name!r}: only Float64 inputs and outputs are "
+                             f"supported, not {', '.join(bad)}")
         self.sample_time = float(sample_time)
-        self._by_name = {v.name: v for v in self.md.modelVariables}
-        # Old names kept as local aliases of an input or output (f_tip of moment_tip and
-        # force_tip, v_tip of omega_tip and velocity_tip) are ports too.
-        primary = {(v.type, v.valueReference): v for v in self.md.modelVariables
-                   if v.causality in ("input", "output")}
-        alias_of = {id(v): primary[(v.type, v.valueReference)]
-                    for v in self.md.modelVariables if v.causality == "local"
-                    and (v.type, v.valueReference) in primary}
-
-        def causality(v: Any) -> str:
-            return alias_of[id(v)].causality if id(v) in alias_of else v.causality
-
-        in_groups = _group([v for v in self.md.modelVariables if causality(v) == "input"],
-                           self.fmi3)
-        out_groups = _group([v for v in self.md.modelVariables if causality(v) == "output"],
-                            self.fmi3)
-        if isinstance(inputs, str):
-            inputs = (inputs,)
-        if inputs is not None:
-            for p in inputs:
-                if p not in in_groups:
-                    raise ValueError(
-                        f"block {name!r}: the FMU has no input {p!r} (inputs: "
-                        f"{', '.join(in_groups)})"
-                    )
-            in_groups = {p: in_groups[p] for p in inputs}
-        else:  # by default the old names (aliases) stand for the inputs they cover
-            covered = {(v.type, v.valueReference) for vs in in_groups.values() for v in vs
-                       if id(v) in alias_of}
-            in_groups = {b: vs for b, vs in in_groups.items()
-                         if any(id(v) in alias_of for v in vs)
-                         or not all((v.type, v.valueReference) in covered for v in vs)}
+        in_groups, out_groups, feed = _port_groups(self.md, self.fmi, inputs, name)
         self._in_groups = in_groups
-        input_of = {id(v): base for base, vs in in_groups.items() for v in vs}
-        for base, vs in in_groups.items():  # a dependency on a primary reaches its aliases
-            for v in vs:
-                if id(v) in alias_of:
-                    input_of.setdefault(("alias", id(alias_of[id(v)])), set()).add(base)
-        feed: dict[str, set[str]] = {base: set() for base in out_groups}
-        all_inputs = set(in_groups)
-        unknown_of = {id(u.variable): u for u in self.md.outputs}
-        for base, vs in out_groups.items():
-            for v in vs:
-                u = unknown_of.get(id(alias_of.get(id(v), v)))
-                if u is None or u.dependencies is None:  # FMI: absent = depends on all
-                    feed[base] |= all_inputs
-                else:
-                    feed[base] |= {input_of[id(d)] for d in u.dependencies if id(d) in input_of}
-                    for d in u.dependencies:
-                        feed[base] |= input_of.get(("alias", id(d)), set())
         # State-only outputs first so each schedule call reads one contiguous range.
         order = sorted(out_groups, key=lambda b: bool(feed[b]))
-        width = {b: sum(_size(v) for v in vs) for b, vs in {**in_groups, **out_groups}.items()}
+        width = {b: sum(size(v) for v in vs) for b, vs in {**in_groups, **out_groups}.items()}
         self.input_ports = tuple(
             Port(b, width[b], unit=vs[0].unit or "", description=vs[0].description or "")
             for b, vs in in_groups.items()
@@ -170,133 +145,51 @@ class FMUBlock:
         )
         self._feed_ports = {b for b in order if feed[b]}
         self.parameters: dict[str, Any] = {}
-        self._param_values: list[tuple[int, float]] = []
-        self._param_arrays: dict[str, np.ndarray] = {}  # FMI 3.0: variable -> all its values
         for key, value in (parameters or {}).items():
             self._add_parameter(key, value)
-        # Output buffer: all output ports back to back; ports are numpy views into it.
-        out_vars = [v for b in order for v in out_groups[b]]
-        n_out = sum(_size(v) for v in out_vars)
-        self._out_vr = (ctypes.c_uint * len(out_vars))(*[v.valueReference for v in out_vars])
-        self._out_buf = (ctypes.c_double * n_out)()
-        flat = np.ctypeslib.as_array(self._out_buf)
-        self._out: dict[str, np.ndarray] = {}
-        self._range: dict[str, tuple[int, int]] = {}
-        self._vr_range: dict[str, tuple[int, int]] = {}  # FMI 3.0: the ports' value references
-        i = j = 0
-        for b in order:
-            w = width[b]
-            self._out[b] = flat[i:i + w]
-            self._range[b] = (i, i + w)
-            self._vr_range[b] = (j, j + len(out_groups[b]))
-            i += w
-            j += len(out_groups[b])
+        self._output_buffer([(b, out_groups[b], width[b]) for b in order])
         self._in_vr = {
             b: (ctypes.c_uint * len(vs))(*[v.valueReference for v in vs])
             for b, vs in in_groups.items()
         }
         self._in_width = {b: width[b] for b in in_groups}
         self._in_bound: dict[str, tuple[np.ndarray, Any]] = {}
-        self._fmu: FMU2Slave | None = None
         self._unzipdir: str | None = None
         self._step = 0.0
         self._t = 0.0
         self._failed = False
-        self._plans: dict[tuple[str, ...], tuple[bool, bool, int, Any, Any]] = {}
+        self._plans: dict[tuple[str, ...], tuple[bool, bool, Any]] = {}
         self._depends = {p.name: set(p.depends_on) for p in self.output_ports}
         self._all_ports = tuple(p.name for p in self.output_ports)
         self._inputs_at: float | None = None
-        if self.fmi3:  # the FMI 3.0 variants of the hot methods (module docstring)
-            self._set_inputs = self._set_inputs3
-            self.update = self._update3
+
+    @property
+    def fmi3(self) -> bool:
+        """Whether the FMU is an FMI 3.0 one."""
+        return self.fmi.version == 3
+
+    def _output_buffer(self, ports: list[tuple[str, list[Any], int]]) -> None:
+        """All output ports back to back in one ctypes buffer, each port a numpy view of
+        its range; the value references in the same order."""
+        out_vars = [v for _, vs, _ in ports for v in vs]
+        n_out = sum(size(v) for v in out_vars)
+        self._out_vr = (ctypes.c_uint * len(out_vars))(*[v.valueReference for v in out_vars])
+        self._out_buf = (ctypes.c_double * n_out)()
+        flat = np.ctypeslib.as_array(self._out_buf)
+        self._out: dict[str, np.ndarray] = {}
+        self._range: dict[str, tuple[int, int]] = {}  # the ports' values in the buffer
+        self._vr_range: dict[str, tuple[int, int]] = {}  # ... and their value references
+        i = j = 0
+        for b, vs, w in ports:
+            self._out[b] = flat[i:i + w]
+            self._range[b] = (i, i + w)
+            self._vr_range[b] = (j, j + len(vs))
+            i += w
+            j += len(vs)
 
     def _add_parameter(self, key: str, value: Any) -> None:
-        if self.fmi3:
-            self._add_parameter3(key, value)
-            return
-        values = np.atleast_1d(np.asarray(value, dtype=float))
-        if key in self._by_name:
-            names = [key]
-        elif f"{key}[1]" in self._by_name:  # a vector: key[1], key[2], ...
-            names = []
-            while f"{key}[{len(names) + 1}]" in self._by_name:
-                names.append(f"{key}[{len(names) + 1}]")
-        else:
-            bases = {_INDEXED.sub(r"\1", n) for n in self._by_name}  # q0[1] -> q0
-            close = difflib.get_close_matches(key, sorted(bases | set(self._by_name)), n=4)
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
-            raise ValueError(f"block {self.name!r}: the FMU has no parameter {key!r}{hint}")
-        for n in names:
-            v = self._by_name[n]
-            if v.causality not in ("parameter", "input"):
-                raise ValueError(f"block {self.name!r}: {n!r} is not a parameter "
-                                 f"(causality {v.causality})")
-        if len(names) != values.size:
-            raise ValueError(f"block {self.name!r}: parameter {key!r} takes {len(names)} "
-                             f"values, got {values.size}")
-        if not np.all(np.isfinite(values)):
-            raise ValueError(f"block {self.name!r}: parameter {key!r} is not finite: "
-                             f"{values.tolist()}")
+        self.fmi.add_parameter(self.name, key, value)
         self.parameters[key] = value
-        self._param_values.extend(
-            (self._by_name[n].valueReference, float(x)) for n, x in zip(names, values, strict=True)
-        )
-
-    def _add_parameter3(self, key: str, value: Any) -> None:
-        """FMI 3.0: `key` names a variable (an array takes all its values) or one element
-        `array[i]` (1-based; the FMI 2.0 scalar name)."""
-        values = np.atleast_1d(np.asarray(value, dtype=float))
-        element = None
-        if key in self._by_name:
-            v = self._by_name[key]
-        elif (m := _INDEXED.match(key)) and m.group(1) in self._by_name and \
-                self._by_name[m.group(1)].shape:
-            v = self._by_name[m.group(1)]
-            element = int(m.group(2)) - 1
-            if not 0 <= element < _size(v):
-                raise ValueError(f"block {self.name!r}: {key!r}: index out of 1..{_size(v)}")
-        else:
-            close = difflib.get_close_matches(key, sorted(self._by_name), n=4)
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
-            raise ValueError(f"block {self.name!r}: the FMU has no parameter {key!r}{hint}")
-        if v.causality not in ("parameter", "input"):
-            raise ValueError(f"block {self.name!r}: {v.name!r} is not a parameter "
-                             f"(causality {v.causality})")
-        if v.type not in ("Float64", "Int32", "Enumeration"):
-            raise ValueError(f"block {self.name!r}: parameter {v.name!r} has type {v.type}, "
-                             "not a number")
-        want = 1 if element is not None else _size(v)
-        if values.size != want:
-            raise ValueError(f"block {self.name!r}: parameter {key!r} takes {want} values, "
-                             f"got {values.size}")
-        if not np.all(np.isfinite(values)):
-            raise ValueError(f"block {self.name!r}: parameter {key!r} is not finite: "
-                             f"{values.tolist()}")
-        if v.type != "Float64" and not np.all(values == np.round(values)):
-            raise ValueError(f"block {self.name!r}: parameter {key!r} is an integer "
-                             f"({v.type}), got {values.tolist()}")
-        current = self._param_arrays.get(v.name)
-        if current is None:  # start from the start values: an element sets only itself
-            start = v.start if v.start is not None else [0.0] * _size(v)
-            start = start.split() if isinstance(start, str) else np.atleast_1d(start)
-            current = np.asarray([float(x) for x in start], dtype=float)
-            self._param_arrays[v.name] = current
-        if element is None:
-            current[:] = values
-        else:
-            current[element] = values[0]
-        self.parameters[key] = value
-
-    def _set_parameters3(self) -> None:
-        fmu = self._fmu
-        for vname, values in self._param_arrays.items():
-            v = self._by_name[vname]
-            if v.type == "Float64":
-                fmu.setFloat64([v.valueReference], values.tolist())
-            elif v.type == "Int32":
-                fmu.setInt32([v.valueReference], [int(x) for x in values])
-            else:  # Enumeration: set as Int64
-                fmu.setInt64([v.valueReference], [int(x) for x in values])
 
     # ------------------------------------------------------------------ lifecycle
     def bind_step(self, step: float) -> None:
@@ -312,12 +205,12 @@ class FMUBlock:
     def reset(self, t0: float) -> None:
         self._t = float(t0)
         self._failed = False
-        if self._fmu is None:
+        if not self.fmi.instantiated:
             self._instantiate()
         else:
-            self._fmu.reset()
+            self.fmi.reset()
         try:
-            self._initialize(float(t0))
+            self.fmi.initialize(float(t0))
         except Exception as exc:  # fmpy raises on fmi2Error/fmi3Error; the FMU logged why
             self._failed = True
             raise FMUError(f"block {self.name!r}: initialisation failed ({exc}); the FMU's "
@@ -326,51 +219,19 @@ class FMUBlock:
         self._inputs_at = None
 
     def _instantiate(self) -> None:
-        """Unpack the FMU and instantiate it; keep its raw ctypes entry points (no per-call
-        Python layer on the hot path)."""
+        """Unpack the FMU and instantiate it (a new instance: no call prepared for an
+        earlier one stands)."""
         self._unzipdir = extract(str(self.path), include=_needed_to_run)
-        slave = FMU3Slave if self.fmi3 else FMU2Slave
-        self._fmu = slave(guid=self.md.guid, unzipDirectory=self._unzipdir,
-                          modelIdentifier=self.md.coSimulation.modelIdentifier,
-                          instanceName=self.name)
-        self._fmu.instantiate()
-        fns = self._fmu._functions
-        if self.fmi3:
-            self._c_get = fns["fmi3GetFloat64"]
-            self._c_set = fns["fmi3SetFloat64"]
-            self._c_step = fns["fmi3DoStep"]
-            # fmi3DoStep's out-arguments, passed as the same pointers at every step.
-            self._step_flags = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool())
-            self._last_time = ctypes.c_double()
-            self._step_out = (*(ctypes.pointer(f) for f in self._step_flags),
-                              ctypes.pointer(self._last_time))
-        else:
-            self._c_get = fns["fmi2GetReal"]
-            self._c_set = fns["fmi2SetReal"]
-            self._c_step = fns["fmi2DoStep"]
-
-    def _initialize(self, t0: float) -> None:
-        """Start time, parameters, initialisation mode (FMI 2.0 or 3.0 call sequence)."""
-        fmu = self._fmu
-        if self.fmi3:
-            fmu.enterInitializationMode(startTime=t0)
-            self._set_parameters3()
-        else:
-            fmu.setupExperiment(startTime=t0)
-            fmu.enterInitializationMode()
-            if self._param_values:
-                vrs, vals = zip(*self._param_values, strict=True)
-                fmu.setReal(list(vrs), list(vals))
-        fmu.exitInitializationMode()
+        self._plans.clear()
+        self.fmi.instantiate(self._unzipdir, self.name)
 
     def close(self) -> None:
-        if self._fmu is not None:
+        if self.fmi.instantiated:
             try:
                 if not self._failed:  # FMI 2.0/3.0: no terminate after an error
-                    self._fmu.terminate()
+                    self.fmi.terminate()
             finally:
-                self._fmu.freeInstance()
-                self._fmu = None
+                self.fmi.free()
         if self._unzipdir:
             shutil.rmtree(self._unzipdir, ignore_errors=True)
             self._unzipdir = None
@@ -383,7 +244,6 @@ class FMUBlock:
 
     # ------------------------------------------------------------------ stepping
     def _set_inputs(self, inputs: Mapping[str, np.ndarray]) -> None:
-        comp = self._fmu.component
         bound = self._in_bound
         for b, vr in self._in_vr.items():
             arr = inputs[b]
@@ -392,30 +252,14 @@ class FMUBlock:
                 if arr.dtype != np.float64 or not arr.flags.c_contiguous:
                     raise ValueError(f"block {self.name!r}: input {b!r} must be a contiguous "
                                      "float64 array")
-                entry = (arr, arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
+                values = arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+                entry = (arr, self.fmi.setter(vr, values, self._in_width[b]))
                 bound[b] = entry
-            if self._c_set(comp, vr, len(vr), entry[1]) > 1:
-                self._check(2, f"fmi2SetReal({b})")
+            if entry[1]() > 1:
+                self._check(2, f"{self.fmi.SET}({b})")
 
-    def _set_inputs3(self, inputs: Mapping[str, np.ndarray]) -> None:
-        comp = self._fmu.component
-        bound = self._in_bound
-        width = self._in_width
-        for b, vr in self._in_vr.items():
-            arr = inputs[b]
-            entry = bound.get(b)
-            if entry is None or entry[0] is not arr:
-                if arr.dtype != np.float64 or not arr.flags.c_contiguous:
-                    raise ValueError(f"block {self.name!r}: input {b!r} must be a contiguous "
-                                     "float64 array")
-                entry = (arr, arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
-                bound[b] = entry
-            if self._c_set(comp, vr, len(vr), entry[1], width[b]) > 1:
-                self._check(2, f"fmi3SetFloat64({b})")
-
-    def _plan(self, ports: Sequence[str]) -> tuple[bool, bool, int, Any, Any]:
-        """(sets inputs?, all inputs current?, count, vr pointer, buffer pointer) of one
-        schedule call; FMI 3.0: count is (number of value references, number of values)."""
+    def _plan(self, ports: Sequence[str]) -> tuple[bool, bool, Any]:
+        """(sets inputs?, all inputs current?, the prepared get call) of one schedule call."""
         plan = self._plans.get(tuple(ports))
         if plan is None:
             sets, current, vr_at, nvr, lo, n = self.native_call(ports)
@@ -423,8 +267,7 @@ class FMUBlock:
                              ctypes.POINTER(ctypes.c_uint))
             buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo),
                               ctypes.POINTER(ctypes.c_double))
-            count: Any = (nvr, n) if self.fmi3 else n
-            plan = (sets, current, count, vr, buf)
+            plan = (sets, current, self.fmi.getter(vr, nvr, buf, n))
             self._plans[tuple(ports)] = plan
         return plan
 
@@ -432,7 +275,7 @@ class FMUBlock:
         """One schedule call's plan as offsets: (sets inputs?, all inputs current?, first
         value reference index, number of value references, first buffer index, number of
         values). One contiguous range of the output buffer, the ports in between included
-        (the native engine, cosim/engine.py, makes the same calls from C++)."""
+        (the native engine, cosim/core/native_engine.py, makes the same calls from C++)."""
         lo = min(self._range[p][0] for p in ports)
         hi = max(self._range[p][1] for p in ports)
         vlo = min(self._vr_range[p][0] for p in ports)
@@ -440,9 +283,7 @@ class FMUBlock:
         deps = set().union(*(self._depends[p] for p in ports))
         # The inputs count as sent for this instant only if these ports depend on all
         # of them: the others' drivers may still run later in the same instant.
-        if self.fmi3:
-            return bool(deps), deps >= set(self._in_vr), vlo, vhi - vlo, lo, hi - lo
-        return bool(deps), deps >= set(self._in_vr), lo, hi - lo, lo, hi - lo
+        return bool(deps), deps >= set(self._in_vr), vlo, vhi - vlo, lo, hi - lo
 
     def native_plan(self) -> dict[str, Any]:
         """What the native engine needs to call this instance's FMI C API itself, as this
@@ -451,17 +292,13 @@ class FMUBlock:
         as addresses, the communication step, the input ports' value references and
         widths (in input_ports order), the output value references, the output buffer's
         address and the ports' numpy views of it. Read-only: nothing here changes."""
-        if self._fmu is None:
+        if not self.fmi.instantiated:
             raise RuntimeError(f"block {self.name!r}: reset() before native_plan()")
-
-        def address(fn: Any) -> int:
-            return int(ctypes.cast(fn, ctypes.c_void_p).value or 0)
-
+        set_, get, step = self.fmi.entry_points()
         return {
-            "fmi": 3 if self.fmi3 else 2,
-            "component": int(self._fmu.component or 0),
-            "set": address(self._c_set), "get": address(self._c_get),
-            "step": address(self._c_step), "step_size": self._step,
+            "fmi": self.fmi.version,
+            "component": int(self.fmi.component or 0),
+            "set": set_, "get": get, "step": step, "step_size": self._step,
             "in_vr": [list(self._in_vr[p.name]) for p in self.input_ports],
             "in_width": [self._in_width[p.name] for p in self.input_ports],
             "out_vr": list(self._out_vr),
@@ -469,20 +306,24 @@ class FMUBlock:
             "outputs": dict(self._out),
         }
 
+    def native_ran(self, t: float, inputs_at: float | None, failed: bool) -> None:
+        """After the native engine stepped this instance: the block's own record of it
+        (the last instant, the instant its inputs were last sent, whether a call
+        failed), as its own calls would have left it."""
+        self._t, self._inputs_at = t, inputs_at
+        self._failed = self._failed or failed
+
     def partial_outputs(self, t: float, inputs: Mapping[str, np.ndarray],
                         ports: Sequence[str]) -> Mapping[str, np.ndarray]:
         """Settle only `ports` (the master's per-port schedule)."""
         self._t = t
-        sets, current, count, vr, buf = self._plan(ports)
+        sets, current, get = self._plan(ports)
         if sets:
             self._set_inputs(inputs)
             if current:
                 self._inputs_at = t
-        if self.fmi3:
-            if self._c_get(self._fmu.component, vr, count[0], buf, count[1]) > 1:
-                self._check(2, "fmi3GetFloat64")
-        elif self._c_get(self._fmu.component, vr, count, buf) > 1:
-            self._check(2, "fmi2GetReal")
+        if get() > 1:
+            self._check(2, self.fmi.GET)
         return self._out
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
@@ -491,25 +332,10 @@ class FMUBlock:
     def evaluator(self, ports: Sequence[str]) -> Any:
         """partial_outputs(t, inputs, ports) as a callable(t, inputs) with the ports'
         buffer range resolved once (the master's hot path)."""
-        if self._fmu is None:
+        if not self.fmi.instantiated:
             raise RuntimeError(f"block {self.name!r}: reset() before evaluator()")
-        sets, current, count, vr, buf = self._plan(ports)
-        get, out, fmu = self._c_get, self._out, self._fmu
-        comp = fmu.component
-        if self.fmi3:
-            nvr, nvalues = count
-
-            def evaluate3(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
-                self._t = t
-                if sets:
-                    self._set_inputs(inputs)
-                    if current:
-                        self._inputs_at = t
-                if get(comp, vr, nvr, buf, nvalues) > 1:
-                    self._check(2, "fmi3GetFloat64")
-                return out
-
-            return evaluate3
+        sets, current, get = self._plan(ports)
+        out, call = self._out, self.fmi.GET
 
         def evaluate(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
             self._t = t
@@ -517,8 +343,8 @@ class FMUBlock:
                 self._set_inputs(inputs)
                 if current:
                     self._inputs_at = t
-            if get(comp, vr, count, buf) > 1:
-                self._check(2, "fmi2GetReal")
+            if get() > 1:
+                self._check(2, call)
             return out
 
         return evaluate
@@ -528,23 +354,12 @@ class FMUBlock:
         if self._inputs_at != t:  # not yet sent at this instant by a feedthrough read
             self._set_inputs(inputs)
         self._inputs_at = None
-        if self._c_step(self._fmu.component, t, self._step, 1) > 1:
-            self._check(2, "fmi2DoStep")
-
-    def _update3(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
-        self._t = t
-        if self._inputs_at != t:  # not yet sent at this instant by a feedthrough read
-            self._set_inputs(inputs)
-        self._inputs_at = None
-        if self._c_step(self._fmu.component, t, self._step, True, *self._step_out) > 1:
-            self._check(2, "fmi3DoStep")
+        if self.fmi.do_step(t, self._step) > 1:
+            self._check(2, self.fmi.STEP)
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> Any:
-        return self._fmu.getFMUState() if self.fmi3 else self._fmu.getFMUstate()
+        return self.fmi.get_state()
 
     def set_state(self, state: Any) -> None:
-        if self.fmi3:
-            self._fmu.setFMUState(state)
-        else:
-            self._fmu.setFMUstate(state)
+        self.fmi.set_state(state)

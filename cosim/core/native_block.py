@@ -1,4 +1,4 @@
-"""A block whose kernel is native code the user wrote (issue 13, docs/native-kernels.md).
+"""A block whose kernel is native code the user wrote (docs/native-kernels.md).
 
 `NativeBlock(name, library, inputs=..., outputs=...)` loads `library` (a shared library
 built against soacosim_kernel.h) with dlopen and creates its kernel through the C ABI entry

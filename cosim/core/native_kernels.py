@@ -1,4 +1,4 @@
-"""Native kernels of the shipped blocks, for the native engine (issue 13).
+"""Native kernels of the shipped blocks, for the native engine (native_engine.py).
 
 `kernel_for(block, period)` returns a `cosim.core._engine.Kernel` that behaves exactly like
 `block` as the Python master drives it (validate_inputs off, the master checking every
@@ -25,11 +25,11 @@ from typing import Any
 
 import numpy as np
 
+# Absolute: `python -m cosim.native_kernels` runs this file under its old name, where a
+# relative import would look in cosim/ rather than cosim/core/.
+from cosim.core.protocol import replaced_on_instance
+
 __all__ = ["failure_type", "include_dir", "kernel_for", "sync_back"]
-
-# The methods the Python master calls; an instance that overrides one is not the class's.
-_PROTOCOL = ("outputs", "update", "reset", "partial_outputs", "evaluator")
-
 
 def _engine() -> Any:
     try:
@@ -199,8 +199,8 @@ def kernel_for(block: Any, period: float) -> Any:
     maker = _MAKERS.get(type(block))  # the exact class: a subclass may change anything
     if maker is None:
         return None
-    if any(name in vars(block) for name in _PROTOCOL):
-        return None  # a method replaced on the instance
+    if replaced_on_instance(block):
+        return None  # the instance no longer behaves as its class
     try:
         return maker(block, eng)
     except AttributeError:  # an attribute the kernel reads is gone: a changed block

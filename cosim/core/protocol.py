@@ -10,11 +10,16 @@ own output arrays (signals by reference), so read `inputs[...]` at every call ra
 keeping an array from an earlier one. `outputs(t, inputs)` returns the block's own
 mapping of preallocated output arrays, overwritten on every call. A block tested alone
 can be fed a plain dict of numpy arrays.
+
+`Block` is what every block has. A block may also have any of the optional members below
+(`PartialOutputs`, `Evaluator`, `BindsStep`, `ValidatesInputs`, `OwnsKernel`); the masters
+ask for one only through `has` and `member`, which refuse a name this module does not
+declare, so everything a master can use of a block is written down here.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -61,3 +66,97 @@ class Block(Protocol):
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]: ...
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None: ...
+
+
+# ---------------------------------------------------------------- optional members
+@runtime_checkable
+class PartialOutputs(Protocol):
+    """A block that settles its output ports one by one (an FMU, whose feedthrough outputs
+    cost a dynamics evaluation): the master then calls it once per schedule entry for just
+    that entry's ports, and skips ports nobody reads or logs."""
+
+    def partial_outputs(self, t: float, inputs: Mapping[str, np.ndarray],
+                        ports: Sequence[str]) -> Mapping[str, np.ndarray]: ...
+
+
+@runtime_checkable
+class Evaluator(Protocol):
+    """With `partial_outputs`: `evaluator(ports)` is partial_outputs(t, inputs, ports) as a
+    callable(t, inputs) with the ports resolved once (asked for after `reset`)."""
+
+    def evaluator(self, ports: Sequence[str]) -> Callable[[float, Mapping[str, np.ndarray]],
+                                                          Mapping[str, np.ndarray]]: ...
+
+
+@runtime_checkable
+class BindsStep(Protocol):
+    """A block that wants its own period in seconds (the master's base step times its
+    sample-time ratio) before every reset: an FMU's communication step."""
+
+    def bind_step(self, step: float) -> None: ...
+
+
+@runtime_checkable
+class ValidatesInputs(Protocol):
+    """A block that checks its inputs' shapes and its outputs' finiteness at every call;
+    the master sets it False, since it checks the widths once and every signal's
+    finiteness at every step itself."""
+
+    validate_inputs: bool
+
+
+@runtime_checkable
+class OwnsKernel(Protocol):
+    """A block run by a native kernel it holds and resets itself (cosim.NativeBlock): the
+    native engine does not reset that kernel a second time."""
+
+    kernel: Any
+
+
+REQUIRED = ("name", "input_ports", "output_ports", "sample_time", "outputs", "update",
+            "reset")
+"""The members a diagram refuses a block without, in the order it checks them."""
+
+OPTIONAL: dict[str, type] = {
+    "partial_outputs": PartialOutputs,
+    "evaluator": Evaluator,
+    "bind_step": BindsStep,
+    "validate_inputs": ValidatesInputs,
+    "kernel": OwnsKernel,
+}
+"""Every optional member a master may use, with the protocol that documents it."""
+
+METHODS = ("outputs", "update", "reset", "partial_outputs", "evaluator")
+"""The methods a master calls on a block: one of them set on the instance (not the class)
+means the block no longer behaves as its class, so a native stand-in for the class is off."""
+
+
+def _declared(name: str) -> str:
+    if name not in OPTIONAL:
+        raise KeyError(f"{name!r} is not an optional member of the block protocol "
+                       f"(declared: {', '.join(OPTIONAL)})")
+    return name
+
+
+def has(block: Any, name: str) -> bool:
+    """Whether `block` has the optional protocol member `name`."""
+    return hasattr(block, _declared(name))
+
+
+def member(block: Any, name: str) -> Any:
+    """The optional protocol member `name` of `block`, or None where it has none."""
+    return getattr(block, _declared(name), None)
+
+
+def not_a_block(block: Any) -> str | None:
+    """Why `block` is not a block (the first required member it lacks), or None."""
+    for name in REQUIRED:
+        if not hasattr(block, name):
+            return f"{getattr(block, 'name', block)!r} is not a block: it has no '{name}'"
+    return None
+
+
+def replaced_on_instance(block: Any) -> bool:
+    """Whether one of the called methods is set on this instance, replacing its class's."""
+    own = vars(block)
+    return any(name in own for name in METHODS)

@@ -1,14 +1,14 @@
-// The native execution engine of cosim.Master (issue 13): the same schedule, zero-order hold,
-// multi-rate, log and stop rules as the Python master (cosim/master.py), with no Python per
-// step unless a block has no native kernel (then that block is called back: a "mixed" run).
+// The native execution engine of cosim.Master: the same schedule, zero-order hold, multi-rate,
+// log and stop rules as the Python master (cosim/core/master.py), with no Python per step
+// unless a block has no native kernel (then that block is called back: a "mixed" run).
 //
-// cosim/engine.py compiles a Master into an Engine: one signal buffer per output port (numpy
-// arrays owned by Python; an FMU's ports are views of the FMU block's own output buffer, so
-// fmi2GetReal writes where the Python block would), per schedule call the block and the
-// ports mask, per block its update and period, the log row segments. `run(n)` then executes
-// up to n steps into the preallocated numpy log, returning to Python between chunks (stop
-// flag, LogSink flush, progress bar). Messages are composed in Python from what run()
-// reports, so both engines word them the same.
+// cosim/core/native_engine.py compiles a Plan (cosim/core/plan.py) into an Engine: one signal
+// buffer per output port (numpy arrays owned by Python; an FMU's ports are views of the FMU
+// block's own output buffer, so fmi2GetReal writes where the Python block would), per
+// schedule call the block and the ports mask, per block its update and period, the log row
+// segments. `run(n)` then executes up to n steps into the preallocated numpy log, returning
+// to Python between chunks (stop flag, LogSink flush, progress bar). Messages are composed in
+// Python (cosim/core/run.py) from what run() reports, so both engines word them the same.
 #include <Python.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
@@ -53,7 +53,8 @@ nb::object fetch_error() {
 // ------------------------------------------------------------------------------ FMU kernel
 // The FMU called through its FMI C API with the instance (component) and entry points of the
 // FMUBlock's own fmpy slave: the same calls, value references and order as FMUBlock's
-// partial_outputs/evaluator/update (cosim/fmu_block.py), so the results are bit-identical.
+// partial_outputs/evaluator/update through its FMI adapter (cosim/core/fmu_block.py,
+// cosim/core/fmi.py), so the results are bit-identical.
 using fmi2SetReal_t = int (*)(void*, const unsigned int*, size_t, const double*);
 using fmi2GetReal_t = int (*)(void*, const unsigned int*, size_t, double*);
 using fmi2DoStep_t = int (*)(void*, double, double, int);
@@ -61,7 +62,7 @@ using fmi3SetFloat64_t = int (*)(void*, const uint32_t*, size_t, const double*, 
 using fmi3GetFloat64_t = int (*)(void*, const uint32_t*, size_t, double*, size_t);
 using fmi3DoStep_t = int (*)(void*, double, double, bool, bool*, bool*, bool*, double*);
 
-struct FmuCall {  // FMUBlock._plan of one schedule call, as offsets
+struct FmuCall {  // FMUBlock.native_call of one schedule call
   uint64_t mask;
   bool sets;     // the ports depend on inputs: set them first
   bool current;  // ... on all of them: update() need not set them again at this instant
@@ -247,11 +248,11 @@ Array writable(nb::handle h, const std::string& what) {
 enum Status : int { CHUNK = 0, FULL = 1, DONE = 2, NONFINITE = 3, FAILED = 4, STOPPED = 5 };
 enum Phase : int { PH_SIGNAL = -1, PH_OUTPUTS = 0, PH_ON_STEP = 1, PH_UPDATE = 2 };
 
-struct PyBlock {  // a block with no native kernel, called back (cosim/engine.py builds it)
+struct PyBlock {  // a block with no native kernel, called back (native_engine.py builds it)
   nb::object name;      // block name (str)
   nb::object inputs;    // its inputs mapping: numpy views of the drivers' signal buffers
   nb::object update;    // bound update method, or None (its body is empty)
-  nb::object as_output; // cosim.engine._as_output(block, port, array, width)
+  nb::object as_output; // native_engine._as_output(block, port, array, width)
   std::vector<nb::object> port_names;
   std::vector<size_t> widths;
   std::vector<double*> sig;           // the engine's buffer of each output port
@@ -485,7 +486,7 @@ class Engine {
     return FAILED;
   }
 
-  // One Python outputs call, with the Python master's binding rules (cosim/master.py,
+  // One Python outputs call, with the Python master's binding rules (cosim/core/master.py,
   // _Call.evaluate): a port's first call binds the returned array (the signal consumers
   // read); at every later call an array that is not the bound one is copied into it. The
   // identity is checked at every call, as the Python master does, so a block that switches
