@@ -79,12 +79,6 @@ class PoolError(OSError):
     """The Dask cluster could not be started or reached."""
 
 
-class _Stop(BaseException):
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
-
-
 @dataclass
 class Task:
     """One run for the pool: `fn(*args)` on a worker; `name` is what the user sees."""
@@ -109,21 +103,33 @@ class Execution:
     wall_time_s: float = 0.0
 
 
+class StopSignals:
+    """The first SIGINT or SIGTERM while a study runs, recorded, never raised: the study
+    looks at `signum` between its stages and in its wait for runs, so no stage (the cluster's
+    start, its close, a manifest being written) is cut in half by an exception. Later
+    signals are ignored until the study has written what finished."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+
 @contextlib.contextmanager
-def _signals_raise() -> Iterator[None]:
-    """SIGINT and SIGTERM raise _Stop in the main thread while the block runs; the first one
-    also makes later ones ignored, so the clean-up that follows is not interrupted."""
-
-    def handler(signum: int, frame: Any) -> None:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise _Stop(signum)
-
+def stop_signals(stop: StopSignals | None = None) -> Iterator[StopSignals]:
+    """SIGINT and SIGTERM recorded in a StopSignals (a new one, or `stop` when a caller
+    already holds one: then nothing is changed) while the block runs."""
+    if stop is not None:
+        yield stop
+        return
+    stop = StopSignals()
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in old:
-        signal.signal(s, handler)
+        signal.signal(s, stop)
     try:
-        yield
+        yield stop
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -216,36 +222,47 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
             dashboard_address: str = ":8787", echo: Callable[[str], Any] = print,
             progress: bool = False, label: str = "runs",
             on_result: Callable[[Task, dict[str, Any] | None, str | None], Any] | None = None,
+            on_ready: Callable[[], Any] | None = None, stop: StopSignals | None = None,
             ) -> Execution:
     """Run `tasks` on Dask and call `on_result(task, result, error)` in this thread as each
-    ends (error: the infrastructure lost it, e.g. its worker died twice). SIGINT/SIGTERM
-    stop it: running tasks are cancelled and `Execution.signum` says which signal."""
+    ends (error: the infrastructure lost it, e.g. its worker died twice). `on_ready()` is
+    called once the cluster is up (or at once when there is nothing to run, or a signal
+    came first), before any task: a caller writes its output folder there, so that a
+    cluster that cannot be started or reached (PoolError) leaves the folder as it was.
+    SIGINT/SIGTERM (recorded in `stop`, or in one of its own) stop it: running tasks are
+    cancelled and `Execution.signum` says which signal."""
     ex = Execution()
     t0 = time.perf_counter()
-    if not tasks:
-        return ex
     address = scheduler_address(scheduler)
     n = workers if workers is not None else default_workers()
     if n < 1:
         raise ValueError(f"--workers must be >= 1, got {n}")
     s = _Session(address, {t.key: t for t in tasks})
-    with _signals_raise(), _quiet_distributed():
+    with stop_signals(stop) as stop, _quiet_distributed():
         try:
-            _connect(s, n, dashboard_address)
-            _announce(s, ex, f"{len(tasks)} {label}", echo)
-            _submit(s, tasks)
-            if progress:
-                from tqdm import tqdm
+            if tasks and stop.signum is None:
+                _connect(s, n, dashboard_address)
+            if on_ready is not None:
+                on_ready()
+            if tasks and stop.signum is None:
+                _announce(s, ex, f"{len(tasks)} {label}", echo)
+                _submit(s, tasks)
+            if tasks and stop.signum is None:
+                if progress:
+                    from tqdm import tqdm
 
-                s.bar = tqdm(total=len(tasks), unit="run", file=sys.stderr, dynamic_ncols=True,
-                             desc=label)
-            _collect(s, ex, echo, on_result)
-        except _Stop as stop:
-            ex.signum = stop.signum
+                    s.bar = tqdm(total=len(tasks), unit="run", file=sys.stderr,
+                                 dynamic_ncols=True, desc=label)
+                _collect(s, ex, echo, on_result, stop)
         finally:
-            _close(s, stopped=ex.signum is not None)
+            _close(s, stopped=stop.signum is not None)
+        ex.signum = stop.signum
     ex.wall_time_s = time.perf_counter() - t0
     return ex
+
+
+# How long a scheduler address may take to answer as a Dask scheduler.
+CONNECT_TIMEOUT_S = 10.0
 
 
 def _connect(s: _Session, n: int, dashboard_address: str) -> None:
@@ -254,28 +271,83 @@ def _connect(s: _Session, n: int, dashboard_address: str) -> None:
     import distributed
 
     if s.address is not None:
-        try:
-            s.client = distributed.Client(s.address, timeout="20s")
-        except OSError as exc:
-            raise PoolError(f"--scheduler {s.address}: cannot connect: {exc}") from None
+        s.client = _remote_client(s.address)
         return
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
-        # Ctrl-C in a terminal signals the whole process group: the local workers ignore
-        # SIGINT (inherited while they start, and set by IgnoreSigint in those the nanny
-        # restarts); this process stops them.
-        handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # This process records SIGINT (StopSignals); the local workers are made to ignore
+        # it (IgnoreSigint) so that Ctrl-C in a terminal, which signals the whole process
+        # group, leaves stopping them to this process.
         try:
             s.cluster = distributed.LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True,
                 dashboard_address=dashboard_address,
                 silence_logs=logging.CRITICAL, env=_worker_env())
         except Exception as exc:
-            raise PoolError(f"cannot start a local Dask cluster of {n} "
-                            f"worker(s): {type(exc).__name__}: {exc}") from None
-        finally:
-            signal.signal(signal.SIGINT, handler)
+            raise PoolError(f"cannot start a local Dask cluster of {n} worker(s) "
+                            f"(--dashboard-address {dashboard_address}?): "
+                            f"{type(exc).__name__}: {_one_line(exc)}") from None
     s.client = distributed.Client(s.cluster)
     s.client.register_plugin(IgnoreSigint(), name="soacosim-ignore-sigint")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())[:300]
+
+
+def _remote_client(address: str) -> Any:
+    """A client of the scheduler at `address`, within CONNECT_TIMEOUT_S whatever answers
+    there: a closed port is refused at once, and a server that is not a Dask scheduler
+    (an HTTP server keeps the handshake waiting; random bytes read as a message length of
+    exabytes) is named in one line, not a hang or a MemoryError."""
+    import threading
+
+    import distributed
+
+    _probe(address)
+    box: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = distributed.Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
+        except BaseException as exc:  # handed to the caller's thread
+            box["error"] = exc
+
+    # The handshake runs in a thread: Dask's own timeout does not cover a server that
+    # accepts the connection and never answers in Dask's protocol.
+    t = threading.Thread(target=connect, name="soacosim-connect", daemon=True)
+    t.start()
+    t.join(CONNECT_TIMEOUT_S + 5.0)
+    if "client" in box:
+        return box["client"]
+    what = ("no answer in Dask's protocol within "
+            f"{CONNECT_TIMEOUT_S + 5.0:.0f} s" if t.is_alive() else
+            f"{type(box['error']).__name__}: {_one_line(box['error'])}")
+    if isinstance(box.get("error"), MemoryError | ValueError | TypeError | KeyError):
+        what = f"the reply is not Dask's protocol ({what})"
+    raise PoolError(f"--scheduler {address}: cannot connect: {what}; is a Dask scheduler "
+                    f"listening there (`dask scheduler` prints its address)?")
+
+
+def _probe(address: str) -> None:
+    """Refuse at once a tcp:// address whose port takes no connection."""
+    import socket
+
+    from distributed.comm import parse_address, parse_host_port
+
+    try:
+        proto, loc = parse_address(address)
+        host, port = parse_host_port(loc) if proto == "tcp" else (None, None)
+    except (ValueError, TypeError):
+        raise PoolError(f"--scheduler {address}: not an address like "
+                        f"tcp://host:8786") from None
+    if host is None:
+        return
+    try:
+        socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise PoolError(f"--scheduler {address}: cannot connect: "
+                        f"{exc.strerror or _one_line(exc) or type(exc).__name__}; is a Dask "
+                        f"scheduler listening there?") from None
 
 
 def _announce(s: _Session, ex: Execution, what: str, echo: Callable[[str], Any]) -> None:
@@ -309,15 +381,16 @@ def _submit(s: _Session, tasks: list[Task]) -> None:
 
 
 def _collect(s: _Session, ex: Execution, echo: Callable[[str], Any],
-             on_result: Callable[[Task, dict[str, Any] | None, str | None], Any] | None
-             ) -> None:
-    """Take each run's result as it ends, in this thread, reporting worker deaths between."""
+             on_result: Callable[[Task, dict[str, Any] | None, str | None], Any] | None,
+             stop: StopSignals) -> None:
+    """Take each run's result as it ends, in this thread, reporting worker deaths between;
+    until every run ended or a signal came (`stop`)."""
     import distributed
 
     n_failed = 0
     ac = distributed.as_completed(s.futures)
     remaining = len(s.futures)
-    while remaining:
+    while remaining and stop.signum is None:
         batch = ac.next_batch(block=False) if ac.has_ready() else []
         _report_deaths(s.deaths, s.known, s.by_key, ex, echo, s.bar)
         if not batch:
@@ -444,23 +517,39 @@ def run_to_folder(sc: Any, target: Path, *, plot: bool, engine: str | None = Non
 def prepare_target(out: Path, *, overwrite: bool, resume: bool) -> dict[str, Any] | None:
     """Make `out` ready for a study: refuse a non-empty folder unless overwrite (the old one
     is removed whole) or resume (its manifest is returned). Checked before any work."""
+    old = check_study_target(out, overwrite=overwrite, resume=resume)
+    make_study_target(out, overwrite=overwrite)
+    return old
+
+
+def check_study_target(out: Path, *, overwrite: bool, resume: bool) -> dict[str, Any] | None:
+    """prepare_target's checks, changing nothing: refuse what `out` cannot be; with
+    `resume`, its manifest."""
     if overwrite and resume:
         raise ValueError("--overwrite and --resume exclude each other")
     mode = "overwrite" if overwrite else "resume" if resume else "new"
     check_target(out, mode)
-    old = None
-    if out.exists() and any(out.iterdir()):
-        if overwrite:
-            aside = out.with_name(f".{out.name}.old-{os.getpid()}")
-            os.replace(out, aside)
+    if resume and out.exists() and any(out.iterdir()):
+        old = read_manifest(out)
+        if old is None or "runs" not in old:
+            raise OutputError(f"--out {out}: --resume needs a study folder with "
+                              f"manifest.json; this one has none (use --overwrite)")
+        return old
+    return None
+
+
+def make_study_target(out: Path, *, overwrite: bool) -> None:
+    """prepare_target's changes, once the checks passed and the cluster is up: an old
+    folder removed whole with `overwrite` (a symlink `out` itself is replaced, never
+    followed), then `out` made."""
+    if overwrite and (out.is_symlink() or (out.exists() and any(out.iterdir()))):
+        aside = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, aside)
+        if aside.is_symlink():
+            aside.unlink()
+        else:
             shutil.rmtree(aside, ignore_errors=True)
-        else:  # resume
-            old = read_manifest(out)
-            if old is None or "runs" not in old:
-                raise OutputError(f"--out {out}: --resume needs a study folder with "
-                                  f"manifest.json; this one has none (use --overwrite)")
     out.mkdir(parents=True, exist_ok=True)
-    return old
 
 
 def remove_stale_temporaries(out: Path) -> None:

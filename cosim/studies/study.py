@@ -20,14 +20,17 @@ from ..results.outputs import (
 )
 from ..scenario import SCENARIO_DIR, load
 from .pool import (
+    StopSignals,
     StudyInterrupted,
     Task,
+    check_study_target,
     content_hash,
     execute,
-    prepare_target,
+    make_study_target,
     remove_stale_temporaries,
     run_to_folder,
     scenario_hash,
+    stop_signals,
     worker_identity,
 )
 from .thesis import (
@@ -90,6 +93,24 @@ def _reusable(out: Path, name: str, h: str, old: dict[str, Any] | None
         return json.loads((folder / "summary.json").read_text())
     except (OSError, ValueError):
         return None
+
+
+def _finished_folder(folder: Path, data: dict[str, Any], plot: bool
+                     ) -> dict[str, Any] | None:
+    """The record of a run folder that verifies against its own manifest and ran `data`
+    (with figures when `plot`), or None."""
+    if not verify(folder):
+        return None
+    try:
+        meta = json.loads((folder / "metadata.json").read_text())
+        rec = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or not isinstance(rec, dict):
+        return None
+    same = (json.dumps(meta.get("scenario"), sort_keys=True, default=str)
+            == json.dumps(data, sort_keys=True, default=str))
+    return rec if same and bool(rec.get("figures")) == plot else None
 
 
 def study_cases(cases: list[str] | None = None, recommended: bool = True,
@@ -167,6 +188,18 @@ class _StudyRuns:
             self.echo(f"[{self.done}/{len(self.names)}] {n}: FAILED: {self.errors[n]}")
         self.checkpoint()
 
+    def recover(self, plot: bool, duration: float | None) -> None:
+        """Runs a stopped study did not hear back from whose folders finished anyway (during
+        the shutdown): complete when the folder verifies and holds this run's scenario."""
+        for n in self.names:
+            if self.status[n] != "interrupted":
+                continue
+            rec = _finished_folder(self.out / n, study_scenario(n, duration).data, plot)
+            if rec is not None:
+                self.records[n] = rec
+                self.status[n] = "complete"
+                self.echo(f"{n}: finished during the shutdown; kept")
+
     def missing(self) -> list[str]:
         return [n for n in self.names if self.status[n] != "complete"]
 
@@ -191,38 +224,59 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
     if duration is not None and not duration > 0:
         raise ValueError(f"--duration must be > 0 seconds, got {duration}")
-    all_names = study_cases(cases, recommended, inertial)
+    with stop_signals() as stop:
+        outcome = _run_study(out, stop, jobs=jobs, plot=plot, cases=study_cases(
+            cases, recommended, inertial), scheduler=scheduler, echo=echo,
+            overwrite=overwrite, resume=resume, dashboard_address=dashboard_address,
+            progress=progress, duration=duration, engine=engine)
+    if stop.signum is not None:
+        raise StudyInterrupted(stop.signum, outcome)
+    return outcome
+
+
+def _run_study(out: Path, stop: StopSignals, *, jobs: int, plot: bool, cases: list[str],
+               scheduler: str | None, echo: Any, overwrite: bool, resume: bool,
+               dashboard_address: str, progress: bool, duration: float | None,
+               engine: str | None) -> dict[str, Any]:
+    """run_study's stages, with SIGINT/SIGTERM recorded in `stop`: nothing in `out` is
+    changed until the cluster is up (or a signal came first)."""
     # Loading every scenario first: a bad case name fails before any work.
-    hashes = {n: _study_entry_hash(n, plot, duration) for n in all_names}
-    old = prepare_target(out, overwrite=overwrite, resume=resume)
+    hashes = {n: _study_entry_hash(n, plot, duration) for n in cases}
+    old = check_study_target(out, overwrite=overwrite, resume=resume)
     if old is not None and old.get("kind") not in (None, "study"):
         raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a study")
-    runs = _StudyRuns(out, all_names, hashes, now(), echo)
+    runs = _StudyRuns(out, cases, hashes, now(), echo)
     t0 = time.perf_counter()
     runs.reuse(old)
-    runs.checkpoint()
-    todo = [n for n in all_names if n not in runs.records]
+    todo = [n for n in cases if n not in runs.records]
     tasks = [Task(n, ("soacosim-study", i), study_task,
                   (n, str(out.resolve()), plot, duration, engine))
              for i, n in enumerate(todo)]
+    ready = []
+
+    def on_ready() -> None:
+        make_study_target(out, overwrite=overwrite)
+        runs.checkpoint()
+        ready.append(True)
+
     ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
-                 echo=echo, progress=progress, label="runs", on_result=runs.on_result)
+                 echo=echo, progress=progress, label="runs", on_result=runs.on_result,
+                 on_ready=on_ready, stop=stop)
+    if not ready:  # stopped before the cluster was up
+        on_ready()
     remove_stale_temporaries(out)
+    runs.recover(plot, duration)
     sim_wall = time.perf_counter() - t0
-    interrupted = ex.signum is not None
-    everything, checks = _write_study_files(runs, plot, interrupted, sim_wall)
-    final = ("interrupted" if interrupted else "failed" if runs.missing() else "complete")
+    everything, checks = _write_study_files(runs, plot, stop.signum is not None, sim_wall)
+    final = ("interrupted" if stop.signum is not None else
+             "failed" if runs.missing() else "complete")
     runs.checkpoint(final)
-    outcome = {"records": everything, "checks": checks,
-               "wall_time_s": time.perf_counter() - t0, "simulation_wall_time_s": sim_wall,
-               "computed": [n for n in todo if n in ex.results or n in ex.errors],
-               "reused": runs.reused, "failed": dict(runs.errors),
-               "not_complete": runs.missing(), "worker_deaths": ex.deaths,
-               "status": final}
-    if interrupted:
-        assert ex.signum is not None
-        raise StudyInterrupted(ex.signum, outcome)
-    return outcome
+    return {"records": everything, "checks": checks,
+            "wall_time_s": time.perf_counter() - t0, "simulation_wall_time_s": sim_wall,
+            "computed": [n for n in todo if n in ex.results or n in ex.errors],
+            "reused": runs.reused, "failed": dict(runs.errors),
+            "not_complete": runs.missing(), "worker_deaths": ex.deaths,
+            "status": final}
 
 
 def _write_study_files(runs: _StudyRuns, plot: bool, interrupted: bool, sim_wall: float

@@ -46,13 +46,16 @@ from ..results.outputs import (
 from ..scenario import SCHEMA, Scenario, ScenarioError, check, load
 from ..scenario.schema import _explicit
 from .pool import (
+    StopSignals,
     StudyInterrupted,
     Task,
+    check_study_target,
     execute,
-    prepare_target,
+    make_study_target,
     remove_stale_temporaries,
     run_to_folder,
     scenario_hash,
+    stop_signals,
     worker_identity,
 )
 
@@ -524,44 +527,68 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     scenario's `[master] engine`) is every run's master engine (not part of a run's hash).
     SIGINT/SIGTERM: the finished rows are written, then StudyInterrupted is raised."""
     sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep)
-    out = Path(out)
-    old = prepare_target(out, overwrite=overwrite, resume=resume)
+    with stop_signals() as stop:
+        outcome = _run_sweep(sw, Path(out), stop, workers=workers, scheduler=scheduler,
+                             overwrite=overwrite, resume=resume, keep_logs=keep_logs,
+                             plot=plot, progress=progress,
+                             dashboard_address=dashboard_address, echo=echo, engine=engine)
+    if stop.signum is not None:
+        raise StudyInterrupted(stop.signum, outcome)
+    return outcome
+
+
+def _run_sweep(sw: Sweep, out: Path, stop: StopSignals, *, workers: int | None,
+               scheduler: str | None, overwrite: bool, resume: bool, keep_logs: bool,
+               plot: bool, progress: bool, dashboard_address: str, echo: Any,
+               engine: str | None) -> dict[str, Any]:
+    """run_sweep's stages, with SIGINT/SIGTERM recorded in `stop`: nothing in `out` is
+    changed until the cluster is up (or a signal came first)."""
+    old = check_study_target(out, overwrite=overwrite, resume=resume)
     if old is not None and old.get("kind") not in (None, "sweep"):
         raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a sweep")
     started = now()
     t0 = time.perf_counter()
     rows, reused = _reusable_rows(sw, out, old, keep_logs)
-    if reused:
-        echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
-             f"{len(sw.runs) - len(reused)} to compute")
-    if sw.path is not None:
-        atomic_write_text(out / "sweep.toml", sw.path.read_text())
-    # The journal holds the rows finished in this session until results.parquet does.
-    if reused:
-        write_results(out, sw, list(rows.values()))
-    (out / JOURNAL).unlink(missing_ok=True)
     status = {run.name: ("complete" if run.name in rows else "interrupted")
               for run in sw.runs}
-    _write_sweep_manifest(out, sw, status, started, "running")
     runs_dir = out / "runs"
-    if keep_logs:
-        runs_dir.mkdir(exist_ok=True)
     todo = [run for run in sw.runs if run.name not in rows]
     tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
                   (run.data, str(run.path.resolve()) if run.path else None,
                    str((runs_dir / run.name).resolve()) if keep_logs else None, sw.metrics,
                    engine, run.index))
              for run in todo]
-    with open(out / JOURNAL, "a") as journal:
+    with contextlib.ExitStack() as files:
+        journal: list[Any] = []
+
+        def on_ready() -> None:
+            make_study_target(out, overwrite=overwrite)
+            if reused:
+                echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
+                     f"{len(sw.runs) - len(reused)} to compute")
+            if sw.path is not None:
+                atomic_write_text(out / "sweep.toml", sw.path.read_text())
+            # The journal holds the rows finished in this session until results.parquet
+            # does.
+            if reused:
+                write_results(out, sw, list(rows.values()))
+            (out / JOURNAL).unlink(missing_ok=True)
+            _write_sweep_manifest(out, sw, status, started, "running")
+            if keep_logs:
+                runs_dir.mkdir(exist_ok=True)
+            journal.append(files.enter_context(open(out / JOURNAL, "a")))
+
         ex = execute(tasks, workers=workers, scheduler=scheduler,
                      dashboard_address=dashboard_address, echo=echo, progress=progress,
-                     label=f"sweep {sw.name}",
+                     label=f"sweep {sw.name}", on_ready=on_ready, stop=stop,
                      on_result=_journal_rows(sw, journal, rows, status))
+        if not journal:  # stopped before the cluster was up
+            on_ready()
     if keep_logs:
         remove_stale_temporaries(runs_dir)
     write_results(out, sw, list(rows.values()))
     (out / JOURNAL).unlink(missing_ok=True)
-    interrupted = ex.signum is not None
+    interrupted = stop.signum is not None
     figures: list[str] = []
     if plot and not interrupted:
         figures = [p.name for p in sweep_figures(sw, list(rows.values()), out)]
@@ -570,15 +597,12 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     atomic_write_text(out / "report.md", sweep_report(sw, list(rows.values()), figures,
                                                       counts, interrupted))
     _write_sweep_manifest(out, sw, status, started,
-                          "interrupted" if interrupted else "complete", counts=counts)
-    outcome = {"runs": len(sw.runs), "computed": len(ex.results) + len(ex.errors),
-               "reused": len(reused), "counts": counts, "dashboard": ex.dashboard,
-               "worker_deaths": ex.deaths, "wall_time_s": time.perf_counter() - t0,
-               "results": str(out / RESULTS), "figures": figures}
-    if interrupted:
-        assert ex.signum is not None
-        raise StudyInterrupted(ex.signum, outcome)
-    return outcome
+                          "interrupted" if stop.signum is not None else "complete",
+                          counts=counts)
+    return {"runs": len(sw.runs), "computed": len(ex.results) + len(ex.errors),
+            "reused": len(reused), "counts": counts, "dashboard": ex.dashboard,
+            "worker_deaths": ex.deaths, "wall_time_s": time.perf_counter() - t0,
+            "results": str(out / RESULTS), "figures": figures}
 
 
 def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool
@@ -612,7 +636,7 @@ def _write_sweep_manifest(out: Path, sw: Sweep, status: dict[str, str], started:
                    **extra)
 
 
-def _journal_rows(sw: Sweep, journal: Any, rows: dict[str, dict[str, Any]],
+def _journal_rows(sw: Sweep, journal: list[Any], rows: dict[str, dict[str, Any]],
                   status: dict[str, str]) -> Any:
     """execute's `on_result`: each finished run's row into `rows` and, synced, one line of
     the journal, so that a kill loses no finished run."""
@@ -625,9 +649,9 @@ def _journal_rows(sw: Sweep, journal: Any, rows: dict[str, dict[str, Any]],
                    **run.values)
         rows[run.name] = row
         status[run.name] = row["status"]
-        journal.write(json.dumps(row) + "\n")
-        journal.flush()
-        os.fsync(journal.fileno())
+        journal[0].write(json.dumps(row) + "\n")
+        journal[0].flush()
+        os.fsync(journal[0].fileno())
 
     return on_result
 
