@@ -188,3 +188,153 @@ def test_degenerate_analysis_says_unstable(tmp_path):
     assert all(not j["sampled"]["stable"] for j in res["joints"])
     assert res["step"] is None
     assert any("UNSTABLE" in f for f in res["flags"])
+
+
+# ------------------------------------------------------------------ no stale state, no hang
+# A cluster that cannot be started or reached leaves --out as it found it; a scheduler
+# address that is not a Dask scheduler gives one line within a timeout; SIGINT at any moment
+# of a study gives exit 130, a manifest marked interrupted and a folder --resume continues.
+
+import contextlib  # noqa: E402
+import http.server  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+
+from dask_helpers import soacosim, spawned_workers, wait_until  # noqa: E402
+
+from cosim.results.outputs import read_manifest, verify  # noqa: E402
+
+STUDY = ("--jobs", "2", "--duration", "0.2", "--thesis-only", "--no-plots")
+N_STUDY = 14
+
+
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([SOACOSIM, *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "MPLBACKEND": "Agg"})
+
+
+def _one_line_rc_2(proc: subprocess.CompletedProcess, *names: str) -> str:
+    report = proc.stdout + proc.stderr
+    assert "Traceback" not in report, report
+    assert proc.returncode == 2, report
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, report
+    for n in names:
+        assert n in lines[0], report
+    return lines[0]
+
+
+@pytest.mark.parametrize("flags,names", [
+    (("--scheduler", "tcp://127.0.0.1:1"), ("--scheduler", "127.0.0.1:1", "refused")),
+    (("--dashboard-address", "bogus"), ("--dashboard-address", "bogus")),
+], ids=["closed-port", "bogus-dashboard"])
+def test_failed_cluster_start_leaves_the_folder_as_found(tmp_path, flags, names):
+    new = tmp_path / "new"
+    _one_line_rc_2(_cli("thesis", "--out", str(new), *STUDY, *flags), *names)
+    assert not new.exists()  # so a plain rerun is not refused
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "keep.txt").write_text("mine\n")
+    _one_line_rc_2(_cli("thesis", "--out", str(old), *STUDY, *flags, "--overwrite"), *names)
+    assert sorted(p.name for p in old.iterdir()) == ["keep.txt"]
+    sweep = tmp_path / "sweep"
+    _one_line_rc_2(_cli("sweep", "robustness_mass", "--out", str(sweep), "--no-plots",
+                        "--quiet", *flags), *names)
+    assert not sweep.exists()  # no journal.jsonl, sweep.toml or manifest.json left
+
+
+def _garbage_server(port_box: list[int]) -> socket.socket:
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    port_box.append(srv.getsockname()[1])
+
+    def serve() -> None:
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            with contextlib.suppress(OSError):
+                conn.sendall(os.urandom(4096))
+                time.sleep(0.5)
+                conn.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    return srv
+
+
+def test_scheduler_that_is_an_http_server_or_answers_garbage_is_one_line(tmp_path):
+    class Quiet(http.server.BaseHTTPRequestHandler):
+        def log_message(self, *args) -> None:
+            pass
+
+    http_srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=http_srv.serve_forever, daemon=True).start()
+    port: list[int] = []
+    garbage = _garbage_server(port)
+    try:
+        for addr in (f"tcp://127.0.0.1:{http_srv.server_address[1]}",
+                     f"tcp://127.0.0.1:{port[0]}"):
+            out = tmp_path / addr.rsplit(":", 1)[1]
+            t0 = time.monotonic()
+            line = _one_line_rc_2(_cli("thesis", "--out", str(out), *STUDY, "--scheduler",
+                                       addr, timeout=60), "--scheduler", addr)
+            assert time.monotonic() - t0 < 45, "the connection has a timeout"
+            assert "EiB" not in line and "allocate" not in line, line
+            assert not out.exists()
+    finally:
+        http_srv.shutdown()
+        garbage.close()
+
+
+def _runs(out: Path) -> list[dict]:
+    man = read_manifest(out)
+    return [] if man is None else man.get("runs", [])
+
+
+def _n_complete(out: Path) -> int:
+    return sum(r["status"] == "complete" for r in _runs(out))
+
+
+# (id, the moment to send SIGINT at: a predicate of the process and its --out)
+MOMENTS = [
+    ("cluster-start", lambda p, out: bool(spawned_workers(p.pid)) and not out.exists()),
+    ("first-run", lambda p, out: _n_complete(out) >= 1),
+    ("mid-run", lambda p, out: _n_complete(out) >= N_STUDY // 2),
+    ("last-run-running", lambda p, out: _n_complete(out) >= N_STUDY - 1),
+    ("all-complete-not-exited", lambda p, out: _n_complete(out) == N_STUDY
+     and (read_manifest(out) or {}).get("status") == "running"),
+]
+
+
+@pytest.mark.parametrize("moment", MOMENTS, ids=[m[0] for m in MOMENTS])
+def test_sigint_at_any_moment_of_a_study_is_130_interrupted_and_resumable(tmp_path, moment):
+    ident, when = moment
+    out = tmp_path / "study"
+    p = soacosim("thesis", "--out", str(out), *STUDY, "--dashboard-address", ":0",
+                 env={**os.environ, "MPLBACKEND": "Agg"})
+    wait_until(lambda: when(p, out), 180, f"the moment {ident}", p)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    report = f"rc {p.returncode}\n{stdout}\n{stderr}"
+    assert p.returncode == 130, report
+    assert "Traceback" not in stdout + stderr, report
+    assert "continue with --resume" in stderr.strip().splitlines()[-1], report
+    man = read_manifest(out)
+    assert man is not None and man["status"] == "interrupted", report
+    runs = man["runs"]
+    assert len(runs) == N_STUDY
+    # a run is listed complete exactly when its folder finished (also during the shutdown)
+    for r in runs:
+        assert (r["status"] == "complete") == verify(out / r["name"]), (r, report)
+    done = sum(r["status"] == "complete" for r in runs)
+    assert len(json.loads((out / "summary.json").read_text())) == done
+    assert f"{done} runs complete" in stderr, report
+    again = _cli("thesis", "--out", str(out), *STUDY, "--dashboard-address", ":0",
+                 "--resume", timeout=240)
+    assert "Traceback" not in again.stdout + again.stderr, again.stderr
+    assert f"computed {N_STUDY - done}, reused {done}" in again.stdout, again.stdout
+    assert read_manifest(out)["status"] == "complete"

@@ -65,9 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"soacosim: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # before a command's own handling of signals began
-        print(f"\nsoacosim {args.command}: interrupted by SIGINT before any work was "
-              f"written", file=sys.stderr)
+    except KeyboardInterrupt:  # outside a command's own handling of signals
+        print(f"\nsoacosim {args.command}: interrupted by SIGINT", file=sys.stderr)
         return 130
 
 

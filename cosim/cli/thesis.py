@@ -63,8 +63,9 @@ def cmd_thesis(args: argparse.Namespace) -> int:
     except StudyInterrupted as stop:
         o = stop.outcome
         return study_interrupted(
-            "thesis", stop, f"{len(o['records'])} runs complete, {len(o['not_complete'])} not "
-            f"({', '.join(o['not_complete'])})", "summary.json, report.md and manifest.json",
+            "thesis", stop, f"{len(o['records'])} runs complete, {len(o['not_complete'])} not"
+            + (f" ({', '.join(o['not_complete'])})" if o["not_complete"] else ""),
+            "summary.json, report.md and manifest.json",
             args.out)
     _print_table(out)
     if args.animate:

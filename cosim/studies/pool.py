@@ -319,11 +319,14 @@ def _remote_client(address: str) -> Any:
     t.join(CONNECT_TIMEOUT_S + 5.0)
     if "client" in box:
         return box["client"]
-    what = ("no answer in Dask's protocol within "
-            f"{CONNECT_TIMEOUT_S + 5.0:.0f} s" if t.is_alive() else
-            f"{type(box['error']).__name__}: {_one_line(box['error'])}")
-    if isinstance(box.get("error"), MemoryError | ValueError | TypeError | KeyError):
-        what = f"the reply is not Dask's protocol ({what})"
+    err = box.get("error")
+    if t.is_alive():
+        what = f"no answer in Dask's protocol within {CONNECT_TIMEOUT_S + 5.0:.0f} s"
+    elif isinstance(err, MemoryError | ValueError | TypeError | KeyError | IndexError):
+        # the reply's bytes read as Dask's frames: what they decode to means nothing
+        what = f"the reply is not Dask's protocol ({type(err).__name__} decoding it)"
+    else:
+        what = f"{type(err).__name__}: {_one_line(err)}"
     raise PoolError(f"--scheduler {address}: cannot connect: {what}; is a Dask scheduler "
                     f"listening there (`dask scheduler` prints its address)?")
 
