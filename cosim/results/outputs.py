@@ -24,6 +24,7 @@ import re
 import shutil
 import signal
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from importlib import metadata as importlib_metadata
@@ -316,7 +317,36 @@ def check_target(target: str | Path, mode: str = "new") -> Path:
         probe_dir = probe_dir.parent
     if not os.access(probe_dir, os.W_OK | os.X_OK):
         raise OutputRefused(f"--out {target}: {probe_dir} is not writable")
+    # Write access is not enough (root may write everywhere; /proc and /sys hold no
+    # folders): a folder made and removed there proves that one can be.
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".soacosim-probe-", dir=probe_dir))
+    except OSError as exc:
+        raise OutputRefused(f"--out {target}: cannot create a folder in {probe_dir}: "
+                            f"{exc.strerror or exc}") from None
     return target
+
+
+def refuse_replacing_cwd(target: str | Path) -> None:
+    """Refuse an output folder that is replaced whole (renamed away) when it is the current
+    directory or holds it: the shell would be left in a removed folder."""
+    here = Path.cwd().resolve()
+    t = Path(target).resolve()
+    if t == here or t in here.parents:
+        raise OutputRefused(f"--out {target}: is the current directory or holds it, and the "
+                            f"output folder is replaced whole; name a folder inside it, e.g. "
+                            f"--out {Path(target) / 'results'}")
+
+
+def remove_aside(path: Path) -> None:
+    """Move `path` aside (a hidden name beside it) and remove it: a symlink is unlinked,
+    never followed, so nothing outside it is touched and no `.NAME.old-PID` stays."""
+    aside = path.with_name(f".{path.name}.old-{os.getpid()}")
+    os.replace(path, aside)
+    if aside.is_symlink():
+        aside.unlink()
+    else:
+        shutil.rmtree(aside, ignore_errors=True)
 
 
 class RunFolder:
@@ -336,6 +366,7 @@ class RunFolder:
     def __init__(self, target: str | Path, *, overwrite: bool = False,
                  command: str | None = None) -> None:
         self.target = check_target(target, "overwrite" if overwrite else "new")
+        refuse_replacing_cwd(self.target)
         self.overwrite = overwrite
         self.command = command
         self.started = now()
@@ -367,8 +398,13 @@ class RunFolder:
                                         f"the run is kept in {self.tmp}")
             old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
             os.replace(self.target, old)
+        elif self.target.is_symlink():  # a dangling link is replaced by the folder
+            old = self.target.with_name(f".{self.target.name}.old-{os.getpid()}")
+            os.replace(self.target, old)
         os.replace(self.tmp, self.target)
-        if old is not None:
+        if old is not None and old.is_symlink():  # the link, not what it points to
+            old.unlink()
+        elif old is not None:
             shutil.rmtree(old, ignore_errors=True)
         return self.manifest
 

@@ -36,6 +36,8 @@ from ..results.outputs import (
     OutputError,
     check_target,
     read_manifest,
+    refuse_replacing_cwd,
+    remove_aside,
 )
 
 # ------------------------------------------------------------------ content hashes
@@ -532,6 +534,8 @@ def check_study_target(out: Path, *, overwrite: bool, resume: bool) -> dict[str,
         raise ValueError("--overwrite and --resume exclude each other")
     mode = "overwrite" if overwrite else "resume" if resume else "new"
     check_target(out, mode)
+    if overwrite:
+        refuse_replacing_cwd(out)
     if resume and out.exists() and any(out.iterdir()):
         old = read_manifest(out)
         if old is None or "runs" not in old:
@@ -546,12 +550,7 @@ def make_study_target(out: Path, *, overwrite: bool) -> None:
     folder removed whole with `overwrite` (a symlink `out` itself is replaced, never
     followed), then `out` made."""
     if overwrite and (out.is_symlink() or (out.exists() and any(out.iterdir()))):
-        aside = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, aside)
-        if aside.is_symlink():
-            aside.unlink()
-        else:
-            shutil.rmtree(aside, ignore_errors=True)
+        remove_aside(out)
     out.mkdir(parents=True, exist_ok=True)
 
 

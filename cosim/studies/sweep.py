@@ -259,7 +259,10 @@ def load_sweep(path: str | Path) -> Sweep:
     if not p.is_file():
         raise SweepError(f"no sweep file {path}")
     try:
-        raw = tomllib.loads(p.read_text())
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SweepError(f"{where}: not a sweep file: not UTF-8 text (byte {exc.start}); "
+                         f"a sweep is a TOML file (docs/sweeps.md)") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{where}: not valid TOML: {exc}") from None
     return parse_sweep(raw, p)
@@ -332,15 +335,23 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
                samples or 1, seed, metrics, tables["plot"], bases=bases)
     _check_plot(sw, where)
     sw.runs = _expand(sw, where)
-    if metrics is not None:
+    if metrics is not None or sw.plot.get("metric") is not None:
         known = set(_metric_names(sw))
-        for m in metrics:
-            if m not in known:
-                close = difflib.get_close_matches(m, sorted(known), n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise SweepError(f"{where}: metrics: unknown metric {m!r}{hint}; the run "
-                                 f"summary has: {', '.join(sorted(known))}")
+        for m in metrics or []:
+            _known_metric(m, known, f"{where}: metrics")
+        m = sw.plot.get("metric")
+        if m is not None:
+            # the figures draw a column of results.parquet: a kept metric
+            _known_metric(m, set(metrics) if metrics else known, f"{where}: [plot] metric")
     return sw
+
+
+def _known_metric(m: Any, known: set[str], what: str) -> None:
+    if isinstance(m, str) and m in known:
+        return
+    close = difflib.get_close_matches(str(m), sorted(known), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise SweepError(f"{what}: unknown metric {m!r}{hint}; allowed: {', '.join(sorted(known))}")
 
 
 def _check_plot(sw: Sweep, where: str) -> None:
@@ -371,6 +382,7 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
     rng = np.random.default_rng(sw.seed)
     draws = [{f.path: _draw(rng, f, dof) for f in sw.random} for _ in range(sw.samples)]
     runs = []
+    built: set[str] = set()
     combos = itertools.product(*[a.values for a in sw.axes])
     for combo in combos:
         for s, drawn in enumerate(draws):
@@ -380,6 +392,8 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
             i = len(runs)
             try:
                 sc = check(_apply(_given(base_sc), changes), base_sc.path)
+                _built_once(sc, dict(zip([a.path for a in sw.axes], combo, strict=True)),
+                            built)
             except ScenarioError as exc:
                 show = ", ".join(f"{k} = {v!r}" for k, v in changes.items())
                 raise SweepError(f"{where}: run {i} ({show}): {exc}") from None
@@ -389,6 +403,21 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
             runs.append(Run(i, f"r{i:05d}", values, s if sw.random else None, sc.data,
                             scenario_hash(sc.data, base_sc.path), base_sc.path))
     return runs
+
+
+def _built_once(sc: Scenario, changes: dict[str, Any], built: set[str]) -> None:
+    """The checks `soacosim run` makes when it builds the diagram (a per-joint list of the
+    robot's length, ...), once for each list value of the grid (a number always fits): a
+    wrong one is refused before any run, not a failed row."""
+    fresh = [f"{k}={json.dumps(v)}" for k, v in changes.items()
+             if isinstance(v, list) and f"{k}={json.dumps(v)}" not in built]
+    if not fresh:
+        return
+    from ..scenario import build_diagram
+
+    diagram, _ = build_diagram(sc)
+    diagram.blocks["plant"].close()
+    built.update(fresh)
 
 
 def _get(data: dict[str, Any], path: str) -> Any:
