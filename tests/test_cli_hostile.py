@@ -338,3 +338,135 @@ def test_sigint_at_any_moment_of_a_study_is_130_interrupted_and_resumable(tmp_pa
     assert "Traceback" not in again.stdout + again.stderr, again.stderr
     assert f"computed {N_STUDY - done}, reused {done}" in again.stdout, again.stdout
     assert read_manifest(out)["status"] == "complete"
+
+
+# ------------------------------------------------------------------ messages that name the file
+# Damaged or hostile inputs to the later commands: one line on stderr naming the file or
+# field (and what to do), exit code 2, nothing created.
+
+import re  # noqa: E402
+import shutil  # noqa: E402
+
+SHORT = '[controller]\ntype = "ctc"\n[master]\nduration = 0.05\n'
+
+
+def _arm_urdf(n: int) -> str:
+    """A serial arm of `n` revolute joints (z, then y axes), 0.3 m apart."""
+    links = "".join(
+        f'<link name="l{i}"><inertial><origin xyz="0 0 0.1"/><mass value="{2.0 + i}"/>'
+        f'<inertia ixx="0.05" iyy="0.05" izz="0.02" ixy="0" ixz="0" iyz="0"/></inertial>'
+        f'</link>' for i in range(1, n + 1))
+    joints = "".join(
+        f'<joint name="j{i}" type="revolute"><parent link="l{i - 1}"/><child link="l{i}"/>'
+        f'<origin xyz="0 0 0.3"/><axis xyz="{"0 0 1" if i == 1 else "0 1 0"}"/>'
+        f'<limit lower="-3" upper="3" effort="100" velocity="3"/></joint>'
+        for i in range(1, n + 1))
+    return f'<robot name="arm{n}"><link name="l0"/>{links}{joints}</robot>\n'
+
+
+@pytest.fixture(scope="module")
+def damaged(tmp_path_factory) -> dict[str, str]:
+    """A real run folder and damaged copies of it, a URDF run whose URDF then lost a joint,
+    and hostile sweep files."""
+    d = tmp_path_factory.mktemp("damaged")
+    (d / "short.toml").write_text(SHORT)
+    (d / "arm.urdf").write_text(_arm_urdf(3))
+    (d / "arm.toml").write_text(
+        'name = "arm"\n[plant]\nurdf = "arm.urdf"\n[trajectory]\ntype = "sines"\n'
+        'preset = "none"\namplitude = 0.1\nfrequency_hz = 0.5\n[limits]\ntorque = false\n'
+        '[master]\nduration = 0.05\n')
+    for scen, folder in (("short.toml", "run"), ("arm.toml", "arm")):
+        r = subprocess.run([SOACOSIM, "run", scen, "--out", folder, "--quiet"], cwd=d,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+    (d / "arm.urdf").write_text(_arm_urdf(2))  # the robot file replaced since the run
+    for name, damage in (
+            ("truncated_parquet", lambda f: f.joinpath("result.parquet").write_bytes(
+                f.joinpath("result.parquet").read_bytes()[:500])),
+            ("truncated_metadata", lambda f: f.joinpath("metadata.json").write_text(
+                f.joinpath("metadata.json").read_text()[:20])),
+            ("list_metadata", lambda f: f.joinpath("metadata.json").write_text("[1, 2]\n"))):
+        shutil.copytree(d / "run", d / name)
+        damage(d / name)
+    (d / "binary.toml").write_bytes(b"name = \"x\"\n" + bytes(range(128, 256)) * 4)
+    (d / "plot_metric.toml").write_text('name = "p"\nbase = "short.toml"\n[grid]\n'
+                                        '"controller.kp" = [100.0, 200.0]\n'
+                                        '[plot]\nmetric = "rms_eror_rad"\n')
+    (d / "kp_length.toml").write_text('name = "k"\nbase = "short.toml"\n[grid]\n'
+                                      '"controller.kp" = [[1.0, 2.0], 100.0]\n')
+    return {"root": str(d)}
+
+
+# (id, arguments, texts the one stderr line must contain); run in the fixture's folder
+MESSAGES: list[tuple[str, str, tuple[str, ...]]] = [
+    ("sweep-binary-file", "sweep binary.toml --out {out}", ("binary.toml", "UTF-8")),
+    ("animate-truncated-parquet", "animate truncated_parquet",
+     ("truncated_parquet/result.parquet", "truncated or damaged")),
+    ("animate-truncated-metadata", "animate truncated_metadata",
+     ("truncated_metadata/metadata.json", "truncated or damaged")),
+    ("animate-list-metadata", "animate list_metadata",
+     ("list_metadata/metadata.json", "list")),
+    ("sweep-unknown-plot-metric", "sweep plot_metric.toml --out {out} --quiet",
+     ("plot_metric.toml", "[plot] metric", "rms_eror_rad", "did you mean 'rms_error_rad'")),
+    ("sweep-grid-kp-length", "sweep kp_length.toml --out {out} --quiet",
+     ("kp_length.toml", "[controller].kp needs 1 or 6 values, got 2")),
+    ("animate-urdf-changed", "animate arm", ("arm.urdf", "changed since the run")),
+    ("run-out-dot", "run short.toml --out . --overwrite", ("--out .", "current directory")),
+    ("run-out-proc", "run short.toml --out /proc/x", ("--out /proc/x", "cannot create")),
+    ("thesis-out-proc", "thesis --out /proc/x --thesis-only", ("--out /proc/x",
+                                                                "cannot create")),
+]
+
+
+@pytest.mark.parametrize("case", MESSAGES, ids=[c[0] for c in MESSAGES])
+def test_damaged_input_is_one_line_naming_the_file(case, damaged):
+    ident, args, names = case
+    root = Path(damaged["root"])
+    out = root / "out" / ident
+    argv = [a.format(out=out) for a in args.split()]
+    r = subprocess.run([SOACOSIM, *argv], capture_output=True, text=True, timeout=300,
+                       cwd=root, env={**os.environ, "MPLBACKEND": "Agg"})
+    line = _one_line_rc_2(r, *names)
+    assert "Traceback" not in line and not out.exists(), line
+
+
+def test_out_dot_in_an_empty_folder_is_refused_clearly(damaged, tmp_path):
+    r = subprocess.run([SOACOSIM, "run", str(Path(damaged["root"]) / "short.toml"), "--out",
+                        "."], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    _one_line_rc_2(r, "--out .", "current directory")
+    assert not any(tmp_path.iterdir()) and not any(tmp_path.parent.glob(".*tmp-*"))
+
+
+def test_result_load_names_the_damaged_file(damaged):
+    from cosim.results.result import Result, ResultFileError
+
+    root = Path(damaged["root"])
+    for folder, name in (("truncated_parquet", "result.parquet"),
+                         ("truncated_metadata", "metadata.json"),
+                         ("list_metadata", "metadata.json")):
+        with pytest.raises(ResultFileError, match=re.escape(str(root / folder / name))):
+            Result.load(root / folder)
+
+
+def test_overwrite_of_a_symlink_out_leaves_no_stale_file(damaged, tmp_path):
+    from cosim.studies.pool import make_study_target
+
+    root = Path(damaged["root"])
+    for how in ("run", "study"):
+        target = tmp_path / f"target-{how}"
+        target.mkdir()
+        (target / "keep.txt").write_text("not ours\n")
+        link = tmp_path / f"outlink-{how}"
+        link.symlink_to(target)
+        if how == "run":
+            r = subprocess.run([SOACOSIM, "run", str(root / "short.toml"), "--out", str(link),
+                                "--overwrite", "--quiet"], capture_output=True, text=True,
+                               timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+            assert r.returncode == 0, r.stderr
+            assert (link / "result.parquet").is_file()
+        else:
+            make_study_target(link, overwrite=True)
+        assert link.is_dir() and not link.is_symlink()
+        assert sorted(p.name for p in target.iterdir()) == ["keep.txt"]  # never followed
+        stale = [p.name for p in tmp_path.iterdir() if ".old-" in p.name]
+        assert not stale, stale

@@ -319,6 +319,12 @@ def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
     for sig in ("plant.q", "traj.q_d"):
         if sig not in res:
             raise ValueError(f"run folder {d}: the log has no {sig}")
+    logged = res.widths()["plant.q"]
+    if logged != robot.dof:
+        urdf = (res.metadata.get(URDF_RECORD) or {}).get("path") or "its robot file"
+        raise ValueError(f"run folder {d}: the log has {logged} joints, the run's robot "
+                         f"{urdf} has {robot.dof} now: the URDF changed since the run; put "
+                         f"the run's URDF back to animate it")
     idx = frame_indices(res.time, fps)
     q, q_d = res["plant.q"][idx], res["traj.q_d"][idx]
     n = robot.dof

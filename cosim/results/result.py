@@ -174,6 +174,25 @@ class ParquetLog:
             self._file = None
 
 
+class ResultFileError(ValueError):
+    """A result file (result.parquet, metadata.json, ...) that cannot be read as one: the
+    message names the file and what is wrong with it."""
+
+
+def _read_metadata(path: Path) -> dict[str, Any]:
+    """metadata.json: a JSON object, else ResultFileError naming the file."""
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ResultFileError(f"{path}: not valid JSON (truncated or damaged: {exc}); run the "
+                              f"scenario again to write it") from None
+    if not isinstance(meta, dict):
+        raise ResultFileError(f"{path}: holds a JSON {type(meta).__name__}, not the object "
+                              f"(scenario, versions, ...) a run writes; damaged or not a "
+                              f"run's metadata") from None
+    return meta
+
+
 @dataclass
 class Result:
     """`time` (N,) and `signals` {"block.port": (N, width)}; `error` is set when the run
@@ -311,7 +330,7 @@ class Result:
         folder holds; metadata.json (when there) gives `metadata` and `error`."""
         d = Path(directory)
         meta_path = d / "metadata.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        meta = _read_metadata(meta_path) if meta_path.exists() else {}
         if format is None:
             format = next((f for f in RESULT_FORMATS if (d / f"result.{f}").exists()), None)
             if format is None:
@@ -336,9 +355,14 @@ class Result:
         import pyarrow.parquet as pq
 
         path = Path(path)
-        pf = pq.ParquetFile(path)
-        names = pf.schema_arrow.names
-        time = pf.read(columns=["time"]).column("time").to_numpy()
+        try:
+            pf = pq.ParquetFile(path)
+            names = pf.schema_arrow.names
+            time = pf.read(columns=["time"]).column("time").to_numpy()
+        except (OSError, ValueError, KeyError) as exc:  # pyarrow's ArrowInvalid, ...
+            raise ResultFileError(f"{path}: not a readable Parquet log (truncated or damaged: "
+                                  f"{' '.join(str(exc).split())[:200]}); run the scenario "
+                                  f"again to write it") from None
         return cls(np.array(time, dtype=float),
                    ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
 
