@@ -243,7 +243,7 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
     with stop_signals(stop) as stop, _quiet_distributed():
         try:
             if tasks and stop.signum is None:
-                _connect(s, n, dashboard_address)
+                _connect(s, n, dashboard_address, stop)
             if on_ready is not None:
                 on_ready()
             if tasks and stop.signum is None:
@@ -267,7 +267,23 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
 CONNECT_TIMEOUT_S = 10.0
 
 
-def _connect(s: _Session, n: int, dashboard_address: str) -> None:
+def _in_terminal_foreground() -> bool:
+    """True when this process is in the foreground process group of its terminal (where
+    Ctrl-C signals every process of the group)."""
+    try:
+        fd = os.open("/dev/tty", os.O_RDONLY | os.O_NOCTTY)
+    except OSError:
+        return False
+    try:
+        return os.tcgetpgrp(fd) == os.getpgrp()
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+def _connect(s: _Session, n: int, dashboard_address: str,
+             stop: StopSignals | None = None) -> None:
     """A client of a new local cluster of `n` workers, or of the scheduler at `s.address`."""
     import dask
     import distributed
@@ -276,18 +292,27 @@ def _connect(s: _Session, n: int, dashboard_address: str) -> None:
         s.client = _remote_client(s.address)
         return
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
-        # This process records SIGINT (StopSignals); the local workers are made to ignore
-        # it (IgnoreSigint) so that Ctrl-C in a terminal, which signals the whole process
-        # group, leaves stopping them to this process.
+        # Ctrl-C in a terminal signals the whole process group, the starting workers too:
+        # those that inherit SIGINT ignored stay quiet (IgnoreSigint covers the ones the
+        # nanny restarts later), but then a Ctrl-C during the start is not seen here. So
+        # the start ignores it only in a terminal's foreground group; anywhere else (a
+        # signal sent to this process alone) it is recorded like at any other moment.
+        handler = signal.getsignal(signal.SIGINT)
+        if _in_terminal_foreground():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
             s.cluster = distributed.LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True,
                 dashboard_address=dashboard_address,
                 silence_logs=logging.CRITICAL, env=_worker_env())
         except Exception as exc:
+            if stop is not None and stop.signum is not None:
+                return  # a worker stopped by the same Ctrl-C: the study was interrupted
             raise PoolError(f"cannot start a local Dask cluster of {n} worker(s) "
                             f"(--dashboard-address {dashboard_address}?): "
                             f"{type(exc).__name__}: {_one_line(exc)}") from None
+        finally:
+            signal.signal(signal.SIGINT, handler)
     s.client = distributed.Client(s.cluster)
     s.client.register_plugin(IgnoreSigint(), name="soacosim-ignore-sigint")
 
