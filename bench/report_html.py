@@ -25,7 +25,7 @@ from selenium.webdriver.chrome.service import Service
 # This folder holds bench/cosim.py: keep it from shadowing the cosim package.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).parent.resolve()]
 
-from cosim.animate import write_animation  # noqa: E402
+from cosim.report.animate import write_animation  # noqa: E402
 
 
 def browser() -> webdriver.Chrome:

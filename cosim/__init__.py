@@ -18,6 +18,7 @@ import importlib.util
 import sys
 import sysconfig as _sysconfig
 from pathlib import Path as _Path
+from typing import Any
 
 # Run from a source checkout, this folder lacks the compiled engine (cosim.core._engine) and
 # the installed header (include/): the installed package's folder supplies them, searched
@@ -44,7 +45,8 @@ MOVED = {
     "metrics": "cosim.report.metrics",
     "plots": "cosim.report.figures",
     "report_html": "cosim.report.html",
-    "animate": "cosim.report.animate",
+    # (cosim.animate, the animation module once, is the function `animate` below now:
+    # the module is cosim.report.animate.)
     "study": "cosim.studies.study",
     "thesis": "cosim.studies.thesis",
     "sweep": "cosim.studies.sweep",
@@ -95,5 +97,16 @@ from .core.native_block import NativeBlock
 from .core.protocol import Block, Port
 from .results.result import Result
 
+
+def animate(source: Any, **options: Any) -> Any:
+    """The 3D animation of a run, shown inline in Jupyter; `.save(path)` writes the page.
+    `source`: a run folder or a Result (in memory: pass `robot=` or `fmu=`). See
+    cosim.report.animate.animate (imported when first called: `import cosim` stays light)."""
+    from .report.animate import animate as _animate
+
+    return _animate(source, **options)
+
+
 __all__ = ["Block", "Constant", "Diagram", "DiagramError", "Master", "NativeBlock", "Port",
-           "Result", "SimulationError", "SimulationInterrupted", "UnitDelay", "simulate"]
+           "Result", "SimulationError", "SimulationInterrupted", "UnitDelay", "animate",
+           "simulate"]

@@ -11,8 +11,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cosim.animate import animation_html, frame_indices, load_run
 from cosim.cli import main
+from cosim.report.animate import animation_html, frame_indices, load_run
 from cosim.report_html import write_report_html
 from plant import Robot
 

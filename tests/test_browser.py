@@ -19,8 +19,8 @@ from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
 from selenium.webdriver.support.ui import Select
 
-from cosim.animate import load_run
 from cosim.cli import main
+from cosim.report.animate import load_run
 from cosim.report_html import write_report_html
 from cosim.study import run_study
 from plant import Robot

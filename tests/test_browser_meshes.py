@@ -23,8 +23,8 @@ from PIL import Image
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import Select
 
-from cosim.animate import load_run
 from cosim.cli import main
+from cosim.report.animate import load_run
 from cosim.report_html import write_report_html
 from plant import Robot
 

@@ -20,8 +20,8 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from cosim.animate import MESH_FACE_BUDGET, _mesh_parts, visual_data
 from cosim.cli import main
+from cosim.report.animate import MESH_FACE_BUDGET, _mesh_parts, visual_data
 from plant import Robot, Visual
 
 _spec = importlib.util.spec_from_file_location(

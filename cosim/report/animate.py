@@ -25,6 +25,7 @@ import base64
 import copy
 import functools
 import hashlib
+import html as htmllib
 import importlib.util
 import json
 import re
@@ -35,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ..results.display import Q_DESIRED_SIGNAL, Q_SIGNAL, tracking_signals
 from ..results.outputs import atomic_write_bytes, atomic_write_text
 from ..results.result import Result
 from .assets import inline
@@ -308,20 +310,37 @@ def _rounded(a: np.ndarray, digits: int) -> list[Any]:
 def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
                        meshes: list[dict[str, Any]] | None = None,
                        mesh_keys: dict[Any, int] | None = None) -> dict[str, Any]:
-    """What the page draws for one run: per frame the time, every body pose and the flange
-    (from robot.forward_kinematics of the logged q), the flange position exactly as
-    robot.tip_pose(q) gives it, desired flange, torques, errors; the robot's URDF visuals
-    (their mesh parts appended to `meshes`, the page's table, see `visual_data`). A visual
-    that cannot be drawn is warned about once (UserWarning naming file and link)."""
+    """What the page draws for the run in `run_dir` (see `result_animation_data`): the
+    robot and torque limits from the scenario its metadata.json records."""
     d = Path(run_dir)
     res = load_run(d)
     robot, limits = _robot_and_limits(res.metadata, d)
-    for sig in ("plant.q", "traj.q_d"):
+    for sig in (Q_SIGNAL, Q_DESIRED_SIGNAL):
         if sig not in res:
             raise ValueError(f"run folder {d}: the log has no {sig}")
+    sc = res.metadata["scenario"]
+    return result_animation_data(res, robot, limits, name=sc.get("name", d.name),
+                                 description=sc.get("description", ""), where=str(d), fps=fps,
+                                 meshes=meshes, mesh_keys=mesh_keys)
+
+
+def result_animation_data(res: Result, robot: Any, limits: np.ndarray, *, name: str,
+                          description: str = "", where: str = "the result",
+                          signals: tuple[str, str] = (Q_SIGNAL, Q_DESIRED_SIGNAL),
+                          fps: float = DEFAULT_FPS, meshes: list[dict[str, Any]] | None = None,
+                          mesh_keys: dict[Any, int] | None = None) -> dict[str, Any]:
+    """What the page draws for the log `res` of `robot` (`signals`: its q and q_d): per
+    frame the time, every body pose and the flange (from robot.forward_kinematics of the
+    logged q), the flange position exactly as robot.tip_pose(q) gives it, desired flange,
+    torques, errors; the robot's URDF visuals (their mesh parts appended to `meshes`, the
+    page's table, see `visual_data`). A visual that cannot be drawn is warned about once
+    (UserWarning naming file and link, after `where`)."""
     idx = frame_indices(res.time, fps)
-    q, q_d = res["plant.q"][idx], res["traj.q_d"][idx]
+    q, q_d = res[signals[0]][idx], res[signals[1]][idx]
     n = robot.dof
+    if q.shape[1] != n:
+        raise ValueError(f"{where}: {signals[0]} has {q.shape[1]} columns, the robot "
+                         f"{robot.name} has {n} joints: pass the robot that ran")
     poses = np.array([robot.forward_kinematics(qk) for qk in q])  # (F, n+1, 4, 4)
     tip, tip_d = robot.tip_positions(q), robot.tip_positions(q_d)
     # Per frame and body: origin (3) then rotation (9, row-major), rounded to 1 um / 1e-6:
@@ -331,7 +350,6 @@ def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
     tau_name = torque_signal(res)
     tau = res[tau_name][idx] if tau_name else np.zeros((len(idx), n))
     err = q_d - q
-    sc = res.metadata["scenario"]
     axes = np.array([robot.link(k)["axis"] for k in range(n)])
     points = poses[:, :, :3, 3].reshape(-1, 3)
     reach = float(np.max(np.linalg.norm(points, axis=1)))
@@ -339,10 +357,10 @@ def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
     visuals, lines, problems = visual_data(robot, [] if meshes is None else meshes,
                                            {} if mesh_keys is None else mesh_keys)
     for text in problems:
-        warnings.warn(f"{d}: {text}", UserWarning, stacklevel=2)
+        warnings.warn(f"{where}: {text}", UserWarning, stacklevel=2)
     return {
-        "name": sc.get("name", d.name),
-        "description": sc.get("description", ""),
+        "name": name,
+        "description": description,
         "robot": robot.name,
         "dof": n,
         "joint_names": robot.joint_names,
@@ -433,6 +451,126 @@ def write_animation(run_dirs: list[str | Path], out: str | Path, *, layout: str 
     atomic_write_text(out, animation_html(runs, layout=layout, library=library,
                                           meshes=meshes))
     return out
+
+
+class Animation:
+    """An animation page in memory (what `write_animation` writes): shown inline by
+    Jupyter (`_repr_html_`: an iframe whose srcdoc is the whole offline page), written by
+    `save`. `html` is the page."""
+
+    def __init__(self, html: str, *, height: int = 560) -> None:
+        self.html = html
+        self.height = int(height)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the page to `path` (under a temporary name, renamed when complete)."""
+        out = Path(path)
+        if out.is_dir():
+            raise ValueError(f"Animation.save: {out} is a directory, give a file name "
+                             "(e.g. animation.html)")
+        return atomic_write_text(out, self.html)
+
+    def _repr_html_(self) -> str:
+        # The page goes into an attribute: quotes and ampersands escaped, so no character
+        # of it can end the attribute or the iframe early.
+        page = htmllib.escape(self.html, quote=True)
+        return (f'<iframe srcdoc="{page}" style="width:100%;height:{self.height}px;border:0" '
+                'sandbox="allow-scripts" title="soacosim animation"></iframe>')
+
+    def __repr__(self) -> str:
+        return f"<soacosim Animation: {len(self.html)} characters; .save(path) writes it>"
+
+
+def robot_of_fmu(plant: Any) -> Any:
+    """The robot an FMU was built from, for drawing it: `plant` is the FMU file, its
+    FMUBlock, the Diagram holding it (its block `plant`, or its only FMU block) or that
+    diagram's Master. A URDF robot is read again from the URDF its build recorded
+    (resources/source.json); an FMU without that record must be of the IRB 6620."""
+    import zipfile
+
+    import fmu
+    from plant import Robot
+
+    path = _fmu_path(plant)
+    with zipfile.ZipFile(path) as z:
+        source = (json.loads(z.read("resources/source.json"))
+                  if "resources/source.json" in z.namelist() else None)
+    if source:
+        urdf = Path(source["urdf"])
+        if not urdf.is_file():
+            raise ValueError(f"the FMU {path} was built from the URDF {urdf}, which is not "
+                             "there any more: pass robot= (a plant.Robot) to animate it")
+        robot = Robot.from_urdf(urdf, base=source.get("base"), tip=source.get("tip"),
+                                lock=source.get("lock") or None)
+    else:
+        robot = Robot.irb6620()
+    try:
+        fmu.match_robot(path, robot)  # another geometry raises; other masses do not matter
+    except ValueError as exc:
+        raise ValueError(f"{exc}; the FMU records no URDF (resources/source.json) to read "
+                         "its robot from: pass robot= (a plant.Robot) to animate it") from None
+    return robot
+
+
+def _fmu_path(plant: Any) -> Path:
+    from ..core.fmu_block import FMUBlock
+
+    plant = getattr(plant, "diagram", plant)  # a Master: its diagram
+    blocks = getattr(plant, "blocks", None)
+    if isinstance(blocks, dict):
+        found = [b for b in blocks.values() if isinstance(b, FMUBlock)]
+        named = [b for b in found if b.name == Q_SIGNAL.split(".")[0]]
+        if len(named) == 1 or len(found) == 1:
+            plant = (named or found)[0]
+        else:
+            raise ValueError(f"fmu=: the diagram has {len(found)} FMU blocks "
+                             f"({', '.join(b.name for b in found) or 'none'}) and none named "
+                             "'plant': pass that block, its FMU file or robot=")
+    if isinstance(plant, FMUBlock):
+        return plant.path
+    if isinstance(plant, str | Path) and Path(plant).is_file():
+        return Path(plant)
+    raise ValueError(f"fmu=: expected an FMU file, an FMUBlock, a Diagram or a Master, got "
+                     f"{plant!r}")
+
+
+def animate(source: Result | str | Path, *, robot: Any = None, fmu: Any = None,
+            fps: float = DEFAULT_FPS, title: str | None = None) -> Animation:
+    """The 3D animation of a run, as an object Jupyter shows inline (`.save(path)` writes
+    the offline page `soacosim animate` writes). `source` is a run folder, a Result loaded
+    from one (`Result.load`; its metadata names the scenario, hence the robot) or a Result
+    of `Master.run` in memory: then pass the robot, as `robot=` (a plant.Robot) or `fmu=`
+    (the plant FMU: its file, FMUBlock, Diagram or Master)."""
+    if isinstance(source, str | Path):
+        meshes: list[dict[str, Any]] = []
+        run = run_animation_data(source, fps=fps, meshes=meshes, mesh_keys={})
+        return Animation(animation_html([run], title=title, meshes=meshes))
+    if not isinstance(source, Result):
+        raise TypeError(f"animate: expected a Result or a run folder, got {source!r}")
+    res, meta = source, source.metadata
+    signals = tracking_signals(res)
+    if signals is None:
+        raise ValueError(f"animate: the result logs no joint position and reference to draw "
+                         f"(plant.q and traj.q_d, or one '*.q' and one '*.q_d'); it logs "
+                         f"{', '.join(res.widths()) or 'nothing'}")
+    sc = meta.get("scenario") or {}
+    if robot is None and fmu is not None:
+        robot = robot_of_fmu(fmu)
+    if robot is None and sc:
+        where = Path(meta.get("scenario_file") or sc.get("name", "result"))
+        robot, limits = _robot_and_limits(meta, where)
+    elif robot is None:
+        raise ValueError("animate: this result (from Master.run, in memory) does not say "
+                         "which robot ran: pass robot= (a plant.Robot, e.g. "
+                         "Robot.irb6620()) or fmu= (the plant's FMU file, FMUBlock, Diagram "
+                         "or Master)")
+    else:
+        limits = np.asarray(robot.joint_limits.torque, dtype=float)
+    meshes = []
+    run = result_animation_data(res, robot, limits, name=sc.get("name", robot.name),
+                                description=sc.get("description", ""), signals=signals,
+                                fps=fps, meshes=meshes, mesh_keys={})
+    return Animation(animation_html([run], title=title, meshes=meshes))
 
 
 _TEMPLATE = """<!DOCTYPE html>

@@ -197,6 +197,13 @@ class Result:
     def __contains__(self, name: str) -> bool:
         return name in self.signals
 
+    def _repr_html_(self) -> str:
+        """The notebook view: a summary table (duration, step, engine, signals and their
+        widths) and the tracking error q_d - q as an inline figure (results/display.py)."""
+        from .display import summary_html
+
+        return summary_html(self)
+
     def widths(self) -> dict[str, int]:
         if isinstance(self.signals, ParquetSignals):
             return {k: len(v) for k, v in self.signals.columns.items()}
