@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from .description import readable_fmu
+from .description import readable_fmu, unit_of
 
 ROBOTS = ("irb6620",)
 PLATFORMS = ("linux64", "win64", "darwin64")  # fmu.PLATFORMS (not imported: startup time)
@@ -141,7 +141,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     for v in md.modelVariables:
         if args.causality and v.causality != args.causality:
             continue
-        rows.append((v.name, v.causality, v.variability, v.unit or "",
+        rows.append((v.name, v.causality, v.variability, unit_of(v) or "",
                      "" if v.start is None else str(v.start), v.description or ""))
     widths = [max(len(r[i]) for r in rows) for i in range(5)]
     for r in rows:

@@ -144,6 +144,11 @@ def parameter_starts(spec: dict[str, Any]) -> dict[str, list[float]]:
                 "q_min", "q_max", "qd_max", "tau_max"))]
             if bad:
                 raise ValueError(f"{g.field}: start values must be finite, got {bad}")
+    names = spec.get("joint_names") or [str(k + 1) for k in range(n)]
+    for k, (lo, hi) in enumerate(zip(starts["q_min"], starts["q_max"], strict=True)):
+        if lo > hi:  # the binary refuses it when initialisation ends, with this message
+            raise ValueError(f"joint {k + 1} ('{names[k]}'): q_min = {lo} is above q_max = "
+                             f"{hi} (an empty range); give q_min <= q_max")
     if starts["h_internal"][0] <= 0.0:
         raise ValueError(f"h_internal must be > 0, got {starts['h_internal'][0]}")
     return starts
@@ -331,14 +336,15 @@ def _scalar(v: Variable, inner: str, extra: str = "") -> str:
 
 
 def _limits(v: Variable) -> str:
-    """min / max attributes; a diagonal inertia element is >= 0."""
-    g = v.group
-    lim = "".join(f' {a}="{x}"' for a, x in (("min", g.minimum), ("max", g.maximum))
-                  if x is not None)
-    diagonal = ("Ixx", "Iyy", "Izz")
-    if g.field in ("inertia", "payload_inertia") and g.labels[v.index % 6] in diagonal:
-        lim = ' min="0.0"'
-    return lim
+    """min / max attributes (Variable.bounds)."""
+    return "".join(f' {a}="{x}"' for a, x in zip(("min", "max"), v.bounds, strict=True)
+                   if x is not None)
+
+
+def unit_of(v: Any) -> str | None:
+    """The unit of an fmpy model variable: its own `unit`, else its declared type's (FMI
+    3.0 descriptions, ours among them, put units on types in <TypeDefinitions>)."""
+    return v.unit or getattr(getattr(v, "declaredType", None), "unit", None)
 
 
 def _scalar_variable(v: Variable, starts: dict[str, list[float]], q_idx: list[int],

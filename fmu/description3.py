@@ -158,9 +158,27 @@ def _header3(spec: dict[str, Any], token: str) -> list[str]:
     ]
 
 
-def _type_definitions() -> list[str]:
-    """<TypeDefinitions>: the Enumeration types of the table's groups."""
+def unit_type(unit: str) -> str:
+    """The name of the <Float64Type> that carries `unit`: its quantity (Angle, Torque, ...)
+    where it has one, else Unit_ and the unit ("1": Dimensionless)."""
+    if unit in QUANTITIES:
+        return QUANTITIES[unit]
+    return "Dimensionless" if unit == "1" else "Unit_" + re.sub(r"\W", "_", unit)
+
+
+def _type_definitions(units: list[str]) -> list[str]:
+    """<TypeDefinitions>: a Float64Type per unit (quantity, unit, display unit: what every
+    importer reads, as the Reference FMUs declare them; the variables name it with
+    declaredType), then the Enumeration types of the table's groups."""
     out = ["  <TypeDefinitions>"]
+    for u in units:
+        attrs = [f"name={quoteattr(unit_type(u))}"]
+        if u in QUANTITIES:
+            attrs.append(f'quantity="{QUANTITIES[u]}"')
+        attrs.append(f"unit={quoteattr(u)}")
+        if u in DISPLAY_UNITS:
+            attrs.append(f'displayUnit="{DISPLAY_UNITS[u][0]}"')
+        out.append("    <Float64Type " + " ".join(attrs) + "/>")
     for field, (tname, items) in ENUMERATIONS.items():
         if field not in GROUP:
             continue
@@ -190,15 +208,13 @@ def _variable(v: Variable3, starts: dict[str, list[float]],
     if v.type == "Enumeration":
         attrs.append(f'declaredType="{ENUMERATIONS[g.field][0]}"')
     if v.type == "Float64" and v.unit:
-        attrs.append(f"unit={quoteattr(v.unit)}")
-        if v.unit in QUANTITIES:
-            attrs.append(f'quantity="{QUANTITIES[v.unit]}"')
-        if v.unit in DISPLAY_UNITS:
-            attrs.append(f'displayUnit="{DISPLAY_UNITS[v.unit][0]}"')
-    if g.minimum is not None:
-        attrs.append(f'min="{g.minimum}"')
-    if g.maximum is not None:
-        attrs.append(f'max="{g.maximum}"')
+        attrs.append(f"declaredType={quoteattr(unit_type(v.unit))}")
+    # An array holds one group's elements; an inertia element is a scalar of its own.
+    low, high = v.elements[0].bounds
+    if low is not None:
+        attrs.append(f'min="{low}"')
+    if high is not None:
+        attrs.append(f'max="{high}"')
     if g.field in _STATE_OF:
         attrs.append(f'derivative="{by_field[_STATE_OF[g.field]][0].vr}"')
     if g.causality == "input":
@@ -252,16 +268,18 @@ def model_description3(spec: dict[str, Any], token: str) -> str:
     by_field: dict[str, list[Variable3]] = {}
     for v in vs:
         by_field.setdefault(v.group.field, []).append(v)
+    units = sorted({"s"} | {v.unit for v in vs if v.unit and v.type == "Float64"})
     out = [
         *_header3(spec, token),
-        *d2.unit_definitions(sorted({v.unit for v in vs if v.unit})),
-        *_type_definitions(),
+        *d2.unit_definitions(units),
+        *_type_definitions(units),
         *d2.log_categories(),
         f'  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.001" '
         f'tolerance="{d2.DEFAULT_TOLERANCE!r}"/>',
         "  <ModelVariables>",
         f'    <Float64 name="time" valueReference="{TIME_VR}" causality="independent" '
-        'variability="continuous" unit="s" description="Simulation time"/>',
+        f'variability="continuous" declaredType="{unit_type("s")}" '
+        'description="Simulation time"/>',
         *(_variable(v, starts, by_field, joint_names) for v in vs),
         f'    <Int32 name="dof" valueReference="{DOF_VR}" causality="local" '
         f'variability="constant" start="{n}" description="Number of joints (fixed by '
@@ -349,4 +367,4 @@ def write_fmu3(spec: dict[str, Any], binaries: dict[str, str | os.PathLike[str]]
 
 
 __all__ = ["COMPILED_SOURCES3", "DOF_VR", "ENUMERATIONS", "GROUPS", "TIME_VR", "Variable3",
-           "build_description", "model_description3", "variables3", "write_fmu3"]
+           "build_description", "model_description3", "unit_type", "variables3", "write_fmu3"]

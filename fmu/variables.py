@@ -209,6 +209,20 @@ class Variable:
     def type(self) -> str:
         return self.group.type
 
+    @property
+    def bounds(self) -> tuple[str | None, str | None]:
+        """The XML (min, max) of this variable: its group's, and >= 0 for a diagonal
+        element of an inertia tensor (a moment of inertia; the products may be negative).
+        The same in both FMI versions."""
+        g = self.group
+        if g.field in INERTIA_GROUPS and g.labels[self.index % 6] in INERTIA_DIAGONAL:
+            return "0.0", g.maximum
+        return g.minimum, g.maximum
+
+
+INERTIA_GROUPS = ("inertia", "payload_inertia")
+INERTIA_DIAGONAL = ("Ixx", "Iyy", "Izz")
+
 
 def _unit(group: Group, k: int, j: int, joint_types: list[str]) -> str:
     if isinstance(group.unit, tuple):

@@ -24,7 +24,8 @@ import fmu
 from cosim import Diagram, Master
 from cosim.fmu_block import FMUBlock
 from cosim.scenario import fmu_parameters
-from fmu.description3 import DOF_VR, variables3
+from fmu.description import unit_of
+from fmu.description3 import DOF_VR, unit_type, variables3
 from fmu.runner import Session
 from plant import Robot
 
@@ -130,9 +131,12 @@ def test_fmi3_fmus_pass_validation_and_hold_the_table(tmp_path, irb):
             names = set(z.namelist())
             assert "binaries/x86_64-linux/soacosim_robot.so" in names
             assert all((i.external_attr >> 16) & 0o777 == 0o644 for i in z.infolist())
-    md = read_model_description(str(fmu.default_fmu(fmi=3)))
+    assert read_model_description(str(fmu.default_fmu(fmi=3))).guid == \
+        read_model_description(str(fmu.default_fmu())).guid  # one resource file
+    # The description this source tree writes (the installed FMU's may be older).
+    md = read_model_description(str(fmu.build(irb, tmp_path / "irb3.fmu", fmi=3,
+                                              platforms=["linux64"], sources=False)))
     assert md.fmiVersion == "3.0" and md.coSimulation and md.modelExchange
-    assert md.guid == read_model_description(str(fmu.default_fmu())).guid  # one resource file
     v = {x.name: x for x in md.modelVariables}
     # Native arrays, one unit each; the FMI 2.0 scalars as elements.
     for name, shape, unit in (("tau", (6,), "N.m"), ("q", (6,), "rad"), ("qdd", (6,), "rad/s2"),
@@ -141,8 +145,18 @@ def test_fmi3_fmus_pass_validation_and_hold_the_table(tmp_path, irb):
                               ("q0", (6,), "rad"), ("link[2].com", (3,), "m"),
                               ("gravity", (3,), "m/s2"), ("quat_tip", (4,), "1")):
         assert v[name].type == "Float64" and v[name].shape == shape, name
-        assert v[name].unit == unit, name
-    assert v["q"].displayUnit == "deg"
+        # Units on declared types (<TypeDefinitions>, as the Reference FMUs declare them),
+        # none on the variable itself.
+        assert v[name].unit is None and unit_of(v[name]) == unit, name
+        assert v[name].declaredType.name == unit_type(unit), name
+    assert v["q"].declaredType.displayUnit == "deg" and v["q"].declaredType.quantity == "Angle"
+    assert v["time"].unit is None and unit_of(v["time"]) == "s"
+    types = [t.name for t in md.typeDefinitions]
+    assert len(types) == len(set(types))
+    # Limits: bounds a tool's parameter dialog enforces; moments of inertia >= 0.
+    assert v["tau_max"].min == "0" and v["qd_max"].min == "0" and v["link[1].mass"].min == "0"
+    assert v["link[3].Ixx"].min == v["link[3].Izz"].min == v["payload.Iyy"].min == "0.0"
+    assert v["link[3].Ixy"].min is None
     assert v["link[2].mass"].shape == () and v["h_internal"].shape == ()
     assert "f_tip" not in v and "tau[1]" not in v
     # range_policy: an Enumeration with the FMI 2.0 Integer's values, default log.
@@ -159,7 +173,8 @@ def test_fmi3_fmus_pass_validation_and_hold_the_table(tmp_path, irb):
     assert [d.variable.name for d in md.derivatives] == ["qd", "qdd"]
     # A mixed revolute/prismatic array carries no single unit.
     mv = {x.name: x for x in read_model_description(str(built)).modelVariables}
-    assert mv["q"].unit is None and "rad, m, rad, rad" in mv["q"].description
+    assert unit_of(mv["q"]) is None and mv["q"].declaredType is None
+    assert "rad, m, rad, rad" in mv["q"].description
     # The binary decodes every variable of the description with its declared size.
     with Session3(built) as s:
         s.initialize()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 import zipfile
@@ -9,13 +10,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import read_model_description
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 import fmu
+from fmu.description import read_fingerprint
 from fmu.runner import Session
 from plant import Robot
+
+_spec = importlib.util.spec_from_file_location(
+    "robot_corpus", Path(__file__).parent / "data" / "robot_corpus.py")
+corpus = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(corpus)
 
 
 @pytest.fixture(scope="module")
@@ -30,16 +37,68 @@ def urdf_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return fmu.build(robot, tmp_path_factory.mktemp("u") / "gantry.fmu")
 
 
-@pytest.mark.parametrize("which", ["default", "urdf"])
-def test_two_checkers_find_no_problem(which: str, urdf_fmu: Path) -> None:
-    """fmpy.validate_fmu and fmu-manipulation-toolbox (XSD schema + semantic rules)."""
-    path = fmu.default_fmu() if which == "default" else urdf_fmu
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """FMUs this source tree's descriptions make (linux64): the IRB 6620 and a URDF robot
+    of the corpus (the UR5), FMI 2.0 and 3.0."""
+    folder = tmp_path_factory.mktemp("built")
+    robots = {"irb6620": Robot.irb6620(), "ur5": corpus.load("ur5")}
+    return {f"{name}-{fmi}": fmu.build(robot, folder / f"{name}_{fmi}.fmu", fmi=fmi,
+                                       platforms=["linux64"], sources=False)
+            for name, robot in robots.items() for fmi in (2, 3)}
+
+
+@pytest.mark.parametrize("which", ["default", "urdf", "irb6620-2", "irb6620-3", "ur5-2",
+                                   "ur5-3"])
+def test_two_checkers_find_no_problem(which: str, urdf_fmu: Path,
+                                      built: dict[str, Path]) -> None:
+    """fmpy.validate_fmu and fmu-manipulation-toolbox (XSD schema + semantic rules); the
+    FMU runs to its end through fmpy."""
+    path = {"default": fmu.default_fmu(), "urdf": urdf_fmu}.get(which) or built[which]
     assert validate_fmu(str(path)) == []
     proc = subprocess.run([sys.executable, "-m", "fmu_manipulation_toolbox", "-input",
                            str(path), "-check"], capture_output=True, text=True)
     out = proc.stdout + proc.stderr
+    version = "3" if which.endswith("-3") else "2"
     assert proc.returncode == 0, out
-    assert "compliant with FMI-2.0" in out and "No semantic error" in out
+    assert f"compliant with FMI-{version}.0" in out and "No semantic error" in out
+    if which in built:
+        res = simulate_fmu(str(path), stop_time=0.2, output_interval=0.01)
+        assert res["time"][-1] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("which", ["irb6620-2", "irb6620-3", "ur5-2", "ur5-3"])
+def test_an_empty_joint_range_is_refused_at_initialisation(which: str,
+                                                           built: dict[str, Path]) -> None:
+    """q_min > q_max: exiting initialisation fails with a message naming the joint and
+    both values (fmu/cpp/model.cpp, Robot::check_ranges)."""
+    path = built[which]
+    n = read_fingerprint(path)["dof"]
+    if which.endswith("-2"):
+        start = {"q_min[2]": 2.0, "q_max[2]": -1.0}
+    else:
+        start = {"q_min": [-3.0, 2.0] + [-3.0] * (n - 2), "q_max": [3.0, -1.0] + [3.0] * (n - 2)}
+    messages: list[str] = []
+
+    def logger(*args: object) -> None:
+        text = args[-1]
+        messages.append(text.decode() if isinstance(text, bytes) else str(text))
+
+    with pytest.raises(Exception, match="ExitInitializationMode"):
+        simulate_fmu(str(path), stop_time=0.1, start_values=start, logger=logger)
+    assert any("joint 2: q_min[2] = 2 is above q_max[2] = -1" in m for m in messages), messages
+    # Equal ends are a range of one point (plant.Robot allows it): accepted.
+    same = ({"q_min[2]": 0.0, "q_max[2]": 0.0} if which.endswith("-2") else
+            {"q_min": [-3.0, 0.0] + [-3.0] * (n - 2), "q_max": [3.0, 0.0] + [3.0] * (n - 2)})
+    simulate_fmu(str(path), stop_time=0.01, start_values=same, logger=logger)
+
+
+def test_an_empty_joint_range_is_refused_when_the_description_is_written() -> None:
+    spec = fmu.spec_from_robot(Robot.irb6620())
+    spec["position_limits"][2] = [1.0, -1.0]
+    with pytest.raises(ValueError, match=r"joint 3 \('joint_3'\): q_min = 1.0 is above "
+                                         r"q_max = -1.0"):
+        fmu.description.parameter_starts(spec)
 
 
 def test_attributes_units_and_names(urdf_fmu: Path) -> None:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from fmpy import extract, read_model_description
 
-from fmu.description import remembered
+from fmu.description import remembered, unit_of
 
 from .fmi import Adapter, adapter, size
 from .protocol import Port
@@ -135,11 +135,11 @@ class FMUBlock:
         order = sorted(out_groups, key=lambda b: bool(feed[b]))
         width = {b: sum(size(v) for v in vs) for b, vs in {**in_groups, **out_groups}.items()}
         self.input_ports = tuple(
-            Port(b, width[b], unit=vs[0].unit or "", description=vs[0].description or "")
+            Port(b, width[b], unit=unit_of(vs[0]) or "", description=vs[0].description or "")
             for b, vs in in_groups.items()
         )
         self.output_ports = tuple(
-            Port(b, width[b], tuple(sorted(feed[b])), out_groups[b][0].unit or "",
+            Port(b, width[b], tuple(sorted(feed[b])), unit_of(out_groups[b][0]) or "",
                  out_groups[b][0].description or "")
             for b in order
         )

@@ -283,7 +283,8 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
   FMI_BEGIN("fmi2ExitInitializationMode", kInitialization, -1)
   Robot& r = inst->robot;
   r.apply_initial_state();
-  Status st = r.ensure_model();
+  Status st = r.check_ranges();
+  if (st != Status::kError) st = r.ensure_model();
   if (st != Status::kError) st = r.check_limits();
   const fmi2Status out = flush(inst, kFn, st);
   if (out <= fmi2Warning) inst->phase = inst->type == fmi2CoSimulation ? kStepComplete : kEventMode;

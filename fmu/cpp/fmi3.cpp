@@ -544,7 +544,8 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
   FMI_BEGIN("fmi3ExitInitializationMode", kInitialization, -1)
   Robot& r = inst->robot;
   r.apply_initial_state();
-  Status st = r.ensure_model();
+  Status st = r.check_ranges();
+  if (st != Status::kError) st = r.ensure_model();
   if (st != Status::kError) st = r.check_limits();
   const fmi3Status out = flush(inst, kFn, st);
   if (out <= fmi3Warning)

@@ -702,6 +702,19 @@ Status Robot::do_step(double H) {
   return check_limits();
 }
 
+Status Robot::check_ranges() {
+  for (int k = 0; k < desc_->n; ++k) {
+    if (!(s.q_min[k] <= s.q_max[k])) {
+      const std::string j = std::to_string(k + 1);
+      message = "joint " + j + ": q_min[" + j + "] = " + fmt(s.q_min[k]) +
+                " is above q_max[" + j + "] = " + fmt(s.q_max[k]) +
+                " (an empty range); set q_min[" + j + "] <= q_max[" + j + "]";
+      return Status::kError;
+    }
+  }
+  return Status::kOk;
+}
+
 Status Robot::check_limits() {
   const int policy = static_cast<int>(s.range_policy[0]);
   if (policy == kPolicyIgnore) {

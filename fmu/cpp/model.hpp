@@ -145,6 +145,10 @@ class Robot {
   // reported once per excursion as range_policy says: into `infos` (log, kOk),
   // `warnings` (kWarning) or `message` (kError).
   Status check_limits();
+  // Every joint range non-empty (q_min <= q_max; equal ends are a range of one point, as
+  // plant.Robot allows): kError naming the joint and both values otherwise. Called when
+  // initialisation ends, where an inverted range would flag every position as outside.
+  Status check_ranges();
   // d unknowns / d knowns along a seed (FMI directional derivative).
   Status directional_derivative(const unsigned* unknowns, size_t n_unknowns,
                                 const unsigned* knowns, size_t n_knowns, const double* seed,
