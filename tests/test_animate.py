@@ -14,6 +14,7 @@ import pytest
 from cosim.animate import animation_html, frame_indices, load_run
 from cosim.cli import main
 from cosim.report_html import write_report_html
+from cosim.results.outputs import refresh_manifest
 from plant import Robot
 
 
@@ -105,6 +106,11 @@ def test_report_html_survives_a_run_it_cannot_animate(short_run, tmp_path):
         (study / name / "animation.html").unlink()
     log = study / "empty" / "result.parquet"  # a run stopped before its first sample
     pq.write_table(pq.read_table(log).slice(0, 0), log)
+    # Changed behind its manifest's back, the log is refused, naming the file ...
+    page = write_report_html(study, records, {"a check": False}).read_text()
+    assert f"No animation: ManifestError: {log}: " in page
+    # ... and listed again (as a run that wrote it would), it is read and found empty.
+    refresh_manifest(study / "empty")
     page = write_report_html(study, records, {"a check": False}).read_text()
     assert "No animation: ValueError: the run has no samples to animate" in page
     assert "data-src='good/animation.html'" in page and (study / "good/animation.html").is_file()

@@ -89,7 +89,7 @@ def test_reused_folder_refused_overwrite_replaces_whole_failed_run_never_mixes(t
     man = listed_files_are_the_files(out)
     assert man["status"] == "failed" and "fmi2DoStep failed" in man["error"]
     assert sorted(f["path"] for f in man["files"]) == ["metadata.json", "result.parquet"]
-    part = Result.load(out)
+    part = Result.load(out, partial=True)
     assert part.error and "fmi2DoStep failed" in part.error
     assert 2 <= part.time.size < 20 and part.metadata["scenario"]["name"] == "bad"
 
@@ -102,7 +102,7 @@ def test_failed_run_through_the_api_raises_with_the_partial_log_of_the_folder(tm
     with pytest.raises(SimulationError, match="fmi2DoStep failed") as info:
         run_scenario(sc, tmp_path / "r", progress=False)
     part = info.value.result
-    back = Result.load(tmp_path / "r")
+    back = Result.load(tmp_path / "r", partial=True)
     same_bits(part.time, back.time)
     same_bits(part["plant.q"], back["plant.q"])
 
@@ -200,7 +200,7 @@ def test_signal_to_a_run_keeps_the_partial_log_marked_interrupted(tmp_path, sign
     assert "interrupted" in stderr and str(out) in stderr
     man = listed_files_are_the_files(out)
     assert man["status"] == "interrupted" and signal.Signals(signum).name in man["error"]
-    part = Result.load(out)
+    part = Result.load(out, partial=True)
     n = part.time.size
     assert 16384 <= n < 120_001
     same_bits(part.time, 0.0 + 1e-3 * np.arange(n, dtype=float))
@@ -236,7 +236,7 @@ def test_full_disk_names_the_file_and_leaves_no_truncated_file(tmp_path, duratio
     assert man["status"] == "failed" and victim in man["error"]
     assert not (out / victim).exists()
     if fmt == "csv":  # the streamed log was complete before the CSV failed: kept
-        assert Result.load(out, "parquet").time.size == 2001
+        assert Result.load(out, "parquet", partial=True).time.size == 2001
 
 
 def test_unwritable_output_refused_before_simulating(tmp_path):

@@ -26,6 +26,10 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=25.0,
                    help="frames per simulated second kept from the log (default 25; at most "
                         "2001 frames per run)")
+    p.add_argument("--no-verify", action="store_true",
+                   help="animate the run folder without checking its files against its "
+                        "manifest.json (by default a file that differs, a missing manifest "
+                        "or a run that did not finish is refused)")
     p.set_defaults(func=cmd_animate)
     return p
 
@@ -56,8 +60,17 @@ def cmd_animate(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     out.parent.mkdir(parents=True, exist_ok=True)
-    animate_quietly("soacosim animate", runs, out, layout="overlay" if args.overlay else "side",
-                    fps=args.fps)
+    from ..results.outputs import ManifestError
+
+    try:
+        animate_quietly("soacosim animate", runs, out,
+                        layout="overlay" if args.overlay else "side", fps=args.fps,
+                        verify=not args.no_verify)
+    except ManifestError as exc:
+        how = "anyway" if exc.unfinished else "unchecked"
+        print(f"soacosim animate: {exc.detail}; refused (--no-verify animates it {how})",
+              file=sys.stderr)
+        return 2
     print(f"animation in {out} ({out.stat().st_size / 1e6:.1f} MB; opens offline in a browser)")
     return 0
 

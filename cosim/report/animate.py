@@ -67,22 +67,14 @@ def urdf_record(robot: Any) -> dict[str, Any] | None:
     return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
-def load_run(run_dir: str | Path) -> Result:
+def load_run(run_dir: str | Path, *, verify: bool = True) -> Result:
     """A run's log and metadata from its folder: the one place animations and reports read
-    results (Result.load where the package has it, else result.csv + metadata.json)."""
+    results. Result.load checks the folder against its manifest (a ManifestError, a
+    ValueError, names the file that disagrees); `verify=False` reads it unchecked."""
     d = Path(run_dir)
     if not d.is_dir():
         raise ValueError(f"run folder {d}: not a directory")
-    loader = getattr(Result, "load", None)
-    if loader is not None:
-        return loader(d)
-    csv, meta = d / "result.csv", d / "metadata.json"
-    for f in (csv, meta):
-        if not f.is_file():
-            raise ValueError(f"run folder {d}: no {f.name} (not the output of `soacosim run`)")
-    res = Result.load_csv(csv)
-    res.metadata = json.loads(meta.read_text())
-    return res
+    return Result.load(d, verify=verify)
 
 
 def _robot_and_limits(meta: dict[str, Any], where: Path) -> tuple[Any, np.ndarray]:
@@ -307,14 +299,16 @@ def _rounded(a: np.ndarray, digits: int) -> list[Any]:
 
 def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
                        meshes: list[dict[str, Any]] | None = None,
-                       mesh_keys: dict[Any, int] | None = None) -> dict[str, Any]:
+                       mesh_keys: dict[Any, int] | None = None,
+                       verify: bool = True) -> dict[str, Any]:
     """What the page draws for one run: per frame the time, every body pose and the flange
     (from robot.forward_kinematics of the logged q), the flange position exactly as
     robot.tip_pose(q) gives it, desired flange, torques, errors; the robot's URDF visuals
     (their mesh parts appended to `meshes`, the page's table, see `visual_data`). A visual
-    that cannot be drawn is warned about once (UserWarning naming file and link)."""
+    that cannot be drawn is warned about once (UserWarning naming file and link). The run
+    folder is verified against its manifest first (load_run; `verify=False` skips it)."""
     d = Path(run_dir)
-    res = load_run(d)
+    res = load_run(d, verify=verify)
     robot, limits = _robot_and_limits(res.metadata, d)
     for sig in ("plant.q", "traj.q_d"):
         if sig not in res:
@@ -414,14 +408,16 @@ def _escape(text: str) -> str:
 
 
 def write_animation(run_dirs: list[str | Path], out: str | Path, *, layout: str = "side",
-                    library: str | None = None, fps: float = DEFAULT_FPS) -> Path:
+                    library: str | None = None, fps: float = DEFAULT_FPS,
+                    verify: bool = True) -> Path:
     """Write the animation of one run (or two side by side / overlaid) to `out`; two runs
-    of one robot share its meshes. A visual that cannot be drawn is warned about once."""
+    of one robot share its meshes. A visual that cannot be drawn is warned about once.
+    Each run folder is verified against its manifest first (`verify=False` skips it)."""
     meshes: list[dict[str, Any]] = []
     keys: dict[Any, int] = {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        runs = [run_animation_data(d, fps=fps, meshes=meshes, mesh_keys=keys)
+        runs = [run_animation_data(d, fps=fps, meshes=meshes, mesh_keys=keys, verify=verify)
                 for d in run_dirs]
     seen = set()
     for w in caught:  # the same robot twice: its missing mesh once (the run folder aside)

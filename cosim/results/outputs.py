@@ -6,7 +6,12 @@ The contract, so that nothing a run wrote is lost and no failure goes unsaid:
 - `manifest.json`: `status` ("running" while work is under way, then "complete", "failed"
   or "interrupted"), `command`, `version`, `started`, `finished`, `files` (a list of
   `{path, size, sha256}`, paths relative to the folder, POSIX separators) and, for a study,
-  `runs` (a list of `{name, status}`, plus any fields the study adds).
+  `runs` (a list of `{name, status}`, plus any fields the study adds), and
+  `manifest_sha256`, the SHA-256 of all the other fields (so that the manifest itself is
+  checked too).
+- What reads a folder checks it first (`check_folder`): every listed file's size and
+  SHA-256, the files it reads listed, the status; a disagreement is a ManifestError
+  naming the file.
 - A single run is written into a fresh temporary folder beside its target
   (`.<name>.tmp-<pid>`) and renamed into place when it ends, whatever its outcome.
 - A target that exists and is not empty is refused (`OutputExistsError`) unless the caller
@@ -31,6 +36,8 @@ from pathlib import Path
 from typing import IO, Any
 
 MANIFEST = "manifest.json"
+# The manifest's own checksum: the SHA-256 of its other fields (see _self_hash).
+SELF_HASH = "manifest_sha256"
 STATUSES = ("running", "complete", "failed", "interrupted")
 MODES = ("new", "overwrite", "resume")
 
@@ -46,6 +53,18 @@ class OutputRefused(OutputError):
 class OutputExistsError(OutputRefused):
     """The target folder exists and is not empty, and neither overwrite nor resume was
     asked for."""
+
+
+class ManifestError(ValueError):
+    """A folder's files disagree with its manifest (or it has none that can be trusted):
+    the message names the file and what differs. `detail` is that without a caller's hint
+    of what to do; `unfinished` says the files agree but the work did not finish."""
+
+    def __init__(self, message: str, *, detail: str | None = None,
+                 unfinished: bool = False) -> None:
+        super().__init__(message)
+        self.detail = detail if detail is not None else message
+        self.unfinished = unfinished
 
 
 def _tmp_name(path: Path) -> Path:
@@ -202,6 +221,20 @@ def write_manifest(folder: str | Path, *, status: str, started: str,
     if runs is not None:
         man["runs"] = runs
     man.update(extra)
+    return _write(folder, man)
+
+
+def _self_hash(man: dict[str, Any]) -> str:
+    """SHA-256 of the manifest's own fields (all but this one), in canonical JSON: a flipped
+    bit anywhere in manifest.json, even in a field nothing else checks, is seen."""
+    body = {k: v for k, v in man.items() if k != SELF_HASH}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _write(folder: Path, man: dict[str, Any]) -> dict[str, Any]:
+    man = {k: v for k, v in man.items() if k != SELF_HASH}
+    man[SELF_HASH] = _self_hash(man)
     atomic_write_json(folder / MANIFEST, man)
     return man
 
@@ -214,8 +247,28 @@ def refresh_manifest(folder: str | Path) -> dict[str, Any] | None:
     if man is None:
         return None
     man["files"] = file_entries(folder)
-    atomic_write_json(folder / MANIFEST, man)
-    return man
+    return _write(folder, man)
+
+
+def record_files(folder: str | Path, names: list[str]) -> dict[str, Any] | None:
+    """List `names` (files just written into `folder`) in its manifest: a new `complete`
+    manifest listing them when there is none (or it cannot be read), else the old one with
+    their entries renewed and the others kept as they were. A manifest that says `running`
+    belongs to work under way, which lists its files itself: it is left alone (None)."""
+    folder = Path(folder)
+    old = read_manifest(folder)
+    if old is not None and old.get("status") == "running":
+        return None
+    fresh = {}
+    for name in names:
+        p = folder / name
+        fresh[name] = {"path": name, "size": p.stat().st_size, "sha256": sha256_file(p)}
+    if old is None or not isinstance(old.get("files"), list):
+        old = {"status": "complete", "command": command_line(), "version": package_version(),
+               "started": now(), "finished": now(), "files": []}
+    kept = [e for e in old["files"] if isinstance(e, dict) and e.get("path") not in fresh]
+    old["files"] = sorted([*kept, *fresh.values()], key=lambda e: str(e.get("path")))
+    return _write(folder, old)
 
 
 def read_manifest(folder: str | Path) -> dict[str, Any] | None:
@@ -227,21 +280,105 @@ def read_manifest(folder: str | Path) -> dict[str, Any] | None:
     return man if isinstance(man, dict) else None
 
 
-def verify(folder: str | Path) -> bool:
-    """True when the folder's manifest says `complete` and every file it lists is there
-    with the listed size and SHA-256."""
+def intact_manifest(folder: str | Path) -> dict[str, Any]:
+    """The folder's manifest when it is whole (it parses, and its own SHA-256 agrees);
+    otherwise ManifestError naming manifest.json and what is wrong."""
     folder = Path(folder)
-    man = read_manifest(folder)
-    if not man or man.get("status") != "complete":
-        return False
-    for f in man.get("files", []):
-        p = folder / f["path"]
-        try:
-            if p.stat().st_size != f["size"] or sha256_file(p) != f["sha256"]:
-                return False
-        except OSError:
-            return False
-    return True
+    path = folder / MANIFEST
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ManifestError(f"{path}: missing (nothing says what {folder} holds or whether "
+                            "the work that wrote it finished)") from None
+    except OSError as exc:
+        raise ManifestError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ManifestError(f"{path}: damaged (not UTF-8 text)") from None
+    try:
+        man = json.loads(text)
+    except ValueError as exc:
+        raise ManifestError(f"{path}: damaged or truncated (not JSON: {exc})") from None
+    if not isinstance(man, dict) or not isinstance(man.get("files"), list):
+        raise ManifestError(f"{path}: damaged (not a manifest: no list of files)")
+    if SELF_HASH in man and man[SELF_HASH] != _self_hash(man):
+        raise ManifestError(f"{path}: damaged (its content differs from its own SHA-256, "
+                            f"field {SELF_HASH})")
+    return man
+
+
+def check_folder(folder: str | Path, reads: list[str] | tuple[str, ...] = (), *,
+                 statuses: tuple[str, ...] | None = ("complete",)) -> dict[str, Any]:
+    """The folder's manifest, after checking that it is whole, that its status is one of
+    `statuses` (None: any), that every file it lists is there with the listed size and
+    SHA-256, and that it lists each of `reads` (the files the caller is about to read).
+    Anything else is a ManifestError naming the file."""
+    folder = Path(folder)
+    man = intact_manifest(folder)
+    status = man.get("status")
+    if status not in STATUSES:
+        raise ManifestError(f"{folder / MANIFEST}: damaged (status {status!r}; allowed: "
+                            f"{', '.join(STATUSES)})")
+    if statuses is not None and status not in statuses:
+        why = f": {man['error']}" if man.get("error") else ""
+        raise ManifestError(f"{folder / MANIFEST}: status {status!r} (the work that wrote "
+                            f"{folder} did not finish{why})", unfinished=True)
+    listed = {}
+    for f in man["files"]:
+        if not (isinstance(f, dict) and isinstance(f.get("path"), str)):
+            raise ManifestError(f"{folder / MANIFEST}: damaged (a file entry {f!r})")
+        listed[f["path"]] = f
+    for name in reads:
+        if name not in listed:
+            raise ManifestError(f"{folder / name}: not listed in {folder / MANIFEST} (not "
+                                "written by the work the manifest describes)")
+    for f in listed.values():
+        why = _entry_problem(folder, f)
+        if why is not None:
+            raise ManifestError(why)
+    return man
+
+
+def _entry_problem(folder: Path, f: dict[str, Any]) -> str | None:
+    p = folder / f["path"]
+    try:
+        size = p.stat().st_size
+    except OSError:
+        return f"{p}: missing (listed in {folder / MANIFEST})"
+    if size != f.get("size"):
+        return (f"{p}: {size} bytes, {folder / MANIFEST} lists {f.get('size')} (truncated or "
+                "changed since it was written)")
+    if sha256_file(p) != f.get("sha256"):
+        return (f"{p}: its SHA-256 differs from the one {folder / MANIFEST} lists (changed "
+                "or damaged since it was written)")
+    return None
+
+
+def listed_file_problem(folder: str | Path, man: dict[str, Any], name: str) -> str | None:
+    """Why the file `name` of `folder` does not agree with the (intact) manifest `man`: not
+    listed, missing, another size or SHA-256; None when it agrees."""
+    folder = Path(folder)
+    entry = next((f for f in man.get("files", []) if isinstance(f, dict)
+                  and f.get("path") == name), None)
+    if entry is None:
+        return (f"{folder / name}: not listed in {folder / MANIFEST} (not written by the work "
+                "the manifest describes)")
+    return _entry_problem(folder, entry)
+
+
+def folder_problem(folder: str | Path, reads: list[str] | tuple[str, ...] = (), *,
+                   statuses: tuple[str, ...] | None = ("complete",)) -> str | None:
+    """Why `check_folder` refuses the folder, or None when it verifies."""
+    try:
+        check_folder(folder, reads, statuses=statuses)
+    except ManifestError as exc:
+        return str(exc)
+    return None
+
+
+def verify(folder: str | Path) -> bool:
+    """True when the folder's manifest is whole, says `complete` and every file it lists is
+    there with the listed size and SHA-256."""
+    return folder_problem(folder) is None
 
 
 def check_free_space(folder: str | Path, need: int, what: str) -> None:
@@ -334,10 +471,11 @@ class RunFolder:
     """
 
     def __init__(self, target: str | Path, *, overwrite: bool = False,
-                 command: str | None = None) -> None:
+                 command: str | None = None, fields: dict[str, Any] | None = None) -> None:
         self.target = check_target(target, "overwrite" if overwrite else "new")
         self.overwrite = overwrite
         self.command = command
+        self.fields = dict(fields or {})  # more manifest fields (a study's run: its hash)
         self.started = now()
         self.tmp = _tmp_name(self.target)
         self.manifest: dict[str, Any] | None = None
@@ -359,7 +497,7 @@ class RunFolder:
     def finish(self, status: str, **extra: Any) -> dict[str, Any]:
         """Write the manifest with `status` and move the folder into place."""
         self.manifest = write_manifest(self.tmp, status=status, started=self.started,
-                                       command=self.command, **extra)
+                                       command=self.command, **{**self.fields, **extra})
         old = None
         if self.target.exists():
             if not (self.overwrite or is_empty_dir(self.target)):

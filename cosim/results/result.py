@@ -18,7 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from .outputs import AtomicFile, atomic_file, atomic_write_text
+from .outputs import (
+    AtomicFile,
+    ManifestError,
+    atomic_file,
+    atomic_write_text,
+    check_folder,
+    record_files,
+)
 
 RESULT_FORMATS = ("parquet", "csv", "mat")
 DEFAULT_FORMATS = ("parquet",)
@@ -246,9 +253,12 @@ class Result:
                       self.error, self.engine)
 
     def save(self, directory: str | Path, stem: str = "result",
-             formats: Iterable[str] = RESULT_FORMATS) -> dict[str, Path]:
+             formats: Iterable[str] = RESULT_FORMATS, *, manifest: bool = True
+             ) -> dict[str, Path]:
         """Write `stem`.parquet, `stem`.csv, `stem`.mat (those of `formats`) and
-        metadata.json into `directory`, each atomically."""
+        metadata.json into `directory`, each atomically, and (with `manifest`) list them in
+        the folder's manifest.json, so that `Result.load` can verify them. The owner of a
+        run folder (RunFolder) passes manifest=False: it writes the manifest itself."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         fmts = parse_formats(list(formats), "formats") if formats else ()
@@ -272,6 +282,8 @@ class Result:
         atomic_write_text(meta_path, json.dumps(_finite_or_null(meta), indent=1,
                                                 default=_jsonable, allow_nan=False))
         files["metadata"] = meta_path
+        if manifest:
+            record_files(out, [p.name for p in files.values()])
         return files
 
     def _save_parquet(self, path: Path) -> None:
@@ -306,12 +318,18 @@ class Result:
             savemat(fh, mat, long_field_names=True, do_compression=True)
 
     @classmethod
-    def load(cls, directory: str | Path, format: str | None = None) -> Result:
+    def load(cls, directory: str | Path, format: str | None = None, *, verify: bool = True,
+             partial: bool = False) -> Result:
         """A saved result: `format` ("parquet", "csv", "mat"), or the first of those the
-        folder holds; metadata.json (when there) gives `metadata` and `error`."""
+        folder holds; metadata.json (when there) gives `metadata` and `error`.
+
+        The folder is checked against its manifest.json first (outputs.check_folder): every
+        file it lists has the listed size and SHA-256, the files read are listed, and the
+        run finished (`complete`; with `partial` also `failed` or `interrupted`, whose
+        partial log is kept). Anything else is a ManifestError naming the file.
+        `verify=False` reads the files unchecked (a folder from elsewhere, on purpose)."""
         d = Path(directory)
         meta_path = d / "metadata.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         if format is None:
             format = next((f for f in RESULT_FORMATS if (d / f"result.{f}").exists()), None)
             if format is None:
@@ -319,6 +337,18 @@ class Result:
         elif format not in RESULT_FORMATS:
             raise ValueError(f"format {format!r}; allowed: {', '.join(RESULT_FORMATS)}")
         path = d / f"result.{format}"
+        if verify:
+            statuses = ("complete", "failed", "interrupted") if partial else ("complete",)
+            try:
+                check_folder(d, [path.name, *(["metadata.json"] if meta_path.exists()
+                                              else [])], statuses=statuses)
+            except ManifestError as exc:
+                hint = ("Result.load(..., partial=True) reads the partial log of a run that "
+                        "did not finish" if exc.unfinished else
+                        "Result.load(..., verify=False) reads the files unchecked")
+                raise ManifestError(f"{exc}; refused ({hint})", detail=str(exc),
+                                    unfinished=exc.unfinished) from None
+        meta = _read_metadata(meta_path) if meta_path.exists() else {}
         if format == "parquet":
             res = cls.load_parquet(path)
         elif format == "csv":
@@ -375,6 +405,17 @@ class Result:
             signals.setdefault(base, []).append(j)
         return cls(np.ascontiguousarray(table[:, 0]),
                    {k: np.ascontiguousarray(table[:, v]) for k, v in signals.items()})
+
+
+def _read_metadata(path: Path) -> dict[str, Any]:
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot be read ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: not a metadata object (a JSON object of fields), got "
+                         f"{type(meta).__name__}")
+    return meta
 
 
 class _Decimated(Mapping[str, np.ndarray]):

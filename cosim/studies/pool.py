@@ -16,6 +16,7 @@ The pool gives every run the same guarantees, so that nothing is lost and nothin
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import logging
@@ -33,9 +34,13 @@ from typing import Any
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..results.outputs import (
+    MANIFEST,
+    ManifestError,
     OutputError,
     check_target,
-    read_manifest,
+    intact_manifest,
+    package_version,
+    sha256_file,
 )
 
 # ------------------------------------------------------------------ content hashes
@@ -48,17 +53,85 @@ def content_hash(obj: Any) -> str:
 
 
 def scenario_hash(data: dict[str, Any], path: Path | None = None) -> str:
-    """The content hash of a checked scenario: every field that changes the simulation
-    (its name and description do not), and the content of a file it reads its trajectory
-    from (`[trajectory] type = "excitation"`, resolved from the scenario file's `path`), so
-    a regenerated file is not mistaken for the old one."""
+    """The content hash of a checked scenario: everything that determines its run, so that
+    a changed input is never mistaken for the old one. Every field that changes the
+    simulation (its name and description do not); the content of each file it reads
+    (resolved from the scenario file's `path`): the trajectory file
+    (`[trajectory] type = "excitation"`), the robot's URDF and, when its inertia is
+    estimated from the geometry (`[plant] estimate_inertia`), the mesh files it names, and
+    an FMU named by `[plant] fmu`; and the package's version (the default FMU, the
+    controllers and the metrics come with it)."""
     fields = {k: v for k, v in data.items() if k not in ("name", "description")}
     if data["trajectory"]["type"] == "excitation":
         from ..scenario.trajectory_files import resolve
 
-        blob = resolve(data["trajectory"]["file"], path).read_bytes()
-        fields["trajectory_file_sha256"] = hashlib.sha256(blob).hexdigest()
+        fields["trajectory_file_sha256"] = _file_sha256(resolve(data["trajectory"]["file"],
+                                                                path))
+    fields["input_files_sha256"] = _input_files(data, path)
+    fields["package_version"] = package_version()
     return content_hash(fields)
+
+
+def _named(path: Path | None, name: str) -> Path:
+    """A file a scenario names: relative names are relative to the scenario's folder."""
+    p = Path(name)
+    return path.parent / p if path is not None and not p.is_absolute() else p
+
+
+def _input_files(data: dict[str, Any], path: Path | None) -> dict[str, str | None]:
+    """{what: SHA-256} of the robot and plant files a scenario reads (None: not readable;
+    the run then fails and says why)."""
+    out: dict[str, str | None] = {}
+    p, r = data.get("plant", {}), data.get("robot", {})
+    urdf_name = p.get("urdf") or (r.get("urdf") if r.get("model") == "urdf" else "")
+    if urdf_name:
+        urdf = _named(path, urdf_name)
+        out["urdf"] = _file_sha256(urdf)
+        if p.get("estimate_inertia"):
+            for name, file in _mesh_files(urdf).items():
+                out[f"mesh {name}"] = _file_sha256(file) if file is not None else None
+    if p.get("fmu", "default") != "default":
+        out["fmu"] = _file_sha256(_named(path, p["fmu"]))
+    return out
+
+
+def _mesh_files(urdf: Path) -> dict[str, Path | None]:
+    """Every <mesh filename> of a URDF and the file it resolves to (None: not found)."""
+    import xml.etree.ElementTree as ET
+
+    from plant.inertia import resolve_mesh
+
+    try:
+        root = ET.parse(urdf).getroot()
+    except (OSError, ET.ParseError):
+        return {}
+    out: dict[str, Path | None] = {}
+    for el in root.iter("mesh"):
+        name = el.get("filename", "")
+        if name and name not in out:
+            try:
+                out[name] = resolve_mesh(name, urdf, None)
+            except ValueError:
+                out[name] = None
+    return out
+
+
+def _file_sha256(file: Path) -> str | None:
+    try:
+        st = file.stat()
+    except OSError:
+        return None
+    return _sha256_cached(str(file.resolve()), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=256)
+def _sha256_cached(file: str, mtime_ns: int, size: int) -> str | None:
+    """A file's SHA-256, looked up once per content stamp: a sweep's thousands of runs
+    share one robot file."""
+    try:
+        return sha256_file(file)
+    except OSError:
+        return None
 
 
 # ------------------------------------------------------------------ the pool
@@ -426,15 +499,18 @@ def worker_identity() -> dict[str, Any]:
     return {"worker": str(w.address), "worker_name": str(w.name), "worker_pid": os.getpid()}
 
 
-def run_to_folder(sc: Any, target: Path, *, plot: bool, engine: str | None = None
-                  ) -> dict[str, Any]:
+def run_to_folder(sc: Any, target: Path, *, plot: bool, engine: str | None = None,
+                  run_hash: str | None = None) -> dict[str, Any]:
     """One run of a study or a sweep, on its worker: the scenario `sc` into its own run
     folder `target` (replaced whole; owned and atomic, results/outputs.py RunFolder), and
-    its summary record. `engine` (None: the scenario's) as run_scenario's."""
+    its summary record. `engine` (None: the scenario's) as run_scenario's. `run_hash`, the
+    run's content hash, is written into the folder's manifest (field `hash`): a resume
+    whose study manifest is damaged still knows what the folder holds."""
     from .runner import run_scenario
 
     _, rec = run_scenario(sc, target, overwrite=True, plot=plot, progress=False,
-                          engine=engine)
+                          engine=engine,
+                          manifest_fields=None if run_hash is None else {"hash": run_hash})
     return rec
 
 
@@ -455,12 +531,39 @@ def prepare_target(out: Path, *, overwrite: bool, resume: bool) -> dict[str, Any
             os.replace(out, aside)
             shutil.rmtree(aside, ignore_errors=True)
         else:  # resume
-            old = read_manifest(out)
-            if old is None or "runs" not in old:
-                raise OutputError(f"--out {out}: --resume needs a study folder with "
-                                  f"manifest.json; this one has none (use --overwrite)")
+            old = _resume_manifest(out)
     out.mkdir(parents=True, exist_ok=True)
     return old
+
+
+def _resume_manifest(out: Path) -> dict[str, Any]:
+    """The manifest of the study or sweep that --resume continues. A damaged one (truncated,
+    changed, not a study's) is no reason to lose the runs that are intact: it comes back as
+    {"runs": [], "damaged": why}, and the caller verifies each run folder on its own. A
+    folder that holds neither a manifest nor anything a study or sweep writes is refused."""
+    try:
+        old = intact_manifest(out)
+        if not isinstance(old.get("runs"), list):
+            raise ManifestError(f"{out / MANIFEST}: not the manifest of a study or sweep "
+                                "(it lists no runs)")
+        return old
+    except ManifestError as exc:
+        if not _holds_runs(out):
+            raise OutputError(f"--out {out}: --resume continues a study or sweep in its "
+                              f"folder, and {out} holds none: {exc.detail}, and no run "
+                              "folders; give the folder of the study or sweep to continue, "
+                              "or a new --out") from None
+        return {"runs": [], "damaged": exc.detail}
+
+
+def _holds_runs(out: Path) -> bool:
+    """Whether `out` holds what a study or sweep writes besides its manifest."""
+    if any((out / f).exists() for f in ("results.parquet", "journal.jsonl", "sweep.toml",
+                                         "summary.json")):
+        return True
+    dirs = [p for p in out.iterdir() if p.is_dir()]
+    dirs += [p for p in (out / "runs").iterdir() if p.is_dir()] if (out / "runs").is_dir() else []
+    return any((p / MANIFEST).exists() for p in dirs)
 
 
 def remove_stale_temporaries(out: Path) -> None:

@@ -47,7 +47,9 @@ FIGURE_SAMPLES = 50_000
 def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool = False,
                  plot: bool = False, progress: bool | None = None,
                  formats: str | Iterable[str] | None = None,
-                 engine: str | None = None) -> tuple[Result, dict[str, Any]]:
+                 engine: str | None = None,
+                 manifest_fields: dict[str, Any] | None = None
+                 ) -> tuple[Result, dict[str, Any]]:
     """Simulate a scenario. With `out`, write the log (result.parquet, plus result.csv /
     result.mat when `formats` or the scenario's `[master] formats` name them),
     metadata.json, summary.json and (with `plot`) the figures into the folder `out`,
@@ -59,14 +61,16 @@ def run_scenario(sc: Scenario, out: str | Path | None = None, *, overwrite: bool
     SimulationInterrupted. The folder is refused before simulating when it cannot be
     written or its file system has no room for the log. `engine` (cosim.Master's:
     "auto", "native" or "python") overrides the scenario's `[master] engine`; the engine
-    that ran is `engine` in metadata.json."""
+    that ran is `engine` in metadata.json. `manifest_fields` are added to the folder's
+    manifest.json (a study's run: the content hash its resume compares)."""
     if engine is not None:
         sc = sc.with_engine(engine)
     fmts = _formats(sc, formats)
     if out is None:
         return _run_in_memory(sc, progress)
     try:
-        folder = RunFolder(out, overwrite=overwrite)  # refuses a non-empty folder, a file
+        # refuses a non-empty folder, a file
+        folder = RunFolder(out, overwrite=overwrite, fields=manifest_fields)
     except OutputExistsError:
         raise OutputExistsError(f"--out {out}: exists and is not empty; pass --overwrite to "
                                 f"replace it whole") from None
@@ -167,7 +171,7 @@ def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, An
     if stopped is not None:
         res.error = str(stopped)
     # The streamed log is result.parquet; the other formats are written from it.
-    res.save(tmp, formats=fmts)
+    res.save(tmp, formats=fmts, manifest=False)
     rec: dict[str, Any] = {}
     if stopped is None:
         rec = _measure(sc, res, ctx, wall)
@@ -180,7 +184,7 @@ def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, An
     status = ("complete" if stopped is None else
               "interrupted" if isinstance(stopped, SimulationInterrupted) else "failed")
     folder.finish(status, **({} if stopped is None else {"error": str(stopped)}))
-    final = Result.load(folder.target)
+    final = Result.load(folder.target, partial=True)
     if stopped is not None:
         stopped.result = final
         raise stopped

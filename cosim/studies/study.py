@@ -11,11 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from ..results.outputs import (
+    ManifestError,
     OutputError,
     atomic_write_json,
     atomic_write_text,
+    check_folder,
     now,
-    verify,
     write_manifest,
 )
 from ..scenario import SCENARIO_DIR, load
@@ -50,7 +51,7 @@ def study_scenario(name: str, duration: float | None = None) -> Any:
 
 
 def study_task(name: str, out: str, plot: bool, duration: float | None = None,
-               engine: str | None = None) -> dict[str, Any]:
+               engine: str | None = None, run_hash: str | None = None) -> dict[str, Any]:
     """One run of a study, on a worker: a result dict with `status` and the run's record."""
     from ..core.master import SimulationError
 
@@ -59,7 +60,8 @@ def study_task(name: str, out: str, plot: bool, duration: float | None = None,
     ident = worker_identity()
     try:
         sc = study_scenario(name, duration)
-        rec = run_to_folder(sc, Path(out) / name, plot=plot, engine=engine)
+        rec = run_to_folder(sc, Path(out) / name, plot=plot, engine=engine,
+                            run_hash=run_hash)
     except SimulationError as exc:
         return {"status": "failed", "error": str(exc), **ident,
                 "wall_time_s": time.perf_counter() - t0}
@@ -75,21 +77,27 @@ def _study_entry_hash(name: str, plot: bool, duration: float | None) -> str:
 
 
 def _reusable(out: Path, name: str, h: str, old: dict[str, Any] | None
-              ) -> dict[str, Any] | None:
-    """The record of a finished run that --resume can keep: listed complete with the same
-    hash in the study manifest, and its folder verifies against its own manifest."""
-    if old is None:
-        return None
-    entry = next((r for r in old.get("runs", []) if r.get("name") == name), None)
-    if not entry or entry.get("status") != "complete" or entry.get("hash") != h:
-        return None
+              ) -> tuple[dict[str, Any] | None, str | None]:
+    """(record, None) of a finished run that --resume can keep: its folder verifies against
+    its own manifest (every file's size and SHA-256, status complete) and holds the same
+    scenario (the hash in the folder's manifest, or for folders written before it had one,
+    in the study manifest's entry of a complete run). Else (None, why not), why None when
+    there is no folder or only its scenario changed."""
     folder = out / name
-    if not verify(folder):
-        return None
+    if not folder.exists():
+        return None, None
     try:
-        return json.loads((folder / "summary.json").read_text())
-    except (OSError, ValueError):
-        return None
+        man = check_folder(folder, ["summary.json"])
+        rec = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+    except (ManifestError, OSError, ValueError) as exc:
+        return None, f"{name}: {getattr(exc, 'detail', exc)}; computed again"
+    stored = man.get("hash")
+    if stored is None and old is not None:
+        entry = next((r for r in old.get("runs", []) if r.get("name") == name), None)
+        stored = entry.get("hash") if entry and entry.get("status") == "complete" else None
+    if stored != h or not isinstance(rec, dict):
+        return None, None
+    return rec, None
 
 
 def study_cases(cases: list[str] | None = None, recommended: bool = True,
@@ -130,13 +138,19 @@ class _StudyRuns:
 
     def reuse(self, old: dict[str, Any] | None) -> None:
         """Keep the runs of an earlier study in `out` that --resume may keep."""
+        if old is not None and old.get("damaged"):
+            self.echo(f"resume: {old['damaged']}: the study's list of runs cannot be "
+                      "trusted; each run folder is verified against its own manifest.json "
+                      "and reused when intact and of the same scenario")
         for n in self.names:
-            rec = _reusable(self.out, n, self.hashes[n], old)
+            rec, why = _reusable(self.out, n, self.hashes[n], old)
+            if why is not None:
+                self.echo(f"resume: {why}")
             if rec is not None:
                 self.records[n] = rec
                 self.status[n] = "complete"
                 self.reused.append(n)
-        if self.reused:
+        if old is not None:
             self.echo(f"resume: {len(self.reused)} of {len(self.names)} runs complete and "
                       f"verified, {len(self.names) - len(self.reused)} to compute")
         self.done = len(self.reused)
@@ -203,7 +217,7 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     runs.checkpoint()
     todo = [n for n in all_names if n not in runs.records]
     tasks = [Task(n, ("soacosim-study", i), study_task,
-                  (n, str(out.resolve()), plot, duration, engine))
+                  (n, str(out.resolve()), plot, duration, engine, hashes[n]))
              for i, n in enumerate(todo)]
     ex = execute(tasks, workers=jobs, scheduler=scheduler, dashboard_address=dashboard_address,
                  echo=echo, progress=progress, label="runs", on_result=runs.on_result)

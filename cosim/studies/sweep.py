@@ -39,6 +39,7 @@ from ..results.outputs import (
     OutputError,
     atomic_file,
     atomic_write_text,
+    listed_file_problem,
     now,
     verify,
     write_manifest,
@@ -48,6 +49,7 @@ from ..scenario.schema import _explicit
 from .pool import (
     StudyInterrupted,
     Task,
+    content_hash,
     execute,
     prepare_target,
     remove_stale_temporaries,
@@ -498,15 +500,26 @@ def read_results(out: Path) -> list[dict[str, Any]]:
         return []
 
 
+def _journal_line(row: dict[str, Any]) -> str:
+    """One journal line: the row and its checksum, so that a resume trusts only lines
+    written whole by a sweep."""
+    return json.dumps({"row": row, "sha256": content_hash(row)}) + "\n"
+
+
 def _read_journal(out: Path) -> list[dict[str, Any]]:
     rows = []
     try:
-        text = (out / JOURNAL).read_text()
+        text = (out / JOURNAL).read_text(encoding="utf-8", errors="replace")
     except OSError:
         return rows
     for line in text.splitlines():
-        try:  # a line cut short by a kill is dropped: that run is computed again
-            rows.append(json.loads(line))
+        # A line cut short by a kill, or changed since, is dropped: that run is computed
+        # again.
+        try:
+            rec = json.loads(line)
+            if isinstance(rec, dict) and isinstance(rec.get("row"), dict) and \
+                    rec.get("sha256") == content_hash(rec["row"]):
+                rows.append(rec["row"])
         except ValueError:
             continue
     return rows
@@ -530,19 +543,24 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
         raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a sweep")
     started = now()
     t0 = time.perf_counter()
-    rows, reused = _reusable_rows(sw, out, old, keep_logs)
-    if reused:
+    if old is not None and old.get("damaged"):
+        echo(f"resume: {old['damaged']}: rows are reused only from files that verify")
+    rows, reused = _reusable_rows(sw, out, old, keep_logs, echo)
+    if old is not None:
         echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
              f"{len(sw.runs) - len(reused)} to compute")
     if sw.path is not None:
         atomic_write_text(out / "sweep.toml", sw.path.read_text())
-    # The journal holds the rows finished in this session until results.parquet does.
+    # The journal holds the rows finished in this session until results.parquet does, and
+    # is removed only once the manifest vouches for that file.
     if reused:
         write_results(out, sw, list(rows.values()))
-    (out / JOURNAL).unlink(missing_ok=True)
+    else:
+        (out / RESULTS).unlink(missing_ok=True)
     status = {run.name: ("complete" if run.name in rows else "interrupted")
               for run in sw.runs}
     _write_sweep_manifest(out, sw, status, started, "running")
+    (out / JOURNAL).unlink(missing_ok=True)
     runs_dir = out / "runs"
     if keep_logs:
         runs_dir.mkdir(exist_ok=True)
@@ -560,6 +578,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     if keep_logs:
         remove_stale_temporaries(runs_dir)
     write_results(out, sw, list(rows.values()))
+    _write_sweep_manifest(out, sw, status, started, "running")
     (out / JOURNAL).unlink(missing_ok=True)
     interrupted = ex.signum is not None
     figures: list[str] = []
@@ -581,14 +600,15 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     return outcome
 
 
-def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool
-                   ) -> tuple[dict[str, dict[str, Any]], list[str]]:
-    """The rows an earlier sweep in `out` left complete (in results.parquet or the journal
-    of a session that was stopped) for runs of the same hash, with their kept run folder
-    verified when `keep_logs`; by run name, and the names."""
+def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool,
+                   echo: Any = print) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """The rows an earlier sweep in `out` left complete for runs of the same hash, from
+    verified files only: results.parquet when it agrees with the sweep's manifest (size and
+    SHA-256), and the journal lines of a session that was stopped whose own checksums
+    agree; with `keep_logs` also the kept run folder verified. By run name, and the names."""
     by_hash = {}
     if old is not None:
-        for r in read_results(out) + _read_journal(out):
+        for r in _verified_results(out, old, echo) + _read_journal(out):
             if r.get("status") == "complete":
                 by_hash[r["hash"]] = r
     rows: dict[str, dict[str, Any]] = {}
@@ -602,6 +622,19 @@ def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: 
                               **run.values}
             reused.append(run.name)
     return rows, reused
+
+
+def _verified_results(out: Path, old: dict[str, Any], echo: Any) -> list[dict[str, Any]]:
+    """The rows of results.parquet when the sweep's manifest vouches for the file; else
+    none, and one line saying why (those runs are computed again)."""
+    if not (out / RESULTS).exists():
+        return []
+    why = (f"{old['damaged']}, so {out / RESULTS} cannot be verified" if old.get("damaged")
+           else listed_file_problem(out, old, RESULTS))
+    if why is not None:
+        echo(f"resume: {why}; its rows are not reused (those runs are computed again)")
+        return []
+    return read_results(out)
 
 
 def _write_sweep_manifest(out: Path, sw: Sweep, status: dict[str, str], started: str,
@@ -625,7 +658,7 @@ def _journal_rows(sw: Sweep, journal: Any, rows: dict[str, dict[str, Any]],
                    **run.values)
         rows[run.name] = row
         status[run.name] = row["status"]
-        journal.write(json.dumps(row) + "\n")
+        journal.write(_journal_line(row))
         journal.flush()
         os.fsync(journal.fileno())
 
