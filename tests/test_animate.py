@@ -104,6 +104,7 @@ def test_report_html_survives_a_run_it_cannot_animate(short_run, tmp_path):
         rec = json.loads((study / name / "summary.json").read_text()) | {"scenario": name}
         records.append(rec)
         (study / name / "animation.html").unlink()
+        refresh_manifest(study / name)  # the page is written again below
     log = study / "empty" / "result.parquet"  # a run stopped before its first sample
     pq.write_table(pq.read_table(log).slice(0, 0), log)
     # Changed behind its manifest's back, the log is refused, naming the file ...

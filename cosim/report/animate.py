@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..results.outputs import atomic_write_bytes, atomic_write_text
+from ..results.outputs import atomic_write_bytes, atomic_write_text, read_manifest, record_files
 from ..results.result import Result
 from .assets import inline
 from .metrics import torque_signal
@@ -428,6 +428,13 @@ def write_animation(run_dirs: list[str | Path], out: str | Path, *, layout: str 
     out = Path(out)
     atomic_write_text(out, animation_html(runs, layout=layout, library=library,
                                           meshes=meshes))
+    # A page written into a run folder whose manifest lists an earlier one: its entry
+    # renewed, so that the folder still verifies.
+    if out.parent.resolve() in {Path(d).resolve() for d in run_dirs}:
+        man = read_manifest(out.parent)
+        if man is not None and any(isinstance(f, dict) and f.get("path") == out.name
+                                   for f in man.get("files", [])):
+            record_files(out.parent, [out.name])
     return out
 
 
