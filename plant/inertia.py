@@ -98,23 +98,57 @@ def _ros_package_roots() -> list[Path]:
     return roots
 
 
+class MeshOutside(ValueError):
+    """A mesh name that points outside the robot's own package and `package_dirs`: never
+    read (a URDF must not pull in files from elsewhere on the machine)."""
+
+
+def package_root(urdf: Path) -> Path:
+    """The robot's own folder tree: the nearest folder above the URDF that holds a ROS
+    `package.xml` (its package), else the URDF's folder."""
+    here = urdf.resolve().parent
+    for d in (here, *here.parents):
+        if (d / "package.xml").is_file():
+            return d
+    return here
+
+
+def _inside(p: Path, root: Path) -> bool:
+    return p.resolve().is_relative_to(root.resolve())
+
+
 def resolve_mesh(filename: str, urdf: Path, package_dirs: Any) -> Path:
     """The file a URDF mesh name points to: `package://pkg/rest` is looked up as
     DIR/pkg/rest or DIR/rest (DIR named pkg) in each of `package_dirs`, then in the folders
     that contain the URDF (a ROS package holds its own meshes), then in ROS_PACKAGE_PATH's
     folders (and AMENT_PREFIX_PATH's share/); `file://` and relative names are relative to
-    the URDF's folder."""
+    the URDF's folder. Only files inside the robot's own tree (`package_root`), a package
+    found that way, or `package_dirs` are read: any other (`../` out of the package, an
+    absolute path elsewhere, `package://../`) is a MeshOutside error naming it."""
     dirs = [Path(d) for d in ([package_dirs] if isinstance(package_dirs, str | Path)
                               else list(package_dirs or []))]
     if filename.startswith("package://"):
-        pkg, _, rest = filename[len("package://"):].partition("/")
+        # "package:///pkg/rest" (an empty host, as some packages write it) is pkg/rest.
+        pkg, _, rest = filename[len("package://"):].lstrip("/").partition("/")
+        if pkg in ("", ".", "..") or "\\" in pkg:
+            raise MeshOutside(f"mesh {filename!r}: {pkg!r} is not a package name; not read")
         tried = []
-        for d in dirs + list(urdf.resolve().parents) + _ros_package_roots():
-            for cand in (d / pkg / rest, d / rest if d.name == pkg else None):
-                if cand is not None:
-                    tried.append(str(cand))
-                    if cand.is_file():
-                        return cand
+        own, above, ros = package_root(urdf), list(urdf.resolve().parents), _ros_package_roots()
+        for d in dirs + above + ros:
+            for root in (d / pkg, d if d.name == pkg else None):
+                if root is None:
+                    continue
+                cand = root / rest
+                tried.append(str(cand))
+                if cand.is_file():
+                    # A package above the URDF counts only when it is the URDF's own.
+                    if d in above and d not in dirs and d not in ros and not (
+                            _inside(urdf, root) or _inside(root, own)):
+                        continue
+                    if not _inside(cand, root):
+                        raise MeshOutside(f"mesh {filename!r}: {cand.resolve()} is outside "
+                                          f"the package {root}; not read")
+                    return cand
         raise ValueError(f"mesh {filename!r}: not found in package_dirs {[str(d) for d in dirs]}"
                          f", the URDF's folders or ROS_PACKAGE_PATH (tried {tried}); pass "
                          f"package_dirs=[folder that holds '{pkg}']")
@@ -122,6 +156,11 @@ def resolve_mesh(filename: str, urdf: Path, package_dirs: Any) -> Path:
     p = Path(name)
     if not p.is_absolute():
         p = urdf.parent / p
+    own = package_root(urdf)
+    if not (_inside(p, own) or any(_inside(p, d) for d in dirs)):
+        raise MeshOutside(f"mesh {filename!r}: {p.resolve()} is outside the robot's folder "
+                          f"{own} and package_dirs; not read (put it inside, or pass "
+                          "package_dirs=[its folder])")
     if not p.is_file():
         raise ValueError(f"mesh {filename!r}: file {p} not found")
     return p

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from .inertia import (
+    MeshOutside,
     check_link_inertia,
     estimate_link_inertias,
     nearest_consistent,
@@ -272,6 +273,8 @@ def _mesh_file(filename: str, path: Path, package_dirs: Any) -> tuple[str | None
         return None, "<mesh> has no filename"
     try:
         return str(resolve_mesh(filename, path, package_dirs).resolve()), None
+    except MeshOutside as exc:
+        return None, f"{exc}; skipped"
     except ValueError:
         pass
     if filename.startswith("package://"):

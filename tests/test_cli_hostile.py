@@ -188,3 +188,75 @@ def test_degenerate_analysis_says_unstable(tmp_path):
     assert all(not j["sampled"]["stable"] for j in res["joints"])
     assert res["step"] is None
     assert any("UNSTABLE" in f for f in res["flags"])
+
+
+# ------------------------------------------------------------------ pages a name cannot break
+# A scenario's name and description, and a URDF's mesh names, are the user's: the 3D page
+# stays a page (its data JSON escaped for a <script>, its template filled in one pass), and
+# only meshes inside the robot's own folder are read into it.
+
+HOSTILE_NAME = "x<!--<script>@APP@"
+
+
+def test_a_name_that_opens_a_script_comment_renders_and_animates(tmp_path, browser):
+    import time
+
+    from browser_helpers import console_errors, open_page
+
+    sc = tmp_path / "hostile.toml"
+    sc.write_text(f'name = "{HOSTILE_NAME}"\n'
+                  'description = "</script><!-- \\u2028 \\u2029 @DATA@ & <b>"\n'
+                  '[master]\nduration = 0.4\n')
+    out = tmp_path / "run"
+    from cosim.cli import main
+
+    assert main(["run", str(sc), "--out", str(out), "--quiet", "--animate"]) == 0
+    page = (out / "animation.html").read_text()
+    assert page.count("<!--") == 0 and page.count("</script>") == 3
+    open_page(browser, out / "animation.html")
+    assert browser.title == HOSTILE_NAME
+    times = browser.execute_script("return window.soacosim.times")
+    assert len(times) > 2
+    assert browser.execute_script("return window.soacosim.runs[0].name") == HOSTILE_NAME
+    browser.execute_script("window.soacosim.setTime(0); window.soacosim.play()")
+    time.sleep(0.5)
+    assert browser.execute_script("return window.soacosim.time()") > 0  # it animates
+    browser.execute_script("window.soacosim.pause()")
+    assert console_errors(browser) == []
+
+
+def test_meshes_outside_the_robot_folder_are_not_embedded(tmp_path, capsys):
+    import re
+
+    import trimesh
+
+    from cosim.cli import main
+    from plant import Robot
+    from plant.urdf import write_urdf
+
+    robot_dir = tmp_path / "robot"
+    robot_dir.mkdir()
+    trimesh.creation.box((0.1, 0.2, 0.3)).export(robot_dir / "inside.stl")
+    outside = trimesh.creation.icosphere(2)
+    outside.export(tmp_path / "outside.stl")  # beside the robot's folder, not in it
+    urdf = write_urdf(Robot.irb6620(), robot_dir / "robot.urdf")
+    names = ["inside.stl", "../outside.stl", str(tmp_path / "outside.stl"),
+             "package://../outside.stl"]
+    visuals = "".join(f'<visual><geometry><mesh filename="{n}"/></geometry></visual>'
+                      for n in names)
+    urdf.write_text(urdf.read_text().replace('<link name="lower_arm">',
+                                             f'<link name="lower_arm">{visuals}', 1))
+    sc = robot_dir / "s.toml"
+    sc.write_text('name = "meshes"\n[robot]\nmodel = "urdf"\nurdf = "robot.urdf"\n'
+                  '[master]\nduration = 0.1\n')
+    out = tmp_path / "run"
+    assert main(["run", str(sc), "--out", str(out), "--quiet", "--animate"]) == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    for n in names[1:]:  # each one skipped, named in a warning
+        assert re.search(rf"warning: .*mesh {re.escape(repr(n))}: .*(outside|not a package)"
+                         r".*skipped", err), err
+    page = (out / "animation.html").read_text()
+    data = json.loads(re.search(r'id="soacosim-data">(.*?)</script>', page, re.S).group(1))
+    assert [m["faces"] for m in data["meshes"]] == [12]  # the inside box only
+    assert len(outside.faces) != 12

@@ -137,6 +137,8 @@ def _arm_urdf(folder: Path) -> Path:
     sphere whose material another link defines, meshes by relative name, by package:// found
     through ROS_PACKAGE_PATH and one not found, and visuals that cannot be drawn."""
     (folder / "meshes").mkdir(parents=True)
+    # a ROS package: urdf/ and meshes/ side by side, so "../meshes" stays inside it
+    (folder / "package.xml").write_text("<package><name>arm</name></package>\n")
     trimesh.creation.box((0.1, 0.2, 0.3)).export(folder / "meshes" / "part.stl")
     pkg = folder / "elsewhere" / "mypkg" / "meshes"
     pkg.mkdir(parents=True)

@@ -381,8 +381,13 @@ def write_library(folder: str | Path) -> Path:
 
 
 def _script_json(obj: Any) -> str:
-    # Inside <script>, "</" would end the element; JSON allows "<\/".
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    """JSON that stays data inside a <script> element whatever its strings hold: every "<"
+    written as \\u003c (so no "</script" ends the element and no "<!--" changes how the
+    browser looks for its end), ">" and "&" likewise, and U+2028/U+2029 (line ends to
+    older JavaScript parsers) escaped; JSON.parse reads the same strings back."""
+    text = json.dumps(obj, separators=(",", ":"), allow_nan=False, ensure_ascii=True)
+    return (text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+            .replace("\u2028", "\\u2028").replace("\u2029", "\\u2029"))
 
 
 def animation_html(runs: list[dict[str, Any]], *, layout: str = "side",
@@ -397,14 +402,18 @@ def animation_html(runs: list[dict[str, Any]], *, layout: str = "side",
     lib = (f"<script>{library_source()}</script>" if library is None
            else f'<script src="{library}"></script>')
     title = title or " vs ".join(r["name"] for r in runs)
-    page = _TEMPLATE.replace("@TITLE@", _escape(title))
-    page = page.replace("@STYLE@", inline(STYLE_FILE)).replace("@APP@", inline(APP_FILE))
-    data = _script_json({"layout": layout, "runs": runs, "meshes": meshes or []})
-    return page.replace("@DATA@", data).replace("@LIBRARY@", lib)
+    parts = {"TITLE": _escape(title), "STYLE": inline(STYLE_FILE), "APP": inline(APP_FILE),
+             "DATA": _script_json({"layout": layout, "runs": runs, "meshes": meshes or []}),
+             "LIBRARY": lib}
+    # One pass over the template: a placeholder inside a substituted text (a run named
+    # "@APP@") stays that text.
+    return re.sub(r"@(TITLE|STYLE|APP|DATA|LIBRARY)@", lambda m: parts[m.group(1)], _TEMPLATE)
 
 
 def _escape(text: str) -> str:
-    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    """Text for the page's <title> (HTML text, no markup)."""
+    return (text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+            .replace('"', "&quot;"))
 
 
 def write_animation(run_dirs: list[str | Path], out: str | Path, *, layout: str = "side",
