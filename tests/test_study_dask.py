@@ -95,9 +95,13 @@ def test_sigint_then_resume_equals_uninterrupted(killed_worker_study, tmp_path):
 
     r = run_cli("thesis", "--out", str(out), "--resume", *ARGS)
     assert r.returncode in (0, 1), r.stderr
-    missing = len(THESIS_CASES) - len(done)
-    assert f"computed {missing}, reused {len(done)}" in r.stdout
-    assert f"resume: {len(done)} of {len(THESIS_CASES)} runs complete and verified" in r.stdout
+    # Every run listed complete is reused, and so is one whose folder finished during the
+    # shutdown (its own manifest says complete and holds its hash).
+    found = re.search(rf"resume: (\d+) of {len(THESIS_CASES)} runs complete and verified",
+                      r.stdout)
+    assert found and int(found.group(1)) >= len(done), r.stdout
+    reused = int(found.group(1))
+    assert f"computed {len(THESIS_CASES) - reused}, reused {reused}" in r.stdout
     assert read_manifest(out)["status"] == "complete"
     assert _summary_without_wall_time(out) == _summary_without_wall_time(ref)
 
