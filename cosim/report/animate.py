@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..results.display import Q_DESIRED_SIGNAL, Q_SIGNAL, tracking_signals
-from ..results.outputs import atomic_write_bytes, atomic_write_text
+from ..results.outputs import atomic_write_bytes, atomic_write_text, read_manifest, record_files
 from ..results.result import Result
 from .assets import inline
 from .metrics import torque_signal
@@ -69,22 +69,14 @@ def urdf_record(robot: Any) -> dict[str, Any] | None:
     return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
-def load_run(run_dir: str | Path) -> Result:
+def load_run(run_dir: str | Path, *, verify: bool = True) -> Result:
     """A run's log and metadata from its folder: the one place animations and reports read
-    results (Result.load where the package has it, else result.csv + metadata.json)."""
+    results. Result.load checks the folder against its manifest (a ManifestError, a
+    ValueError, names the file that disagrees); `verify=False` reads it unchecked."""
     d = Path(run_dir)
     if not d.is_dir():
         raise ValueError(f"run folder {d}: not a directory")
-    loader = getattr(Result, "load", None)
-    if loader is not None:
-        return loader(d)
-    csv, meta = d / "result.csv", d / "metadata.json"
-    for f in (csv, meta):
-        if not f.is_file():
-            raise ValueError(f"run folder {d}: no {f.name} (not the output of `soacosim run`)")
-    res = Result.load_csv(csv)
-    res.metadata = json.loads(meta.read_text())
-    return res
+    return Result.load(d, verify=verify)
 
 
 def _robot_and_limits(meta: dict[str, Any], where: Path) -> tuple[Any, np.ndarray]:
@@ -309,11 +301,13 @@ def _rounded(a: np.ndarray, digits: int) -> list[Any]:
 
 def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
                        meshes: list[dict[str, Any]] | None = None,
-                       mesh_keys: dict[Any, int] | None = None) -> dict[str, Any]:
+                       mesh_keys: dict[Any, int] | None = None,
+                       verify: bool = True) -> dict[str, Any]:
     """What the page draws for the run in `run_dir` (see `result_animation_data`): the
-    robot and torque limits from the scenario its metadata.json records."""
+    robot and torque limits from the scenario its metadata.json records. The run folder is
+    verified against its manifest first (load_run; `verify=False` skips it)."""
     d = Path(run_dir)
-    res = load_run(d)
+    res = load_run(d, verify=verify)
     robot, limits = _robot_and_limits(res.metadata, d)
     for sig in (Q_SIGNAL, Q_DESIRED_SIGNAL):
         if sig not in res:
@@ -405,8 +399,13 @@ def write_library(folder: str | Path) -> Path:
 
 
 def _script_json(obj: Any) -> str:
-    # Inside <script>, "</" would end the element; JSON allows "<\/".
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    """JSON that stays data inside a <script> element whatever its strings hold: every "<"
+    written as \\u003c (so no "</script" ends the element and no "<!--" changes how the
+    browser looks for its end), ">" and "&" likewise, and U+2028/U+2029 (line ends to
+    older JavaScript parsers) escaped; JSON.parse reads the same strings back."""
+    text = json.dumps(obj, separators=(",", ":"), allow_nan=False, ensure_ascii=True)
+    return (text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+            .replace("\u2028", "\\u2028").replace("\u2029", "\\u2029"))
 
 
 def animation_html(runs: list[dict[str, Any]], *, layout: str = "side",
@@ -421,25 +420,31 @@ def animation_html(runs: list[dict[str, Any]], *, layout: str = "side",
     lib = (f"<script>{library_source()}</script>" if library is None
            else f'<script src="{library}"></script>')
     title = title or " vs ".join(r["name"] for r in runs)
-    page = _TEMPLATE.replace("@TITLE@", _escape(title))
-    page = page.replace("@STYLE@", inline(STYLE_FILE)).replace("@APP@", inline(APP_FILE))
-    data = _script_json({"layout": layout, "runs": runs, "meshes": meshes or []})
-    return page.replace("@DATA@", data).replace("@LIBRARY@", lib)
+    parts = {"TITLE": _escape(title), "STYLE": inline(STYLE_FILE), "APP": inline(APP_FILE),
+             "DATA": _script_json({"layout": layout, "runs": runs, "meshes": meshes or []}),
+             "LIBRARY": lib}
+    # One pass over the template: a placeholder inside a substituted text (a run named
+    # "@APP@") stays that text.
+    return re.sub(r"@(TITLE|STYLE|APP|DATA|LIBRARY)@", lambda m: parts[m.group(1)], _TEMPLATE)
 
 
 def _escape(text: str) -> str:
-    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    """Text for the page's <title> (HTML text, no markup)."""
+    return (text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+            .replace('"', "&quot;"))
 
 
 def write_animation(run_dirs: list[str | Path], out: str | Path, *, layout: str = "side",
-                    library: str | None = None, fps: float = DEFAULT_FPS) -> Path:
+                    library: str | None = None, fps: float = DEFAULT_FPS,
+                    verify: bool = True) -> Path:
     """Write the animation of one run (or two side by side / overlaid) to `out`; two runs
-    of one robot share its meshes. A visual that cannot be drawn is warned about once."""
+    of one robot share its meshes. A visual that cannot be drawn is warned about once.
+    Each run folder is verified against its manifest first (`verify=False` skips it)."""
     meshes: list[dict[str, Any]] = []
     keys: dict[Any, int] = {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        runs = [run_animation_data(d, fps=fps, meshes=meshes, mesh_keys=keys)
+        runs = [run_animation_data(d, fps=fps, meshes=meshes, mesh_keys=keys, verify=verify)
                 for d in run_dirs]
     seen = set()
     for w in caught:  # the same robot twice: its missing mesh once (the run folder aside)
@@ -450,6 +455,13 @@ def write_animation(run_dirs: list[str | Path], out: str | Path, *, layout: str 
     out = Path(out)
     atomic_write_text(out, animation_html(runs, layout=layout, library=library,
                                           meshes=meshes))
+    # A page written into a run folder whose manifest lists an earlier one: its entry
+    # renewed, so that the folder still verifies.
+    if out.parent.resolve() in {Path(d).resolve() for d in run_dirs}:
+        man = read_manifest(out.parent)
+        if man is not None and any(isinstance(f, dict) and f.get("path") == out.name
+                                   for f in man.get("files", [])):
+            record_files(out.parent, [out.name])
     return out
 
 
