@@ -93,6 +93,7 @@ def operating_point(robot: Robot, q: Any = None, qd: Any = None, tau: Any = None
 
 # ====================================================================== 1. plant linearisation
 def state_names(n: int) -> list[str]:
+    """The names of the plant's 2n states, q[1..n] then qd[1..n] (1-based, as the FMU)."""
     return [f"q[{k}]" for k in range(1, n + 1)] + [f"qd[{k}]" for k in range(1, n + 1)]
 
 

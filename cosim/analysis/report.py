@@ -357,6 +357,8 @@ def _read_scenario(path: str | Path) -> dict[str, Any]:
 
 
 def format_table(res: dict[str, Any]) -> str:
+    """The per-joint margins table that `soacosim analyze` prints, from `analyze`'s result:
+    gains, dominant ω_n and ζ, gain and phase margins, bandwidth and α_max."""
     s = res["settings"]
     lines = [f"{res['robot']}: Ts={s['ts']} s, delay={s['delay']}, alpha={s['alpha']}, "
              f"plant linearisation: {res['plant_linearization']}",

@@ -21,6 +21,8 @@ class DiagramError(ValueError):
 
 @dataclass(frozen=True)
 class Connection:
+    """One wire: output `src_block.src_port` drives input `dst_block.dst_port`."""
+
     src_block: str
     src_port: str
     dst_block: str

@@ -135,6 +135,9 @@ def _table(records: list[dict[str, Any]]) -> list[str]:
 def report_html(out: Path, records: list[dict[str, Any]], checks: dict[str, bool], *,
                 title: str, animations: dict[str, str], comparisons: dict[str, str],
                 missing: dict[str, str] | None = None) -> str:
+    """The study's `report.html` as one offline page: the checks, a sortable summary table
+    of `records`, the figures in `out`, and per run its animation (`animations`: run name to
+    page) and comparisons; `missing` names runs that did not finish and why."""
     ok = all(checks.values())
     missing = missing or {}
     parts = [f"<h1>{html.escape(title)}</h1>",

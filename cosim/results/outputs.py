@@ -120,20 +120,26 @@ def atomic_file(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write `data` to `path` under a temporary name and rename it into place: a reader
+    never sees a partial file. Returns the path."""
     with atomic_file(path, "wb") as fh:
         fh.write(data)
     return Path(path)
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
+    """`atomic_write_bytes` of `text` in UTF-8."""
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> Path:
+    """`obj` as indented JSON, written atomically; NaN and infinity are refused (strict
+    JSON readers reject them)."""
     return atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
 
 
 def sha256_file(path: str | Path) -> str:
+    """The SHA-256 hex digest of a file, read in 1 MiB pieces (a manifest's `sha256`)."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -295,6 +301,7 @@ def sigterm_raises() -> Iterator[None]:
 
 
 def is_empty_dir(path: Path) -> bool:
+    """True when `path` is a folder with nothing in it."""
     return path.is_dir() and not any(path.iterdir())
 
 

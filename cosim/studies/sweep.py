@@ -81,12 +81,17 @@ class SweepError(ScenarioError):
 
 @dataclass
 class Axis:
+    """One `[grid]` axis: a scenario field by its dotted path and the values it takes."""
+
     path: str            # the scenario's dotted field path, e.g. "controller.kp"
     values: list[Any]
 
 
 @dataclass
 class RandomField:
+    """One `[random]` draw: a field, its distribution (`uniform`, `normal`, `lognormal`),
+    the distribution's parameters and whether each link or joint draws its own value."""
+
     path: str
     dist: str
     params: dict[str, float]
@@ -95,6 +100,9 @@ class RandomField:
 
 @dataclass
 class Run:
+    """One run of a sweep: its swept values, Monte Carlo draw, the checked scenario and
+    its content hash (what `--resume` compares)."""
+
     index: int
     name: str
     values: dict[str, Any]     # swept value of each axis and random field, by path
@@ -106,6 +114,9 @@ class Run:
 
 @dataclass
 class Sweep:
+    """A parsed sweep file: the base scenario(s), the fixed `[set]` overrides, the grid
+    axes, the random fields with their sample count and seed, and the expanded runs."""
+
     path: Path | None
     name: str
     description: str
@@ -263,6 +274,8 @@ def load_sweep(path: str | Path) -> Sweep:
 
 
 def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
+    """Check a sweep file's table `raw` (read from `path`, named in every error) and expand
+    it into a `Sweep` with its runs; raises `SweepError` naming the key and the fix."""
     where = _where(path)
     for k in raw:
         if k not in TOP_KEYS:
@@ -480,6 +493,8 @@ def _table(sw: Sweep, rows: list[dict[str, Any]]) -> Any:
 
 
 def write_results(out: Path, sw: Sweep, rows: list[dict[str, Any]]) -> Path:
+    """Write `out/results.parquet` atomically, one row per run (swept values, metrics,
+    status, error, wall time, worker); returns its path."""
     import pyarrow.parquet as pq
 
     table = _table(sw, rows)
@@ -808,6 +823,9 @@ def _save(fig: Any, path: Path) -> Path:
 
 def sweep_report(sw: Sweep, rows: list[dict[str, Any]], figures: list[str],
                  counts: dict[str, int], interrupted: bool) -> str:
+    """The sweep's `report.md`: what was swept, how many runs completed or failed, the
+    median, min and max of the plotted metric, the failed runs with their errors and the
+    `figures`."""
     metric = _plot_metric(sw, rows)
     lines = [f"# Sweep {sw.name}", ""]
     if sw.description:

@@ -200,6 +200,9 @@ def _speed(r: dict[str, Any]) -> str:
 
 def report_text(records: list[dict[str, Any]], extra: list[dict[str, Any]],
             checks: dict[str, bool], figures: list[str], wall: float) -> str:
+    """The study's `report.md`: the settings, one table row per run of `records` (the
+    thesis cases) and `extra` (the other runs), every check with PASS/FAIL, the figures and
+    the wall time."""
     lines = ["# CTC against adaptive CTC on the ABB IRB 6620 (thesis chapter 6)", "",
              "Settings: Kp = 100, Kv = 20 (thesis §6.4), ACTC Gamma = 500 I (thesis §6.5), "
              "1 kHz, torque limits of thesis Table 6.2, plant = the IRB 6620 estimate "
