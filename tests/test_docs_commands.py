@@ -91,7 +91,8 @@ SHORT: dict[str, list[str]] = {
 NOT_RUN: dict[str, str] = {
     "python3 -m venv .venv && . .venv/bin/activate && pip install . && soacosim thesis --out "
     "results/thesis --jobs 2": ".ci/run runs this Quick-start block (ci:main) in a fresh venv",
-    "python3 -m venv .venv && . .venv/bin/activate && pip install \".[test]\" && pytest -q":
+    "python3 -m venv .venv && . .venv/bin/activate && pip install \".[test,docs]\" && pytest -q "
+    "&& mkdocs build --strict":
         ".ci/run runs this Quick-start block (ci:test) in a fresh venv",
     "soacosim thesis --out DIR --jobs 2": "the ci:main command with DIR = results/thesis, run "
                                           "by .ci/run",
