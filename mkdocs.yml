@@ -64,6 +64,7 @@ nav:
   - Tutorials:
       - Your robot: tutorials/your-robot.md
       - Your controller: tutorials/your-controller.md
+      - Your loop's margins: tutorials/your-margins.md
   - Guides:
       - Using the API: api-guide.md
       - Real robots (URDF): robots.md
