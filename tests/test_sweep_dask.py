@@ -250,3 +250,101 @@ def test_sigterm_keep_logs_and_resume(tmp_path):
         assert verify(out / "runs" / x["run"])
         summary = json.loads((out / "runs" / x["run"] / "summary.json").read_text())
         assert summary["rms_error_rad"] == x["rms_error_rad"]
+
+
+# A sweep's size is counted before anything is made: each of these would need gigabytes
+# (1e9 values of a range, 1e9 draws, 1e9 grid points). Each child runs under an address
+# space limit, so that a sweep which does start allocating fails fast with a MemoryError
+# instead of swapping the machine.
+HUGE = {
+    "9 axes × 10 values = 1 000 000 000 runs": "[grid]\n" + "".join(
+        f'"{p}" = [{", ".join(str(v) for v in range(1, 11))}]\n' for p in (
+            "controller.kp", "controller.kv", "controller.mass_factor", "plant.mass_factor",
+            "master.step", "master.duration", "controller.gamma", "plant.link_mass_factor",
+            "master.log_every")),
+    "num = 1000000000 is too many values of one axis":
+        '[grid]\n"controller.kp" = { start = 1.0, stop = 2.0, num = 1000000000 }\n',
+    "2 values × 1 000 000 000 random draws = 2 000 000 000 runs":
+        '[grid]\n"controller.kp" = [1.0, 2.0]\n[random]\nruns = 1000000000\n'
+        '"plant.mass_factor" = { dist = "uniform", low = 0.8, high = 1.2 }\n',
+    "2 axes × 1 000 values × 1 000 random draws = 1 000 000 000 runs":
+        '[grid]\n"controller.kp" = { start = 1.0, stop = 2.0, num = 1000 }\n'
+        '"controller.kv" = { start = 1.0, stop = 2.0, num = 1000 }\n[random]\nruns = 1000\n'
+        '"plant.mass_factor" = { dist = "uniform", low = 0.8, high = 1.2 }\n',
+}
+ADDRESS_LIMIT = 1_500_000_000
+API_CHILD = """
+import json, sys, time, tracemalloc
+from cosim.sweep import SweepError, load_sweep
+tracemalloc.start()
+t0 = time.perf_counter()
+try:
+    load_sweep(sys.argv[1])
+    msg = None
+except SweepError as exc:
+    msg = str(exc)
+print(json.dumps({"s": time.perf_counter() - t0, "peak": tracemalloc.get_traced_memory()[1],
+                  "msg": msg}))
+"""
+
+
+def _limited(args, **kw):
+    import resource
+    import subprocess
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_LIMIT, ADDRESS_LIMIT))
+
+    return subprocess.run(args, capture_output=True, text=True, timeout=120,
+                          preexec_fn=limit, **kw)
+
+
+@pytest.mark.parametrize("how", list(HUGE))
+def test_max_runs_refuses_a_billion_run_sweep_before_allocating(how, tmp_path):
+    import sys
+
+    path = tmp_path / "huge.toml"
+    path.write_text(f'base = "joint_ctc_x1"\n{HUGE[how]}')
+    # The Python API: a SweepError naming the count, in well under a second, < 50 MB.
+    r = _limited([sys.executable, "-c", API_CHILD, str(path)])
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout)
+    assert got["msg"] is not None and how in got["msg"], got
+    assert got["msg"].startswith("sweep huge.toml: ") and "--max-runs 100000" in got["msg"]
+    assert got["s"] < 1.0 and got["peak"] < 50e6, got
+    # The CLI: exit 2, one line on stderr, no traceback, nothing written.
+    exe = soacosim("--help").args[0]
+    r = _limited([exe, "sweep", str(path), "--out", str(tmp_path / "out")])
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert how in r.stderr and not (tmp_path / "out").exists()
+
+
+def test_max_runs_flag_keyword_and_non_integer_counts(sweep_file, tmp_path):
+    from cosim.sweep import run_sweep
+
+    # The 24-run test sweep under a lower limit: refused by the flag, the keyword of
+    # parse_sweep / load_sweep / run_sweep, before --out is made; allowed at its size.
+    out = tmp_path / "out"
+    r = run_cli("sweep", str(sweep_file), "--out", str(out), "--max-runs", "23")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert ("2 values × 4 values × 3 random draws = 24 runs, over --max-runs 23"
+            in r.stderr), r.stderr
+    assert not out.exists()
+    with pytest.raises(SweepError, match="= 24 runs, over --max-runs 23"):
+        run_sweep(sweep_file, out, max_runs=23)
+    assert not out.exists()
+    assert len(load_sweep(sweep_file, max_runs=24).runs) == N_RUNS
+    raw = {"base": "joint_ctc_x1", "grid": {"controller.kp": [1.0, 2.0, 3.0]}}
+    with pytest.raises(SweepError, match=r"3 values = 3 runs, over --max-runs 2"):
+        parse_sweep(raw, max_runs=2)
+    with pytest.raises(SweepError, match="max_runs must be an integer >= 1"):
+        parse_sweep(raw, max_runs=0)
+    # A count written as a float (1e9) is named as such, not rounded or allocated.
+    bad = {"start": 1.0, "stop": 2.0, "num": 1e9}
+    with pytest.raises(SweepError, match=r"'controller.kp': num must be an integer .*"
+                                         r"got 1000000000.0"):
+        parse_sweep({"base": "joint_ctc_x1", "grid": {"controller.kp": bad}})
+    with pytest.raises(SweepError, match=r"\[random\] runs .* got 1000000000.0"):
+        parse_sweep({"base": "joint_ctc_x1", "random": {
+            "runs": 1e9, "plant.mass_factor": {"dist": "uniform", "low": 0.8, "high": 1.2}}})

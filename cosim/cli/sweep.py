@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .args import add_engine_flag, add_scheduler_flag, add_study_output_flags, study_interrupted
+from .args import (
+    add_engine_flag,
+    add_scheduler_flag,
+    add_study_output_flags,
+    positive_int,
+    study_interrupted,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -25,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the shipped sweeps")
+    p.add_argument("--max-runs", type=positive_int, default=None, metavar="N",
+                   help="refuse a sweep of more than N runs, counted before any is made "
+                        "[100000]")
     add_engine_flag(p)
     add_study_output_flags(p)
     p.set_defaults(func=cmd_sweep)
@@ -34,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def cmd_sweep(args: argparse.Namespace) -> int:
     """The `sweep` handler: the counts on stdout; 130 / 143 when stopped by a signal."""
     from ..studies.pool import StudyInterrupted, scheduler_address
-    from ..studies.sweep import load_sweep, resolve, run_sweep, shipped_sweeps
+    from ..studies.sweep import MAX_RUNS, load_sweep, resolve, run_sweep, shipped_sweeps
 
     if args.list:
         for p in shipped_sweeps():
@@ -47,12 +56,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"soacosim sweep: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
     scheduler_address(args.scheduler)  # a malformed address is refused before --out is made
-    sw = load_sweep(resolve(args.file))
+    max_runs = MAX_RUNS if args.max_runs is None else args.max_runs
+    sw = load_sweep(resolve(args.file), max_runs=max_runs)
     try:
         out = run_sweep(sw, args.out, workers=args.workers, scheduler=args.scheduler,
                         overwrite=args.overwrite, resume=args.resume, keep_logs=args.keep_logs,
                         plot=not args.no_plots, progress=not args.quiet,
-                        dashboard_address=args.dashboard_address, engine=args.engine)
+                        dashboard_address=args.dashboard_address, engine=args.engine,
+                        max_runs=max_runs)
     except StudyInterrupted as stop:
         c = stop.outcome["counts"]
         return study_interrupted(

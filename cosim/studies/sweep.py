@@ -73,6 +73,10 @@ ID_COLUMNS = ("run", "index", "hash", "sample")
 STATUS_COLUMNS = ("status", "error", "wall_time_s", "worker")
 # Columns that differ between two identical sweeps: where and how fast a run ran.
 MACHINE_COLUMNS = ("wall_time_s", "worker")
+# The most runs a sweep may have unless raised (`max_runs`, `soacosim sweep --max-runs`): its
+# size is counted from the axis sizes before any value, draw or run is made, so that a
+# mistyped 1e9 is a one-line refusal instead of a MemoryError or hours of swapping.
+MAX_RUNS = 100_000
 
 
 class SweepError(ScenarioError):
@@ -155,8 +159,9 @@ def _number(value: Any, what: str, where: str) -> float:
     return float(value)
 
 
-def _axis_values(path: str, spec: Any, where: str) -> list[Any]:
-    """A grid axis: a list of values, or a range {start, stop, num[, scale]} (inclusive)."""
+def _axis_values(path: str, spec: Any, where: str, max_runs: int = MAX_RUNS) -> list[Any]:
+    """A grid axis: a list of values, or a range {start, stop, num[, scale]} (inclusive);
+    a range of more than `max_runs` values is refused before its values are made."""
     if isinstance(spec, list):
         if not spec:
             raise SweepError(f"{where}: [grid] {path!r}: the list of values is empty")
@@ -175,8 +180,12 @@ def _axis_values(path: str, spec: Any, where: str) -> list[Any]:
         stop = _number(spec["stop"], f"[grid] {path!r} stop", where)
         num = spec["num"]
         if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-            raise SweepError(f"{where}: [grid] {path!r}: num must be an integer >= 1, got "
-                             f"{num!r}")
+            raise SweepError(f"{where}: [grid] {path!r}: num must be an integer >= 1 "
+                             f"(written without a decimal point or exponent), got {num!r}")
+        if num > max_runs:
+            raise SweepError(f"{where}: [grid] {path!r}: num = {num} is too many values of "
+                             f"one axis: {_count(num)} runs, over --max-runs {max_runs}; "
+                             f"lower num or raise --max-runs (max_runs= in Python)")
         scale = spec.get("scale", "linear")
         if scale == "linear":
             vals = np.linspace(start, stop, num)
@@ -248,9 +257,10 @@ def _apply(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
     return raw
 
 
-def load_sweep(path: str | Path) -> Sweep:
+def load_sweep(path: str | Path, *, max_runs: int = MAX_RUNS) -> Sweep:
     """Read and check a sweep file: its keys, every field path (against the scenario
-    schema) and every run's scenario (as `soacosim run` checks a scenario)."""
+    schema), its size (at most `max_runs` runs, see `sweep_size`) and every run's scenario
+    (as `soacosim run` checks a scenario)."""
     p = Path(path)
     where = _where(p)
     if not p.is_file():
@@ -259,11 +269,42 @@ def load_sweep(path: str | Path) -> Sweep:
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{where}: not valid TOML: {exc}") from None
-    return parse_sweep(raw, p)
+    return parse_sweep(raw, p, max_runs=max_runs)
 
 
-def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
+def _count(n: int) -> str:
+    """1000000000 -> '1 000 000 000': a count a reader takes in at a glance."""
+    return f"{n:,}".replace(",", " ")
+
+
+def sweep_size(axes: list[int], samples: int) -> tuple[int, str]:
+    """The number of runs of a grid with `axes` values per axis crossed with `samples`
+    draws (integer arithmetic, nothing expanded), and how it comes about, e.g.
+    "9 axes × 10 values = 1 000 000 000 runs"."""
+    total = math.prod(axes) * samples
+    if len(axes) > 1 and len(set(axes)) == 1:
+        parts = [f"{len(axes)} axes × {_count(axes[0])} values"]
+    else:
+        parts = [f"{_count(n)} values" for n in axes]
+    if samples > 1 or not parts:
+        parts.append(f"{_count(samples)} random draws")
+    return total, " × ".join(parts) + f" = {_count(total)} runs"
+
+
+def _check_size(axes: list[Axis], samples: int, max_runs: int, where: str) -> None:
+    total, how = sweep_size([len(a.values) for a in axes], samples)
+    if total > max_runs:
+        raise SweepError(f"{where}: {how}, over --max-runs {max_runs}; shrink [grid] or "
+                         f"[random] runs, or raise --max-runs (max_runs= in Python)")
+
+
+def parse_sweep(raw: dict[str, Any], path: Path | None = None, *,
+                max_runs: int = MAX_RUNS) -> Sweep:
+    """A sweep from the parsed TOML `raw` (`path`: its file, for messages and relative
+    bases); refused when it has more than `max_runs` runs, before any run is made."""
     where = _where(path)
+    if isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1:
+        raise SweepError(f"{where}: max_runs must be an integer >= 1, got {max_runs!r}")
     for k in raw:
         if k not in TOP_KEYS:
             close = difflib.get_close_matches(k, TOP_KEYS, n=1)
@@ -301,7 +342,7 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
         _split(k, where, "grid")
         if k in fixed:
             raise SweepError(f"{where}: {k!r} is both in [set] and in [grid]")
-        axes.append(Axis(k, _axis_values(k, v, where)))
+        axes.append(Axis(k, _axis_values(k, v, where, max_runs)))
     rnd = dict(tables["random"])
     samples = rnd.pop("runs", 1 if not rnd else None)
     seed = rnd.pop("seed", None)
@@ -314,12 +355,14 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
     if fields:
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
             raise SweepError(f"{where}: [random] runs (the number of draws) must be an "
-                             f"integer >= 1, got {samples!r}")
+                             f"integer >= 1 (written without a decimal point or exponent), "
+                             f"got {samples!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)
                                  or seed < 0):
             raise SweepError(f"{where}: [random] seed must be an integer >= 0, got {seed!r}")
     elif "runs" in tables["random"] or "seed" in tables["random"]:
         raise SweepError(f"{where}: [random] has runs/seed but no field to draw")
+    _check_size(axes, samples or 1, max_runs, where)
     metrics = raw.get("metrics")
     if metrics is not None and (not isinstance(metrics, list) or not metrics or
                                 not all(isinstance(m, str) for m in metrics)):
@@ -516,14 +559,16 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
               scheduler: str | None = None, overwrite: bool = False, resume: bool = False,
               keep_logs: bool = False, plot: bool = True, progress: bool = False,
               dashboard_address: str = ":8787", echo: Any = print,
-              engine: str | None = None) -> dict[str, Any]:
+              engine: str | None = None, max_runs: int = MAX_RUNS) -> dict[str, Any]:
     """Run a sweep into `out`: results.parquet, manifest.json, sweep.toml, report.md and
     figures (and runs/<name>/ per run with `keep_logs`). A non-empty `out` is refused unless
     `overwrite` (replaced whole) or `resume` (only runs without a complete row, or whose
     scenario changed, are computed). `engine` ("auto", "native", "python"; None: the
     scenario's `[master] engine`) is every run's master engine (not part of a run's hash).
+    A sweep of more than `max_runs` runs is refused (SweepError) before `out` is touched.
     SIGINT/SIGTERM: the finished rows are written, then StudyInterrupted is raised."""
-    sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep)
+    sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep, max_runs=max_runs)
+    _check_size(sw.axes, sw.samples, max_runs, _where(sw.path))
     out = Path(out)
     old = prepare_target(out, overwrite=overwrite, resume=resume)
     if old is not None and old.get("kind") not in (None, "sweep"):
