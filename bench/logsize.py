@@ -6,8 +6,9 @@
 Each case runs in a fresh process (its peak RSS from os.wait4): the default format
 (result.parquet streamed in row groups), the CSV and .mat options, and as the peer the
 previous way (the whole log in memory, then CSV + .mat). With --hour, also an hour of
-simulated time in the default format. Targets (issue "Nothing lost, nothing silent",
-item 4): 600 s at 1 kHz in <= 150 MB on disk and <= 300 MB RAM; an hour in <= 1 GB RAM.
+simulated time in the default format. Targets: 600 s at 1 kHz in <= 150 MB on disk and
+<= 300 MB RAM, and an hour in <= 300 MB RAM too (the log streamed to disk and the metrics
+computed row group by row group: memory does not grow with the run's length).
 Prints a table and writes JSON (bench/results/logsize.json).
 """
 
@@ -101,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         res["targets"]["600s_disk<=150MB"] = rows["parquet"]["disk_mb"] <= 150.0
         res["targets"]["600s_rss<=300MB"] = rows["parquet"]["peak_rss_mb"] <= 300.0
     if "hour" in rows:
-        res["targets"]["hour_rss<=1GB"] = rows["hour"]["peak_rss_mb"] <= 1000.0
+        res["targets"]["hour_rss<=300MB"] = rows["hour"]["peak_rss_mb"] <= 300.0
     print(f"{args.scenario}, 1 kHz")
     print(f"{'case':40s} {'simulated [s]':>13s} {'disk [MB]':>10s} {'peak RSS [MB]':>14s} "
           f"{'wall [s]':>9s}")
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"default / peer: disk {ratio['disk']:.3f}, peak RSS {ratio['peak_rss']:.2f}")
     if at_600:
         print("targets at 600 s: disk <= 150 MB, peak RSS <= 300 MB"
-              + ("; an hour: peak RSS <= 1000 MB" if "hour" in rows else ""))
+              + ("; an hour: peak RSS <= 300 MB" if "hour" in rows else ""))
     else:
         print("(the targets are for --seconds 600)")
     for name, ok in res["targets"].items():

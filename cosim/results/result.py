@@ -69,19 +69,32 @@ class ParquetSignals(Mapping[str, np.ndarray]):
         self.rows = rows
 
     def __getitem__(self, key: str) -> np.ndarray:
-        cols = self.columns[key]
-        import pyarrow.parquet as pq
-
-        out = np.empty((self.rows, len(cols)))
-        pf = pq.ParquetFile(self.path)
+        out = np.empty((self.rows, len(self.columns[key])))
         r0 = 0
-        for g in range(pf.num_row_groups):
-            tab = pf.read_row_group(g, columns=cols, use_threads=False)
-            r1 = r0 + tab.num_rows
-            for j, c in enumerate(cols):
-                out[r0:r1, j] = tab.column(c).to_numpy()
+        for block in self.blocks([key]):
+            r1 = r0 + block[key].shape[0]
+            out[r0:r1] = block[key]
             r0 = r1
         return out
+
+    def blocks(self, keys: Iterable[str]) -> Iterator[dict[str, np.ndarray]]:
+        """The signals `keys` one row group at a time, {key: (rows of the group, width)}:
+        a pass over a long log holds one row group of the signals it reads, never more."""
+        import pyarrow.parquet as pq
+
+        keys = list(keys)
+        pf = pq.ParquetFile(self.path)
+        for g in range(pf.num_row_groups):
+            tab = pf.read_row_group(g, columns=[c for k in keys for c in self.columns[k]],
+                                    use_threads=False)
+            block = {}
+            for k in keys:
+                cols = self.columns[k]
+                block[k] = np.empty((tab.num_rows, len(cols)))
+                for j, c in enumerate(cols):
+                    block[k][:, j] = tab.column(c).to_numpy()
+            del tab
+            yield block
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.columns)
@@ -234,6 +247,26 @@ class Result:
             b = a + rows
             yield np.hstack([self.time[a:b, None], *(v[a:b] for v in self.signals.values())])
 
+    def blocks(self, keys: Iterable[str], rows: int = CHUNK_ROWS
+               ) -> Iterator[tuple[np.ndarray, dict[str, np.ndarray]]]:
+        """The signals `keys` piece by piece in time order, (time, {key: (n, width)}): a
+        Parquet-backed result row group by row group (the streamed log's chunks), one in
+        memory in pieces of at most `rows` rows. What a pass over a long run holds at once
+        does not grow with the run's length."""
+        keys = list(keys)
+        missing = [k for k in keys if k not in self.signals]
+        if missing:
+            raise KeyError(f"no signal {missing[0]!r}; signals: {', '.join(self.signals)}")
+        if isinstance(self.signals, ParquetSignals):
+            r0 = 0
+            for block in self.signals.blocks(keys):
+                n = next(iter(block.values())).shape[0] if block else 0
+                yield self.time[r0:r0 + n], block
+                r0 += n
+            return
+        for a in range(0, self.time.size, rows):
+            yield self.time[a:a + rows], {k: self.signals[k][a:a + rows] for k in keys}
+
     def decimated(self, max_samples: int) -> Result:
         """Every k-th sample (and the last), at most about `max_samples` of them: for
         figures of a long run. The values kept are the logged ones."""
@@ -338,9 +371,15 @@ class Result:
         path = Path(path)
         pf = pq.ParquetFile(path)
         names = pf.schema_arrow.names
-        time = pf.read(columns=["time"]).column("time").to_numpy()
-        return cls(np.array(time, dtype=float),
-                   ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
+        # Row group by row group into one array: the whole column as an Arrow table and
+        # its copy would hold the time of a long run twice.
+        time = np.empty(pf.metadata.num_rows)
+        r0 = 0
+        for g in range(pf.num_row_groups):
+            part = pf.read_row_group(g, columns=["time"], use_threads=False).column("time")
+            time[r0:r0 + len(part)] = part.to_numpy()
+            r0 += len(part)
+        return cls(time, ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
 
     @classmethod
     def load_mat(cls, path: str | Path, widths: dict[str, int] | None = None) -> Result:
@@ -384,7 +423,17 @@ class _Decimated(Mapping[str, np.ndarray]):
         self.signals, self.idx = signals, idx
 
     def __getitem__(self, key: str) -> np.ndarray:
-        return np.ascontiguousarray(self.signals[key][self.idx])
+        if not isinstance(self.signals, ParquetSignals):
+            return np.ascontiguousarray(self.signals[key][self.idx])
+        # A log on disk: the kept rows of each row group, never the whole signal.
+        parts = [np.empty((0, len(self.signals.columns[key])))]
+        r0 = 0
+        for block in self.signals.blocks([key]):
+            n = block[key].shape[0]
+            a, b = np.searchsorted(self.idx, [r0, r0 + n])
+            parts.append(block[key][self.idx[a:b] - r0])
+            r0 += n
+        return np.concatenate(parts)
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.signals)

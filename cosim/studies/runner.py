@@ -180,6 +180,7 @@ def _run_into(sc: Scenario, folder: RunFolder, master: Master, ctx: dict[str, An
     status = ("complete" if stopped is None else
               "interrupted" if isinstance(stopped, SimulationInterrupted) else "failed")
     folder.finish(status, **({} if stopped is None else {"error": str(stopped)}))
+    del res  # its time column: a long run's would be held twice by the load below
     final = Result.load(folder.target)
     if stopped is not None:
         stopped.result = final
