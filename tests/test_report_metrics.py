@@ -212,3 +212,13 @@ def test_metrics_memory_does_not_grow_with_the_log(tmp_path):
     tracemalloc.stop()
     one_signal = n * 6 * 8
     assert rec["rms_error_rad"] > 0 and peak < 0.5 * one_signal, (peak, one_signal)
+
+
+def test_blocks_of_an_in_memory_result_and_a_missing_signal():
+    t = np.arange(10.0)
+    res = Result(t, {"a.x": np.arange(20.0).reshape(10, 2)})
+    got = list(res.blocks(["a.x"], rows=4))
+    assert [len(tt) for tt, _ in got] == [4, 4, 2]
+    assert np.array_equal(np.vstack([b["a.x"] for _, b in got]), res["a.x"])
+    with pytest.raises(KeyError, match="no signal 'b.y'; signals: a.x"):
+        next(res.blocks(["b.y"]))

@@ -184,7 +184,7 @@ def _axis_values(path: str, spec: Any, where: str, max_runs: int = MAX_RUNS) -> 
                              f"(written without a decimal point or exponent), got {num!r}")
         if num > max_runs:
             raise SweepError(f"{where}: [grid] {path!r}: num = {num} is too many values of "
-                             f"one axis: {_count(num)} runs, over --max-runs {max_runs}; "
+                             f"one axis: at least {_count(num)} runs, over --max-runs {max_runs}; "
                              f"lower num or raise --max-runs (max_runs= in Python)")
         scale = spec.get("scale", "linear")
         if scale == "linear":
