@@ -18,7 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from .outputs import AtomicFile, atomic_file, atomic_write_text
+from .outputs import (
+    AtomicFile,
+    ManifestError,
+    atomic_file,
+    atomic_write_text,
+    check_folder,
+    record_files,
+)
 
 RESULT_FORMATS = ("parquet", "csv", "mat")
 DEFAULT_FORMATS = ("parquet",)
@@ -69,19 +76,32 @@ class ParquetSignals(Mapping[str, np.ndarray]):
         self.rows = rows
 
     def __getitem__(self, key: str) -> np.ndarray:
-        cols = self.columns[key]
-        import pyarrow.parquet as pq
-
-        out = np.empty((self.rows, len(cols)))
-        pf = pq.ParquetFile(self.path)
+        out = np.empty((self.rows, len(self.columns[key])))
         r0 = 0
-        for g in range(pf.num_row_groups):
-            tab = pf.read_row_group(g, columns=cols, use_threads=False)
-            r1 = r0 + tab.num_rows
-            for j, c in enumerate(cols):
-                out[r0:r1, j] = tab.column(c).to_numpy()
+        for block in self.blocks([key]):
+            r1 = r0 + block[key].shape[0]
+            out[r0:r1] = block[key]
             r0 = r1
         return out
+
+    def blocks(self, keys: Iterable[str]) -> Iterator[dict[str, np.ndarray]]:
+        """The signals `keys` one row group at a time, {key: (rows of the group, width)}:
+        a pass over a long log holds one row group of the signals it reads, never more."""
+        import pyarrow.parquet as pq
+
+        keys = list(keys)
+        pf = pq.ParquetFile(self.path)
+        for g in range(pf.num_row_groups):
+            tab = pf.read_row_group(g, columns=[c for k in keys for c in self.columns[k]],
+                                    use_threads=False)
+            block = {}
+            for k in keys:
+                cols = self.columns[k]
+                block[k] = np.empty((tab.num_rows, len(cols)))
+                for j, c in enumerate(cols):
+                    block[k][:, j] = tab.column(c).to_numpy()
+            del tab
+            yield block
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.columns)
@@ -183,7 +203,9 @@ def _read_metadata(path: Path) -> dict[str, Any]:
     """metadata.json: a JSON object, else ResultFileError naming the file."""
     try:
         meta = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except OSError as exc:
+        raise ResultFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except ValueError as exc:  # not UTF-8, not JSON
         raise ResultFileError(f"{path}: not valid JSON (truncated or damaged: {exc}); run the "
                               f"scenario again to write it") from None
     if not isinstance(meta, dict):
@@ -215,6 +237,13 @@ class Result:
 
     def __contains__(self, name: str) -> bool:
         return name in self.signals
+
+    def _repr_html_(self) -> str:
+        """The notebook view: a summary table (duration, step, engine, signals and their
+        widths) and the tracking error q_d - q as an inline figure (results/display.py)."""
+        from .display import summary_html
+
+        return summary_html(self)
 
     def widths(self) -> dict[str, int]:
         if isinstance(self.signals, ParquetSignals):
@@ -253,6 +282,26 @@ class Result:
             b = a + rows
             yield np.hstack([self.time[a:b, None], *(v[a:b] for v in self.signals.values())])
 
+    def blocks(self, keys: Iterable[str], rows: int = CHUNK_ROWS
+               ) -> Iterator[tuple[np.ndarray, dict[str, np.ndarray]]]:
+        """The signals `keys` piece by piece in time order, (time, {key: (n, width)}): a
+        Parquet-backed result row group by row group (the streamed log's chunks), one in
+        memory in pieces of at most `rows` rows. What a pass over a long run holds at once
+        does not grow with the run's length."""
+        keys = list(keys)
+        missing = [k for k in keys if k not in self.signals]
+        if missing:
+            raise KeyError(f"no signal {missing[0]!r}; signals: {', '.join(self.signals)}")
+        if isinstance(self.signals, ParquetSignals):
+            r0 = 0
+            for block in self.signals.blocks(keys):
+                n = next(iter(block.values())).shape[0] if block else 0
+                yield self.time[r0:r0 + n], block
+                r0 += n
+            return
+        for a in range(0, self.time.size, rows):
+            yield self.time[a:a + rows], {k: self.signals[k][a:a + rows] for k in keys}
+
     def decimated(self, max_samples: int) -> Result:
         """Every k-th sample (and the last), at most about `max_samples` of them: for
         figures of a long run. The values kept are the logged ones."""
@@ -265,9 +314,12 @@ class Result:
                       self.error, self.engine)
 
     def save(self, directory: str | Path, stem: str = "result",
-             formats: Iterable[str] = RESULT_FORMATS) -> dict[str, Path]:
+             formats: Iterable[str] = RESULT_FORMATS, *, manifest: bool = True
+             ) -> dict[str, Path]:
         """Write `stem`.parquet, `stem`.csv, `stem`.mat (those of `formats`) and
-        metadata.json into `directory`, each atomically."""
+        metadata.json into `directory`, each atomically, and (with `manifest`) list them in
+        the folder's manifest.json, so that `Result.load` can verify them. The owner of a
+        run folder (RunFolder) passes manifest=False: it writes the manifest itself."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         fmts = parse_formats(list(formats), "formats") if formats else ()
@@ -291,6 +343,8 @@ class Result:
         atomic_write_text(meta_path, json.dumps(_finite_or_null(meta), indent=1,
                                                 default=_jsonable, allow_nan=False))
         files["metadata"] = meta_path
+        if manifest:
+            record_files(out, [p.name for p in files.values()])
         return files
 
     def _save_parquet(self, path: Path) -> None:
@@ -325,12 +379,18 @@ class Result:
             savemat(fh, mat, long_field_names=True, do_compression=True)
 
     @classmethod
-    def load(cls, directory: str | Path, format: str | None = None) -> Result:
+    def load(cls, directory: str | Path, format: str | None = None, *, verify: bool = True,
+             partial: bool = False) -> Result:
         """A saved result: `format` ("parquet", "csv", "mat"), or the first of those the
-        folder holds; metadata.json (when there) gives `metadata` and `error`."""
+        folder holds; metadata.json (when there) gives `metadata` and `error`.
+
+        The folder is checked against its manifest.json first (outputs.check_folder): every
+        file it lists has the listed size and SHA-256, the files read are listed, and the
+        run finished (`complete`; with `partial` also `failed` or `interrupted`, whose
+        partial log is kept). Anything else is a ManifestError naming the file.
+        `verify=False` reads the files unchecked (a folder from elsewhere, on purpose)."""
         d = Path(directory)
         meta_path = d / "metadata.json"
-        meta = _read_metadata(meta_path) if meta_path.exists() else {}
         if format is None:
             format = next((f for f in RESULT_FORMATS if (d / f"result.{f}").exists()), None)
             if format is None:
@@ -338,6 +398,18 @@ class Result:
         elif format not in RESULT_FORMATS:
             raise ValueError(f"format {format!r}; allowed: {', '.join(RESULT_FORMATS)}")
         path = d / f"result.{format}"
+        if verify:
+            statuses = ("complete", "failed", "interrupted") if partial else ("complete",)
+            try:
+                check_folder(d, [path.name, *(["metadata.json"] if meta_path.exists()
+                                              else [])], statuses=statuses)
+            except ManifestError as exc:
+                hint = ("Result.load(..., partial=True) reads the partial log of a run that "
+                        "did not finish" if exc.unfinished else
+                        "Result.load(..., verify=False) reads the files unchecked")
+                raise ManifestError(f"{exc}; refused ({hint})", detail=str(exc),
+                                    unfinished=exc.unfinished) from None
+        meta = _read_metadata(meta_path) if meta_path.exists() else {}
         if format == "parquet":
             res = cls.load_parquet(path)
         elif format == "csv":
@@ -358,13 +430,19 @@ class Result:
         try:
             pf = pq.ParquetFile(path)
             names = pf.schema_arrow.names
-            time = pf.read(columns=["time"]).column("time").to_numpy()
+            # Row group by row group into one array: the whole column as an Arrow table and
+            # its copy would hold the time of a long run twice.
+            time = np.empty(pf.metadata.num_rows)
+            r0 = 0
+            for g in range(pf.num_row_groups):
+                part = pf.read_row_group(g, columns=["time"], use_threads=False).column("time")
+                time[r0:r0 + len(part)] = part.to_numpy()
+                r0 += len(part)
         except (OSError, ValueError, KeyError) as exc:  # pyarrow's ArrowInvalid, ...
             raise ResultFileError(f"{path}: not a readable Parquet log (truncated or damaged: "
                                   f"{' '.join(str(exc).split())[:200]}); run the scenario "
                                   f"again to write it") from None
-        return cls(np.array(time, dtype=float),
-                   ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
+        return cls(time, ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
 
     @classmethod
     def load_mat(cls, path: str | Path, widths: dict[str, int] | None = None) -> Result:
@@ -408,7 +486,17 @@ class _Decimated(Mapping[str, np.ndarray]):
         self.signals, self.idx = signals, idx
 
     def __getitem__(self, key: str) -> np.ndarray:
-        return np.ascontiguousarray(self.signals[key][self.idx])
+        if not isinstance(self.signals, ParquetSignals):
+            return np.ascontiguousarray(self.signals[key][self.idx])
+        # A log on disk: the kept rows of each row group, never the whole signal.
+        parts = [np.empty((0, len(self.signals.columns[key])))]
+        r0 = 0
+        for block in self.signals.blocks([key]):
+            n = block[key].shape[0]
+            a, b = np.searchsorted(self.idx, [r0, r0 + n])
+            parts.append(block[key][self.idx[a:b] - r0])
+            r0 += n
+        return np.concatenate(parts)
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.signals)

@@ -25,9 +25,9 @@ import difflib
 import io
 import itertools
 import json
+import logging
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +39,7 @@ from ..results.outputs import (
     OutputError,
     atomic_file,
     atomic_write_text,
+    listed_file_problem,
     now,
     verify,
     write_manifest,
@@ -50,6 +51,7 @@ from .pool import (
     StudyInterrupted,
     Task,
     check_study_target,
+    content_hash,
     execute,
     make_study_target,
     remove_stale_temporaries,
@@ -59,11 +61,12 @@ from .pool import (
     worker_identity,
 )
 
+log = logging.getLogger(__name__)
 SWEEP_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 
-if sys.version_info >= (3, 11):
+try:
     import tomllib
-else:  # pragma: no cover
+except ModuleNotFoundError:  # Python 3.10: the same parser, a dependency there (pyproject)
     import tomli as tomllib
 
 RESULTS = "results.parquet"
@@ -76,6 +79,10 @@ ID_COLUMNS = ("run", "index", "hash", "sample")
 STATUS_COLUMNS = ("status", "error", "wall_time_s", "worker")
 # Columns that differ between two identical sweeps: where and how fast a run ran.
 MACHINE_COLUMNS = ("wall_time_s", "worker")
+# The most runs a sweep may have unless raised (`max_runs`, `soacosim sweep --max-runs`): its
+# size is counted from the axis sizes before any value, draw or run is made, so that a
+# mistyped 1e9 is a one-line refusal instead of a MemoryError or hours of swapping.
+MAX_RUNS = 100_000
 
 
 class SweepError(ScenarioError):
@@ -84,12 +91,17 @@ class SweepError(ScenarioError):
 
 @dataclass
 class Axis:
+    """One `[grid]` axis: a scenario field by its dotted path and the values it takes."""
+
     path: str            # the scenario's dotted field path, e.g. "controller.kp"
     values: list[Any]
 
 
 @dataclass
 class RandomField:
+    """One `[random]` draw: a field, its distribution (`uniform`, `normal`, `lognormal`),
+    the distribution's parameters and whether each link or joint draws its own value."""
+
     path: str
     dist: str
     params: dict[str, float]
@@ -98,6 +110,9 @@ class RandomField:
 
 @dataclass
 class Run:
+    """One run of a sweep: its swept values, Monte Carlo draw, the checked scenario and
+    its content hash (what `--resume` compares)."""
+
     index: int
     name: str
     values: dict[str, Any]     # swept value of each axis and random field, by path
@@ -109,6 +124,9 @@ class Run:
 
 @dataclass
 class Sweep:
+    """A parsed sweep file: the base scenario(s), the fixed `[set]` overrides, the grid
+    axes, the random fields with their sample count and seed, and the expanded runs."""
+
     path: Path | None
     name: str
     description: str
@@ -158,8 +176,9 @@ def _number(value: Any, what: str, where: str) -> float:
     return float(value)
 
 
-def _axis_values(path: str, spec: Any, where: str) -> list[Any]:
-    """A grid axis: a list of values, or a range {start, stop, num[, scale]} (inclusive)."""
+def _axis_values(path: str, spec: Any, where: str, max_runs: int = MAX_RUNS) -> list[Any]:
+    """A grid axis: a list of values, or a range {start, stop, num[, scale]} (inclusive);
+    a range of more than `max_runs` values is refused before its values are made."""
     if isinstance(spec, list):
         if not spec:
             raise SweepError(f"{where}: [grid] {path!r}: the list of values is empty")
@@ -178,8 +197,12 @@ def _axis_values(path: str, spec: Any, where: str) -> list[Any]:
         stop = _number(spec["stop"], f"[grid] {path!r} stop", where)
         num = spec["num"]
         if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-            raise SweepError(f"{where}: [grid] {path!r}: num must be an integer >= 1, got "
-                             f"{num!r}")
+            raise SweepError(f"{where}: [grid] {path!r}: num must be an integer >= 1 "
+                             f"(written without a decimal point or exponent), got {num!r}")
+        if num > max_runs:
+            raise SweepError(f"{where}: [grid] {path!r}: num = {num} is too many values of "
+                             f"one axis: at least {_count(num)} runs, over --max-runs {max_runs}; "
+                             f"lower num or raise --max-runs (max_runs= in Python)")
         scale = spec.get("scale", "linear")
         if scale == "linear":
             vals = np.linspace(start, stop, num)
@@ -251,9 +274,10 @@ def _apply(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
     return raw
 
 
-def load_sweep(path: str | Path) -> Sweep:
+def load_sweep(path: str | Path, *, max_runs: int = MAX_RUNS) -> Sweep:
     """Read and check a sweep file: its keys, every field path (against the scenario
-    schema) and every run's scenario (as `soacosim run` checks a scenario)."""
+    schema), its size (at most `max_runs` runs, see `sweep_size`) and every run's scenario
+    (as `soacosim run` checks a scenario)."""
     p = Path(path)
     where = _where(p)
     if not p.is_file():
@@ -265,11 +289,43 @@ def load_sweep(path: str | Path) -> Sweep:
                          f"a sweep is a TOML file (docs/sweeps.md)") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{where}: not valid TOML: {exc}") from None
-    return parse_sweep(raw, p)
+    return parse_sweep(raw, p, max_runs=max_runs)
 
 
-def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
+def _count(n: int) -> str:
+    """1000000000 -> '1 000 000 000': a count a reader takes in at a glance."""
+    return f"{n:,}".replace(",", " ")
+
+
+def sweep_size(axes: list[int], samples: int) -> tuple[int, str]:
+    """The number of runs of a grid with `axes` values per axis crossed with `samples`
+    draws (integer arithmetic, nothing expanded), and how it comes about, e.g.
+    "9 axes × 10 values = 1 000 000 000 runs"."""
+    total = math.prod(axes) * samples
+    if len(axes) > 1 and len(set(axes)) == 1:
+        parts = [f"{len(axes)} axes × {_count(axes[0])} values"]
+    else:
+        parts = [f"{_count(n)} values" for n in axes]
+    if samples > 1 or not parts:
+        parts.append(f"{_count(samples)} random draws")
+    return total, " × ".join(parts) + f" = {_count(total)} runs"
+
+
+def _check_size(axes: list[Axis], samples: int, max_runs: int, where: str) -> None:
+    total, how = sweep_size([len(a.values) for a in axes], samples)
+    if total > max_runs:
+        raise SweepError(f"{where}: {how}, over --max-runs {max_runs}; shrink [grid] or "
+                         f"[random] runs, or raise --max-runs (max_runs= in Python)")
+
+
+def parse_sweep(raw: dict[str, Any], path: Path | None = None, *,
+                max_runs: int = MAX_RUNS) -> Sweep:
+    """Check a sweep file's table `raw` (read from `path`, named in every error and the base
+    of relative paths) and expand it into a `Sweep` with its runs; raises `SweepError` naming
+    the key and the fix, and refuses more than `max_runs` runs before any run is made."""
     where = _where(path)
+    if isinstance(max_runs, bool) or not isinstance(max_runs, int) or max_runs < 1:
+        raise SweepError(f"{where}: max_runs must be an integer >= 1, got {max_runs!r}")
     for k in raw:
         if k not in TOP_KEYS:
             close = difflib.get_close_matches(k, TOP_KEYS, n=1)
@@ -307,7 +363,7 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
         _split(k, where, "grid")
         if k in fixed:
             raise SweepError(f"{where}: {k!r} is both in [set] and in [grid]")
-        axes.append(Axis(k, _axis_values(k, v, where)))
+        axes.append(Axis(k, _axis_values(k, v, where, max_runs)))
     rnd = dict(tables["random"])
     samples = rnd.pop("runs", 1 if not rnd else None)
     seed = rnd.pop("seed", None)
@@ -320,12 +376,14 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None) -> Sweep:
     if fields:
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
             raise SweepError(f"{where}: [random] runs (the number of draws) must be an "
-                             f"integer >= 1, got {samples!r}")
+                             f"integer >= 1 (written without a decimal point or exponent), "
+                             f"got {samples!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)
                                  or seed < 0):
             raise SweepError(f"{where}: [random] seed must be an integer >= 0, got {seed!r}")
     elif "runs" in tables["random"] or "seed" in tables["random"]:
         raise SweepError(f"{where}: [random] has runs/seed but no field to draw")
+    _check_size(axes, samples or 1, max_runs, where)
     metrics = raw.get("metrics")
     if metrics is not None and (not isinstance(metrics, list) or not metrics or
                                 not all(isinstance(m, str) for m in metrics)):
@@ -512,6 +570,8 @@ def _table(sw: Sweep, rows: list[dict[str, Any]]) -> Any:
 
 
 def write_results(out: Path, sw: Sweep, rows: list[dict[str, Any]]) -> Path:
+    """Write `out/results.parquet` atomically, one row per run (swept values, metrics,
+    status, error, wall time, worker); returns its path."""
     import pyarrow.parquet as pq
 
     table = _table(sw, rows)
@@ -530,15 +590,26 @@ def read_results(out: Path) -> list[dict[str, Any]]:
         return []
 
 
+def _journal_line(row: dict[str, Any]) -> str:
+    """One journal line: the row and its checksum, so that a resume trusts only lines
+    written whole by a sweep."""
+    return json.dumps({"row": row, "sha256": content_hash(row)}) + "\n"
+
+
 def _read_journal(out: Path) -> list[dict[str, Any]]:
     rows = []
     try:
-        text = (out / JOURNAL).read_text()
+        text = (out / JOURNAL).read_text(encoding="utf-8", errors="replace")
     except OSError:
         return rows
     for line in text.splitlines():
-        try:  # a line cut short by a kill is dropped: that run is computed again
-            rows.append(json.loads(line))
+        # A line cut short by a kill, or changed since, is dropped: that run is computed
+        # again.
+        try:
+            rec = json.loads(line)
+            if isinstance(rec, dict) and isinstance(rec.get("row"), dict) and \
+                    rec.get("sha256") == content_hash(rec["row"]):
+                rows.append(rec["row"])
         except ValueError:
             continue
     return rows
@@ -547,15 +618,20 @@ def _read_journal(out: Path) -> list[dict[str, Any]]:
 def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, overwrite: bool = False, resume: bool = False,
               keep_logs: bool = False, plot: bool = True, progress: bool = False,
-              dashboard_address: str = ":8787", echo: Any = print,
-              engine: str | None = None) -> dict[str, Any]:
+              dashboard_address: str = ":8787", echo: Any = log.info,
+              engine: str | None = None, max_runs: int = MAX_RUNS) -> dict[str, Any]:
     """Run a sweep into `out`: results.parquet, manifest.json, sweep.toml, report.md and
     figures (and runs/<name>/ per run with `keep_logs`). A non-empty `out` is refused unless
     `overwrite` (replaced whole) or `resume` (only runs without a complete row, or whose
     scenario changed, are computed). `engine` ("auto", "native", "python"; None: the
     scenario's `[master] engine`) is every run's master engine (not part of a run's hash).
+    A sweep of more than `max_runs` runs is refused (SweepError) before `out` is touched.
+    `echo` takes each progress line (default: this module's logger at INFO).
+    Nothing in `out` changes until the cluster is up: one that cannot be started or
+    reached (PoolError) leaves the folder as it was.
     SIGINT/SIGTERM: the finished rows are written, then StudyInterrupted is raised."""
-    sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep)
+    sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep, max_runs=max_runs)
+    _check_size(sw.axes, sw.samples, max_runs, _where(sw.path))
     with stop_signals() as stop:
         outcome = _run_sweep(sw, Path(out), stop, workers=workers, scheduler=scheduler,
                              overwrite=overwrite, resume=resume, keep_logs=keep_logs,
@@ -577,7 +653,12 @@ def _run_sweep(sw: Sweep, out: Path, stop: StopSignals, *, workers: int | None,
         raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a sweep")
     started = now()
     t0 = time.perf_counter()
-    rows, reused = _reusable_rows(sw, out, old, keep_logs)
+    if old is not None and old.get("damaged"):
+        echo(f"resume: {old['damaged']}: rows are reused only from files that verify")
+    rows, reused = _reusable_rows(sw, out, old, keep_logs, echo)
+    if old is not None:
+        echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
+             f"{len(sw.runs) - len(reused)} to compute")
     status = {run.name: ("complete" if run.name in rows else "interrupted")
               for run in sw.runs}
     runs_dir = out / "runs"
@@ -592,17 +673,16 @@ def _run_sweep(sw: Sweep, out: Path, stop: StopSignals, *, workers: int | None,
 
         def on_ready() -> None:
             make_study_target(out, overwrite=overwrite)
-            if reused:
-                echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
-                     f"{len(sw.runs) - len(reused)} to compute")
             if sw.path is not None:
                 atomic_write_text(out / "sweep.toml", sw.path.read_text())
             # The journal holds the rows finished in this session until results.parquet
-            # does.
+            # does, and is removed only once the manifest vouches for that file.
             if reused:
                 write_results(out, sw, list(rows.values()))
-            (out / JOURNAL).unlink(missing_ok=True)
+            else:
+                (out / RESULTS).unlink(missing_ok=True)
             _write_sweep_manifest(out, sw, status, started, "running")
+            (out / JOURNAL).unlink(missing_ok=True)
             if keep_logs:
                 runs_dir.mkdir(exist_ok=True)
             journal.append(files.enter_context(open(out / JOURNAL, "a")))
@@ -616,6 +696,7 @@ def _run_sweep(sw: Sweep, out: Path, stop: StopSignals, *, workers: int | None,
     if keep_logs:
         remove_stale_temporaries(runs_dir)
     write_results(out, sw, list(rows.values()))
+    _write_sweep_manifest(out, sw, status, started, "running")
     (out / JOURNAL).unlink(missing_ok=True)
     interrupted = stop.signum is not None
     figures: list[str] = []
@@ -634,14 +715,15 @@ def _run_sweep(sw: Sweep, out: Path, stop: StopSignals, *, workers: int | None,
             "results": str(out / RESULTS), "figures": figures}
 
 
-def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool
-                   ) -> tuple[dict[str, dict[str, Any]], list[str]]:
-    """The rows an earlier sweep in `out` left complete (in results.parquet or the journal
-    of a session that was stopped) for runs of the same hash, with their kept run folder
-    verified when `keep_logs`; by run name, and the names."""
+def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool,
+                   echo: Any = log.info) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """The rows an earlier sweep in `out` left complete for runs of the same hash, from
+    verified files only: results.parquet when it agrees with the sweep's manifest (size and
+    SHA-256), and the journal lines of a session that was stopped whose own checksums
+    agree; with `keep_logs` also the kept run folder verified. By run name, and the names."""
     by_hash = {}
     if old is not None:
-        for r in read_results(out) + _read_journal(out):
+        for r in _verified_results(out, old, echo) + _read_journal(out):
             if r.get("status") == "complete":
                 by_hash[r["hash"]] = r
     rows: dict[str, dict[str, Any]] = {}
@@ -655,6 +737,19 @@ def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: 
                               **run.values}
             reused.append(run.name)
     return rows, reused
+
+
+def _verified_results(out: Path, old: dict[str, Any], echo: Any) -> list[dict[str, Any]]:
+    """The rows of results.parquet when the sweep's manifest vouches for the file; else
+    none, and one line saying why (those runs are computed again)."""
+    if not (out / RESULTS).exists():
+        return []
+    why = (f"{old['damaged']}, so {out / RESULTS} cannot be verified" if old.get("damaged")
+           else listed_file_problem(out, old, RESULTS))
+    if why is not None:
+        echo(f"resume: {why}; its rows are not reused (those runs are computed again)")
+        return []
+    return read_results(out)
 
 
 def _write_sweep_manifest(out: Path, sw: Sweep, status: dict[str, str], started: str,
@@ -678,7 +773,7 @@ def _journal_rows(sw: Sweep, journal: list[Any], rows: dict[str, dict[str, Any]]
                    **run.values)
         rows[run.name] = row
         status[run.name] = row["status"]
-        journal[0].write(json.dumps(row) + "\n")
+        journal[0].write(_journal_line(row))
         journal[0].flush()
         os.fsync(journal[0].fileno())
 
@@ -861,6 +956,9 @@ def _save(fig: Any, path: Path) -> Path:
 
 def sweep_report(sw: Sweep, rows: list[dict[str, Any]], figures: list[str],
                  counts: dict[str, int], interrupted: bool) -> str:
+    """The sweep's `report.md`: what was swept, how many runs completed or failed, the
+    median, min and max of the plotted metric, the failed runs with their errors and the
+    `figures`."""
     metric = _plot_metric(sw, rows)
     lines = [f"# Sweep {sw.name}", ""]
     if sw.description:
