@@ -17,16 +17,19 @@ ARTIFACTS = Path(os.environ.get("SOACOSIM_TEST_ARTIFACTS", "results/test-artifac
 WIDTH, HEIGHT = 1100, 760
 
 
-def start_browser() -> webdriver.Chrome:
+def start_browser(chromium: str = "/usr/bin/chromium",
+                  chromedriver: str = "/usr/bin/chromedriver") -> webdriver.Chrome:
+    """Chromium and its driver at the paths given (tests/conftest.py finds them, or skips
+    the test naming the Debian packages)."""
     opts = webdriver.ChromeOptions()
-    opts.binary_location = "/usr/bin/chromium"
+    opts.binary_location = chromium
     for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                 f"--window-size={WIDTH},{HEIGHT}", "--force-device-scale-factor=1",
                 "--host-resolver-rules=MAP * ~NOTFOUND", "--allow-file-access-from-files"):
         opts.add_argument(arg)
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
-    driver = webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=opts)
+    driver = webdriver.Chrome(service=Service(chromedriver), options=opts)
     driver.execute_cdp_cmd("Network.enable", {})
     driver.execute_cdp_cmd("Network.emulateNetworkConditions", {
         "offline": True, "latency": 0, "downloadThroughput": -1, "uploadThroughput": -1})

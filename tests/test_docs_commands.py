@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_program
 
 ROOT = Path(__file__).resolve().parent.parent
 COMMAND_WORDS = ("soacosim", "python", "python3", "pip", "pytest", "c++")
@@ -108,6 +109,12 @@ NOT_RUN: dict[str, str] = {
     "soacosim run --engine": "names the flag in prose (docs/engine.md, [master] engine)",
 }
 
+# command as the docs show it -> the system programs it runs (tests/conftest.py: a missing
+# one skips its command, naming the Debian package, or fails it under CI)
+NEEDS_PROGRAMS: dict[str, tuple[str, ...]] = {
+    "python bench/report_html.py": ("chromium", "chromedriver"),
+}
+
 
 def doc_files(root: Path) -> list[Path]:
     return [root / "README.md", root / "fmu" / "README.md", *sorted((root / "docs").glob("*.md"))]
@@ -165,20 +172,18 @@ def test_extraction_finds_blocks_spans_and_skips_prose():
 
 def test_tables_name_only_commands_the_docs_show():
     shown = set(all_commands(ROOT))
-    stale = (set(SHORT) | set(NOT_RUN)) - shown
+    stale = (set(SHORT) | set(NOT_RUN) | set(NEEDS_PROGRAMS)) - shown
     assert not stale, f"rows for commands no document shows any more: {sorted(stale)}"
     assert not set(SHORT) & set(NOT_RUN)
 
 
-def test_every_documented_command_works_from_a_fresh_clone(tmp_path):
-    repo = fresh_copy(tmp_path / "clone")
+def _failures(repo: Path, cmds: list[str]) -> list[str]:
+    """Each command's variants run with bash from the copy; one line per failure."""
     env = {**os.environ, "MPLBACKEND": "Agg",
            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
     env.pop("PYTHONPATH", None)
     failures = []
-    for cmd in all_commands(repo):
-        if cmd in NOT_RUN:
-            continue
+    for cmd in cmds:
         for variant in SHORT.get(cmd, [cmd]):
             proc = subprocess.run(["bash", "-c", variant], cwd=repo, env=env,
                                   capture_output=True, text=True, timeout=300)
@@ -186,6 +191,23 @@ def test_every_documented_command_works_from_a_fresh_clone(tmp_path):
                 tail = (proc.stdout + proc.stderr).strip().splitlines()[-5:]
                 failures.append(f"{variant!r} (documented as {cmd!r}): exit status "
                                 f"{proc.returncode}\n    " + "\n    ".join(tail))
+    return failures
+
+
+def test_every_documented_command_works_from_a_fresh_clone(tmp_path):
+    repo = fresh_copy(tmp_path / "clone")
+    cmds = [c for c in all_commands(repo) if c not in NOT_RUN and c not in NEEDS_PROGRAMS]
+    failures = _failures(repo, cmds)
+    assert not failures, "\n".join(failures)
+
+
+@pytest.mark.parametrize("cmd", sorted(NEEDS_PROGRAMS))
+def test_documented_command_with_a_system_program_works(cmd, tmp_path):
+    """The commands that run a system program (the browser): the same check, on their own
+    so that a machine without the program skips them alone."""
+    for name in NEEDS_PROGRAMS[cmd]:
+        require_program(name)
+    failures = _failures(fresh_copy(tmp_path / "clone"), [cmd])
     assert not failures, "\n".join(failures)
 
 

@@ -18,6 +18,7 @@ import fmpy
 import lief
 import numpy as np
 import pytest
+from conftest import require_program
 from fmpy import read_model_description
 
 import fmu
@@ -26,7 +27,6 @@ from fmu.runner import Session
 ROOT = Path(__file__).resolve().parent.parent
 HARNESS = ROOT / "tests" / "data" / "fmu_harness.c"
 FMI_HEADERS = Path(fmpy.__file__).parent / "c-code"
-WINE = "/usr/lib/wine/wine64"
 # The 44 functions of the FMI 2.0 API (fmi2Functions.h).
 FMI2_FUNCTIONS = sorted(set(re.findall(r"FMI2_Export\s+fmi2\w+TYPE\s+(fmi2\w+);",
                                        (FMI_HEADERS / "fmi2Functions.h").read_text())))
@@ -115,11 +115,12 @@ def _trajectory(stdout: str) -> np.ndarray:
     return np.array([[float(x) for x in ln.split()] for ln in rows])
 
 
+@pytest.mark.requires_program("wine64")
 def test_win64_runs_under_wine_like_linux64(unzipped: Path, tmp_path: Path) -> None:
     """q(t) over 1 s from the DLL under Wine equals the linux64 binary's to <= 1e-12; the
     resource location resolves in the file:///Z:/..., file://localhost/Z:/... and
     file:/Z:/... forms."""
-    assert Path(WINE).exists(), "wine64 is needed (Debian package wine64; .ci/run installs it)"
+    wine = require_program("wine64")
     guid = read_model_description(str(fmu.default_fmu())).guid
     native = _harness(tmp_path / "harness", None)
     ref = subprocess.run([str(native), str(unzipped / "binaries/linux64/soacosim_robot.so"),
@@ -133,7 +134,7 @@ def test_win64_runs_under_wine_like_linux64(unzipped: Path, tmp_path: Path) -> N
     env = dict(os.environ, WINEDEBUG="-all",
                WINEPREFIX=os.environ.get("WINEPREFIX", str(Path.home() / ".cache" /
                                                          "soacosim-wine")))
-    run = subprocess.run([WINE, str(exe), z + "\\binaries\\win64\\soacosim_robot.dll", guid,
+    run = subprocess.run([wine, str(exe), z + "\\binaries\\win64\\soacosim_robot.dll", guid,
                           "1000", *uris], capture_output=True, text=True, env=env,
                          timeout=300)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]

@@ -4,7 +4,6 @@ find no error and no definite leak."""
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -38,7 +37,7 @@ def driver_args(tmp: Path) -> list[str]:
     return [str(binary), (root / "resources").as_uri(), md.guid]
 
 
-@pytest.mark.skipif(shutil.which("g++") is None, reason="needs g++")
+@pytest.mark.requires_program("g++")
 def test_native_driver(tmp_path: Path) -> None:
     exe = compile_driver(tmp_path)
     res = subprocess.run([str(exe), "check", *driver_args(tmp_path)], capture_output=True,
@@ -47,8 +46,8 @@ def test_native_driver(tmp_path: Path) -> None:
     assert res.stdout.startswith("ok")
 
 
-@pytest.mark.skipif(shutil.which("valgrind") is None or shutil.which("g++") is None,
-                    reason="needs valgrind and g++")
+@pytest.mark.requires_program("valgrind")
+@pytest.mark.requires_program("g++")
 def test_valgrind_clean(tmp_path: Path) -> None:
     exe = compile_driver(tmp_path)
     res = subprocess.run(["valgrind", "--error-exitcode=1", "--leak-check=full",
@@ -60,8 +59,8 @@ def test_valgrind_clean(tmp_path: Path) -> None:
     assert res.stdout.startswith("ok")
 
 
-@pytest.mark.skipif(shutil.which("nm") is None or shutil.which("objdump") is None,
-                    reason="needs binutils")
+@pytest.mark.requires_program("nm")
+@pytest.mark.requires_program("objdump")
 def test_binary_exports_only_fmi2_and_needs_only_libc() -> None:
     binary = fmu.binary_path()
     syms = subprocess.run(["nm", "-D", "--defined-only", str(binary)], capture_output=True,
