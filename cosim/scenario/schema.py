@@ -12,20 +12,16 @@ from __future__ import annotations
 
 import copy
 import difflib
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-if sys.version_info >= (3, 11):
+try:
     import tomllib
-else:  # pragma: no cover
-    try:
-        import tomli as tomllib
-    except ImportError:  # pragma: no cover
-        tomllib = None
+except ModuleNotFoundError:  # Python 3.10: the same parser, a dependency there (pyproject)
+    import tomli as tomllib
 
 
 from ..results.result import parse_formats
@@ -527,8 +523,6 @@ def load(path: str | Path) -> Scenario:
         raise ScenarioError(f"no scenario file {path} (shipped scenarios: {shipped})")
     if not p.is_file():
         raise ScenarioError(f"scenario {path}: is a directory, not a TOML file")
-    if tomllib is None:  # pragma: no cover
-        raise ScenarioError("reading TOML on Python 3.10 needs the 'tomli' package")
     try:
         raw = tomllib.loads(p.read_text())
     except UnicodeDecodeError:

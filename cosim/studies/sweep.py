@@ -27,7 +27,6 @@ import itertools
 import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,9 +57,9 @@ from .pool import (
 
 SWEEP_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 
-if sys.version_info >= (3, 11):
+try:
     import tomllib
-else:  # pragma: no cover
+except ModuleNotFoundError:  # Python 3.10: the same parser, a dependency there (pyproject)
     import tomli as tomllib
 
 RESULTS = "results.parquet"
