@@ -14,6 +14,8 @@ _installed = _Path(_sysconfig.get_paths()["platlib"]) / __name__
 if _installed.is_dir() and _installed.resolve() != _Path(__file__).resolve().parent:
     __path__.append(str(_installed))
 
+from plant._version import __version__ as __version__
+
 from ._ports import Port
 from .adaptive import (
     THESIS_GAMMA,

@@ -88,6 +88,8 @@ class _MovedFinder(importlib.abc.MetaPathFinder):
 if not any(isinstance(f, _MovedFinder) for f in sys.meta_path):
     sys.meta_path.insert(0, _MovedFinder())
 
+from plant._version import __version__ as __version__
+
 from .core.diagram import Diagram, DiagramError
 from .core.library import Constant, UnitDelay
 from .core.master import Master, SimulationError, SimulationInterrupted, simulate

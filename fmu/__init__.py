@@ -20,6 +20,8 @@ import sysconfig
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from plant._version import __version__ as __version__
+
 from .description import (
     MODEL_IDENTIFIER,
     PLATFORM_SUFFIX,

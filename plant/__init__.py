@@ -11,6 +11,7 @@ if _installed.is_dir() and _installed.resolve() != _Path(__file__).resolve().par
     __path__.append(str(_installed))
 
 from . import urdf as _urdf
+from ._version import __version__ as __version__
 from .robot import JointLimits, Payload, Robot, check_inertia
 from .source import RobotSource
 from .visuals import Visual, VisualModel

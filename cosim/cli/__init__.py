@@ -28,13 +28,17 @@ COMMANDS = ("run", "thesis", "sweep", "animate", "diagram", "robot", "excitation
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every `soacosim` command."""
-    from .args import Parser
+    from plant._version import __version__
+
+    from .args import Parser, add_verbosity_flags
 
     parser = Parser(
         prog="soacosim",
         description="Co-simulation of serial robots: an SOA plant FMU with computed-torque "
                     "and adaptive controllers (thesis: Yildiz 2014, chapter 6).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"soacosim {__version__}")
+    add_verbosity_flags(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         module = importlib.import_module("fmu.cli" if name == "fmu" else f"{__name__}.{name}")
@@ -46,12 +50,14 @@ def main(argv: list[str] | None = None) -> int:
     """Run `soacosim` with `argv` (default: the process's); returns the exit status: 2 for
     a refused argument, scenario or file, 0 when stdout's reader left early."""
     from ..scenario import ScenarioError
+    from .args import setup_logging
 
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    setup_logging(verbose=args.log_verbose, quiet=args.log_quiet)
     try:
         return int(args.func(args) or 0)
     except ScenarioError as exc:

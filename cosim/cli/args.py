@@ -10,6 +10,7 @@ printed: `--help` shows it).
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 from typing import Any, NoReturn
@@ -131,3 +132,50 @@ def study_interrupted(command: str, stop: Any, kept: str, files: str, out: str) 
     print(f"\nsoacosim {command}: {stop}; {kept}; {files} in {out}/; continue with --resume",
           file=sys.stderr)
     return stop.exit_code
+
+
+# ------------------------------------------------------------------ library messages
+# The packages whose module loggers (logging.getLogger(__name__)) the command shows.
+LIBRARY_LOGGERS = ("plant", "fmu", "controllers", "cosim")
+
+
+class ConsoleHandler(logging.Handler):
+    """The library's log records as the commands printed them before they logged: info
+    and debug as the bare message on stdout, warnings and errors on stderr after
+    `soacosim: warning:`. The streams are looked up at each record, so a redirected or
+    captured sys.stdout receives them."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            text = self.format(record)
+            if record.levelno >= logging.WARNING:
+                sys.stderr.write(f"soacosim: {record.levelname.lower()}: {text}\n")
+            else:
+                sys.stdout.write(text + "\n")
+                sys.stdout.flush()  # in order with the command's own prints
+        except BrokenPipeError:  # the reader left: main() ends quietly, as for a print
+            raise
+        except Exception:  # noqa: BLE001 - logging's contract: report, never raise
+            self.handleError(record)
+
+
+def add_verbosity_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-v", "--verbose", dest="log_verbose", action="store_true",
+                   help="also show the library's debug messages")
+    g.add_argument("-q", "--quiet", dest="log_quiet", action="store_true",
+                   help="only warnings and errors (no per-run lines of a study or sweep)")
+
+
+def setup_logging(verbose: bool = False, quiet: bool = False) -> ConsoleHandler:
+    """One ConsoleHandler on each package logger (replacing an earlier call's, so main()
+    can run many times in one process) at INFO, DEBUG with -v, WARNING with -q."""
+    level = logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO
+    handler = ConsoleHandler(level)
+    for name in LIBRARY_LOGGERS:
+        logger = logging.getLogger(name)
+        for old in [h for h in logger.handlers if isinstance(h, ConsoleHandler)]:
+            logger.removeHandler(old)
+        logger.addHandler(handler)
+        logger.setLevel(level)
+    return handler

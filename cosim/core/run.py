@@ -12,7 +12,6 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-import time as _time
 from typing import Any, Protocol
 
 import numpy as np
@@ -166,24 +165,32 @@ class StopFlag:
 
 
 class Progress:
-    """A plain stderr progress bar (no dependency), redrawn at most every 1 %."""
+    """A run's progress bar: tqdm on stderr (the bar of the studies and sweeps too), moved
+    at most every 1 % of the steps, so the step loop pays one comparison a step."""
 
     def __init__(self, total: int, label: str) -> None:
-        self.total, self.label, self.next = total, label, 0
-        self.t0 = _time.perf_counter()
+        self.total, self.next = total, 0
+        self.bar = tqdm_bar(total, label, "step")
 
     def __call__(self, k: int) -> None:
         if k < self.next:
             return
         self.next = k + max(1, self.total // 100)
-        frac = k / self.total
-        bar = "#" * int(30 * frac)
-        el = _time.perf_counter() - self.t0
-        eta = el / frac - el if frac > 0 else 0.0
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% eta {eta:5.1f} s")
+        self.bar.update(min(k, self.total) - self.bar.n)
         if k >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+            self.close()
+
+    def close(self) -> None:
+        """End the bar's line (idempotent)."""
+        self.bar.close()
+
+
+def tqdm_bar(total: int, label: str, unit: str) -> Any:
+    """The one progress bar of soacosim: tqdm on stderr, `total` units of `unit`. Whether
+    to show one is the caller's rule (progress_bar's for a run; a study's on a terminal)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit=unit, file=sys.stderr, dynamic_ncols=True)
 
 
 def progress_bar(setting: bool | None, n_steps: int) -> Progress | None:
@@ -196,7 +203,7 @@ def progress_bar(setting: bool | None, n_steps: int) -> Progress | None:
 def end_line(bar: Progress | None) -> None:
     """End the bar's line before a run's error is shown."""
     if bar is not None:
-        sys.stderr.write("\n")
+        bar.close()
 
 
 # ---------------------------------------------------------------- the log

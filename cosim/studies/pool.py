@@ -32,11 +32,14 @@ from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from ..core.run import tqdm_bar
 from ..results.outputs import (
     OutputError,
     check_target,
     read_manifest,
 )
+
+log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------ content hashes
 
@@ -213,13 +216,15 @@ class _Session:
 
 
 def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | None = None,
-            dashboard_address: str = ":8787", echo: Callable[[str], Any] = print,
+            dashboard_address: str = ":8787", echo: Callable[[str], Any] = log.info,
             progress: bool = False, label: str = "runs",
             on_result: Callable[[Task, dict[str, Any] | None, str | None], Any] | None = None,
             ) -> Execution:
     """Run `tasks` on Dask and call `on_result(task, result, error)` in this thread as each
     ends (error: the infrastructure lost it, e.g. its worker died twice). SIGINT/SIGTERM
-    stop it: running tasks are cancelled and `Execution.signum` says which signal."""
+    stop it: running tasks are cancelled and `Execution.signum` says which signal. `echo`
+    takes each line about the cluster and lost workers (default: this module's logger at
+    INFO)."""
     ex = Execution()
     t0 = time.perf_counter()
     if not tasks:
@@ -234,11 +239,8 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
             _connect(s, n, dashboard_address)
             _announce(s, ex, f"{len(tasks)} {label}", echo)
             _submit(s, tasks)
-            if progress:
-                from tqdm import tqdm
-
-                s.bar = tqdm(total=len(tasks), unit="run", file=sys.stderr, dynamic_ncols=True,
-                             desc=label)
+            if progress and sys.stderr.isatty():  # no bar in a log file or a pipe
+                s.bar = tqdm_bar(len(tasks), label, "run")
             _collect(s, ex, echo, on_result)
         except _Stop as stop:
             ex.signum = stop.signum

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from dataclasses import dataclass, field
@@ -39,6 +40,8 @@ from .thesis import (
     acceptance,
     report_text,
 )
+
+log = logging.getLogger(__name__)
 
 
 def study_scenario(name: str, duration: float | None = None) -> Any:
@@ -173,7 +176,7 @@ class _StudyRuns:
 
 def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
               recommended: bool = True, cases: list[str] | None = None,
-              echo: Any = print, overwrite: bool = False, resume: bool = False,
+              echo: Any = log.info, overwrite: bool = False, resume: bool = False,
               scheduler: str | None = None, dashboard_address: str = ":8787",
               progress: bool = False, duration: float | None = None,
               engine: str | None = None, inertial: bool = False) -> dict[str, Any]:
@@ -184,7 +187,8 @@ def run_study(out: str | Path, *, jobs: int = 2, plot: bool = True,
     "native", "python"; None: each scenario's `[master] engine`) is every run's master engine
     (not part of a run's hash: the engines agree to 1e-12, so a resume reuses either's).
     `inertial` adds the full inertial adaptation cases (INERTIAL_CASES, checked against
-    their masses-only peers of the recommended runs).
+    their masses-only peers of the recommended runs). `echo` takes each progress line
+    (default: this module's logger at INFO, which `soacosim` shows on stdout).
     SIGINT/SIGTERM: what finished is written and listed, then StudyInterrupted is raised."""
     out = Path(out)
     if jobs < 1:

@@ -25,6 +25,7 @@ import difflib
 import io
 import itertools
 import json
+import logging
 import math
 import os
 import time
@@ -55,6 +56,7 @@ from .pool import (
     worker_identity,
 )
 
+log = logging.getLogger(__name__)
 SWEEP_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 
 try:
@@ -514,13 +516,14 @@ def _read_journal(out: Path) -> list[dict[str, Any]]:
 def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, overwrite: bool = False, resume: bool = False,
               keep_logs: bool = False, plot: bool = True, progress: bool = False,
-              dashboard_address: str = ":8787", echo: Any = print,
+              dashboard_address: str = ":8787", echo: Any = log.info,
               engine: str | None = None) -> dict[str, Any]:
     """Run a sweep into `out`: results.parquet, manifest.json, sweep.toml, report.md and
     figures (and runs/<name>/ per run with `keep_logs`). A non-empty `out` is refused unless
     `overwrite` (replaced whole) or `resume` (only runs without a complete row, or whose
     scenario changed, are computed). `engine` ("auto", "native", "python"; None: the
     scenario's `[master] engine`) is every run's master engine (not part of a run's hash).
+    `echo` takes each progress line (default: this module's logger at INFO).
     SIGINT/SIGTERM: the finished rows are written, then StudyInterrupted is raised."""
     sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep)
     out = Path(out)
