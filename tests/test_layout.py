@@ -190,7 +190,7 @@ def test_the_checks_fail_on_a_circle_and_on_an_upward_import(tmp_path):
 def test_cosim_top_level_holds_only_rooms_and_data():
     top = ROOT / "cosim"
     files = sorted(p.name for p in top.iterdir() if p.is_file())
-    assert files == ["__init__.py", "__main__.py"]
+    assert files == ["__init__.py", "__main__.py", "py.typed"]  # py.typed: PEP 561 marker
     rooms = sorted(p.name for p in top.iterdir() if (p / "__init__.py").is_file())
     assert rooms == sorted(COSIM_LAYERS)
     data = sorted(p.name for p in top.iterdir() if p.is_dir() and not (p / "__init__.py").exists()
