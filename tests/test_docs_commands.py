@@ -79,6 +79,11 @@ SHORT: dict[str, list[str]] = {
     "soacosim excitation --robot irb6620 --out cosim/trajectories/irb6620_excitation.json": [
         "soacosim excitation --robot irb6620 --out cosim/trajectories/irb6620_excitation.json "
         "--harmonics 2 --samples 12 --starts 1 --maxiter 3"],
+    # without results/thesis the bench runs the whole study first (minutes): a study of
+    # 0.2 s runs (its checks fail at that length: `;`), then one opening of each page
+    "python bench/report_html.py": [
+        "soacosim thesis --out results/thesis --jobs 2 --duration 0.2 > /dev/null; "
+        "python bench/report_html.py --repeats 1"],
     "soacosim animate RUN_DIR [--out FILE.html]": [
         "printf '[master]\\nduration = 0.05\\n' > a.toml && soacosim run a.toml --out results/a "
         "--quiet && soacosim animate results/a && soacosim animate results/a --out a.html"],
