@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import require_program
 
 ROOT = Path(__file__).resolve().parent.parent
 COMMAND_WORDS = ("soacosim", "python", "python3", "pip", "pytest", "c++")
@@ -78,6 +79,11 @@ SHORT: dict[str, list[str]] = {
     "soacosim excitation --robot irb6620 --out cosim/trajectories/irb6620_excitation.json": [
         "soacosim excitation --robot irb6620 --out cosim/trajectories/irb6620_excitation.json "
         "--harmonics 2 --samples 12 --starts 1 --maxiter 3"],
+    # without results/thesis the bench runs the whole study first (minutes): a study of
+    # 0.2 s runs (its checks fail at that length: `;`), then one opening of each page
+    "python bench/report_html.py": [
+        "soacosim thesis --out results/thesis --jobs 2 --duration 0.2 > /dev/null; "
+        "python bench/report_html.py --repeats 1"],
     "soacosim animate RUN_DIR [--out FILE.html]": [
         "printf '[master]\\nduration = 0.05\\n' > a.toml && soacosim run a.toml --out results/a "
         "--quiet && soacosim animate results/a && soacosim animate results/a --out a.html"],
@@ -107,6 +113,12 @@ NOT_RUN: dict[str, str] = {
     "soacosim analyze --delay": "names the flag in prose (docs/scenarios.md, [master] delay)",
     "soacosim run --format": "names the flag in prose (docs/scenarios.md, [master] formats)",
     "soacosim run --engine": "names the flag in prose (docs/engine.md, [master] engine)",
+}
+
+# command as the docs show it -> the system programs it runs (tests/conftest.py: a missing
+# one skips its command, naming the Debian package, or fails it under CI)
+NEEDS_PROGRAMS: dict[str, tuple[str, ...]] = {
+    "python bench/report_html.py": ("chromium", "chromedriver"),
 }
 
 
@@ -166,20 +178,18 @@ def test_extraction_finds_blocks_spans_and_skips_prose():
 
 def test_tables_name_only_commands_the_docs_show():
     shown = set(all_commands(ROOT))
-    stale = (set(SHORT) | set(NOT_RUN)) - shown
+    stale = (set(SHORT) | set(NOT_RUN) | set(NEEDS_PROGRAMS)) - shown
     assert not stale, f"rows for commands no document shows any more: {sorted(stale)}"
     assert not set(SHORT) & set(NOT_RUN)
 
 
-def test_every_documented_command_works_from_a_fresh_clone(tmp_path):
-    repo = fresh_copy(tmp_path / "clone")
+def _failures(repo: Path, cmds: list[str]) -> list[str]:
+    """Each command's variants run with bash from the copy; one line per failure."""
     env = {**os.environ, "MPLBACKEND": "Agg",
            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
     env.pop("PYTHONPATH", None)
     failures = []
-    for cmd in all_commands(repo):
-        if cmd in NOT_RUN:
-            continue
+    for cmd in cmds:
         for variant in SHORT.get(cmd, [cmd]):
             proc = subprocess.run(["bash", "-c", variant], cwd=repo, env=env,
                                   capture_output=True, text=True, timeout=300)
@@ -187,6 +197,23 @@ def test_every_documented_command_works_from_a_fresh_clone(tmp_path):
                 tail = (proc.stdout + proc.stderr).strip().splitlines()[-5:]
                 failures.append(f"{variant!r} (documented as {cmd!r}): exit status "
                                 f"{proc.returncode}\n    " + "\n    ".join(tail))
+    return failures
+
+
+def test_every_documented_command_works_from_a_fresh_clone(tmp_path):
+    repo = fresh_copy(tmp_path / "clone")
+    cmds = [c for c in all_commands(repo) if c not in NOT_RUN and c not in NEEDS_PROGRAMS]
+    failures = _failures(repo, cmds)
+    assert not failures, "\n".join(failures)
+
+
+@pytest.mark.parametrize("cmd", sorted(NEEDS_PROGRAMS))
+def test_documented_command_with_a_system_program_works(cmd, tmp_path):
+    """The commands that run a system program (the browser): the same check, on their own
+    so that a machine without the program skips them alone."""
+    for name in NEEDS_PROGRAMS[cmd]:
+        require_program(name)
+    failures = _failures(fresh_copy(tmp_path / "clone"), [cmd])
     assert not failures, "\n".join(failures)
 
 

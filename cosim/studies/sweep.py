@@ -25,9 +25,9 @@ import difflib
 import io
 import itertools
 import json
+import logging
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,11 +58,12 @@ from .pool import (
     worker_identity,
 )
 
+log = logging.getLogger(__name__)
 SWEEP_DIR = Path(__file__).resolve().parent.parent / "sweeps"
 
-if sys.version_info >= (3, 11):
+try:
     import tomllib
-else:  # pragma: no cover
+except ModuleNotFoundError:  # Python 3.10: the same parser, a dependency there (pyproject)
     import tomli as tomllib
 
 RESULTS = "results.parquet"
@@ -585,7 +586,7 @@ def _read_journal(out: Path) -> list[dict[str, Any]]:
 def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, overwrite: bool = False, resume: bool = False,
               keep_logs: bool = False, plot: bool = True, progress: bool = False,
-              dashboard_address: str = ":8787", echo: Any = print,
+              dashboard_address: str = ":8787", echo: Any = log.info,
               engine: str | None = None, max_runs: int = MAX_RUNS) -> dict[str, Any]:
     """Run a sweep into `out`: results.parquet, manifest.json, sweep.toml, report.md and
     figures (and runs/<name>/ per run with `keep_logs`). A non-empty `out` is refused unless
@@ -593,6 +594,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     scenario changed, are computed). `engine` ("auto", "native", "python"; None: the
     scenario's `[master] engine`) is every run's master engine (not part of a run's hash).
     A sweep of more than `max_runs` runs is refused (SweepError) before `out` is touched.
+    `echo` takes each progress line (default: this module's logger at INFO).
     SIGINT/SIGTERM: the finished rows are written, then StudyInterrupted is raised."""
     sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep, max_runs=max_runs)
     _check_size(sw.axes, sw.samples, max_runs, _where(sw.path))
@@ -660,7 +662,7 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
 
 
 def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool,
-                   echo: Any = print) -> tuple[dict[str, dict[str, Any]], list[str]]:
+                   echo: Any = log.info) -> tuple[dict[str, dict[str, Any]], list[str]]:
     """The rows an earlier sweep in `out` left complete for runs of the same hash, from
     verified files only: results.parquet when it agrees with the sweep's manifest (size and
     SHA-256), and the journal lines of a session that was stopped whose own checksums
