@@ -109,7 +109,11 @@ def test_the_command_shows_library_messages_as_it_printed_them(capsys):
         assert capsys.readouterr() == ("", "")
         setup_logging(verbose=True)
         logging.getLogger("plant.urdf").debug("detail")
-        assert capsys.readouterr().out == "detail\n"
+        # notes of the library outside a study's progress go to stderr: a command's own
+        # stdout (soacosim run's JSON record) stays parseable
+        assert capsys.readouterr() == ("", "detail\n")
+        logging.getLogger("cosim.scenario.build").info("a note")
+        assert capsys.readouterr() == ("", "a note\n")
     finally:
         for name in LIBRARY_LOGGERS:
             lg = logging.getLogger(name)

@@ -139,17 +139,25 @@ def study_interrupted(command: str, stop: Any, kept: str, files: str, out: str) 
 LIBRARY_LOGGERS = ("plant", "fmu", "controllers", "cosim")
 
 
+# The logger whose info lines are a command's progress report on stdout.
+PROGRESS_LOGGER = "cosim.studies"
+
+
 class ConsoleHandler(logging.Handler):
-    """The library's log records as the commands printed them before they logged: info
-    and debug as the bare message on stdout, warnings and errors on stderr after
-    `soacosim: warning:`. The streams are looked up at each record, so a redirected or
-    captured sys.stdout receives them."""
+    """The library's log records as the commands printed them before they logged: a study's
+    or sweep's progress lines (info from cosim.studies) as the bare message on stdout, other
+    info and debug notes bare on stderr (so a command's own stdout, such as `soacosim run`'s
+    JSON record, stays parseable), warnings and errors on stderr after `soacosim: warning:`.
+    The streams are looked up at each record, so a redirected or captured stream receives
+    them."""
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
             text = self.format(record)
             if record.levelno >= logging.WARNING:
                 sys.stderr.write(f"soacosim: {record.levelname.lower()}: {text}\n")
+            elif not record.name.startswith(PROGRESS_LOGGER):
+                sys.stderr.write(text + "\n")
             else:
                 sys.stdout.write(text + "\n")
                 sys.stdout.flush()  # in order with the command's own prints
