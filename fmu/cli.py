@@ -166,24 +166,33 @@ def _source(path: Path) -> dict:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
+    """fmpy's checks, then the FMU's own checks of its start values (an instance from the
+    whole unpacked FMU, which reads its modelDescription.xml), then a short CS and ME run;
+    1 with one line per problem."""
     import numpy as np
     from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
+    from .check import read_description, start_problems
+
     if args.step > args.stop_time:
         raise ValueError(f"--step {args.step} must not exceed --stop-time {args.stop_time}")
-    problems = validate_fmu(str(readable_fmu(args.file)))
+    path = readable_fmu(args.file)
+    try:
+        md = read_description(path)
+    except ValueError as exc:
+        print(f"problem: {exc}")
+        return 1
+    problems = validate_fmu(str(path)) or start_problems(path, md)
     for p in problems:
         print(f"problem: {p}")
     if problems:
         return 1
-    print("fmpy.validate_fmu: no problems")
-    from fmpy import read_model_description
-
-    fmi3 = read_model_description(str(args.file)).fmiVersion.startswith("3.")
+    print("fmpy.validate_fmu: no problems; the FMU accepts its start values")
+    fmi3 = md.fmiVersion.startswith("3.")
     q1 = "q" if fmi3 else "q[1]"  # FMI 3.0: the array q
     for kind in ("CoSimulation", "ModelExchange"):
-        res = simulate_fmu(str(args.file), fmi_type=kind, stop_time=args.stop_time,
+        res = simulate_fmu(str(path), fmi_type=kind, stop_time=args.stop_time,
                            output_interval=args.step,
                            output=["q", "qdd"] if fmi3 else ["q[1]", "qdd[1]"])
         q = np.asarray(res[q1]).reshape(len(res), -1)[:, 0]

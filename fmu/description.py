@@ -644,7 +644,11 @@ def _read_fingerprint(path: str | os.PathLike[str]) -> dict[str, Any] | None:
     import xml.etree.ElementTree as ET
 
     with zipfile.ZipFile(path) as z:
-        root = ET.fromstring(z.read("modelDescription.xml"))
+        try:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+        except ET.ParseError as exc:
+            raise ValueError(f"{path}: modelDescription.xml is not well-formed XML: {exc}"
+                             ) from None
     for tool in root.iter("Tool"):
         if tool.get("name") == "soacosim":
             robot = tool.find("Robot")

@@ -40,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def cmd_run(args: argparse.Namespace) -> int:
     """The `run` handler: the run's summary on stdout; exit 1 when it failed, 2 when refused,
     130 / 143 when stopped by a signal."""
+    from ..core.fmi import FMUError
     from ..core.master import SimulationError, SimulationInterrupted
     from ..core.native_engine import EngineUnavailable
     from ..results.outputs import (
@@ -74,6 +75,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                                   progress=False if args.quiet else None, formats=formats,
                                   engine=args.engine)
     except SimulationError as exc:
+        cause = exc.__cause__
+        if isinstance(cause, FMUError) and cause.setup:  # a bad FMU or start: refused
+            print(f"soacosim run: {cause}", file=sys.stderr)
+            return 2
         print(f"soacosim run: {exc}; partial log in {args.out}/ (manifest: failed)",
               file=sys.stderr)
         return 1

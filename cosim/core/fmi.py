@@ -26,7 +26,26 @@ import numpy as np
 from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
+from fmu.log import InstanceLog
+
 INDEXED = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+class FMUError(RuntimeError):
+    """An FMI call failed; one line: the instance, the call and what the FMU logged as the
+    reason (the variable and value it refused). `setup`: it failed while instantiating or
+    initialising (a bad FMU or start value), not while the simulation ran."""
+
+    def __init__(self, message: str, *, setup: bool = False) -> None:
+        super().__init__(message)
+        self.setup = setup
+
+    def __reduce__(self) -> tuple[Any, ...]:  # picklable: study workers send it back
+        return (_fmu_error, (str(self), self.setup))
+
+
+def _fmu_error(message: str, setup: bool) -> FMUError:
+    return FMUError(message, setup=setup)
 
 
 def size(v: Any) -> int:
@@ -49,17 +68,46 @@ def _check_values(block: str, key: str, values: np.ndarray, want: int) -> None:
                          f"{values.tolist()}")
 
 
+def _check_integer(block: str, key: str, vtype: str, x: float) -> None:
+    if vtype not in ("Real", "Float64") and x != round(x):
+        raise ValueError(f"block {block!r}: parameter {key!r} is an integer ({vtype}), "
+                         f"got {x:g}")
+    if vtype == "Boolean" and x not in (0, 1):
+        raise ValueError(f"block {block!r}: parameter {key!r} is a Boolean: give 0 or 1 "
+                         f"(or false / true), got {x:g}")
+
+
+def _start_array(v: Any, source: str) -> np.ndarray:
+    """An FMI 3.0 variable's start values as an array of its size; ValueError naming the
+    FMU file `source` and the variable when the description's start is not that many
+    numbers."""
+    start = v.start if v.start is not None else [0.0] * size(v)
+    words = start.split() if isinstance(start, str) else list(np.atleast_1d(start))
+    try:
+        values = np.asarray([float(x) for x in words], dtype=float)
+    except ValueError:
+        raise ValueError(f"{source}: modelDescription.xml: variable {v.name!r}: start "
+                         f"{start!r} is not a list of numbers") from None
+    if values.size != size(v):
+        raise ValueError(f"{source}: modelDescription.xml: variable {v.name!r} has {values.size} "
+                         f"start values, its dimensions say {size(v)}")
+    return values
+
+
 class _Adapter:
     """What both versions share: the description, the fmpy slave and its raw calls."""
 
     version = 0
     SET = GET = STEP = ""  # the C names of the set, get and step functions
+    INSTANTIATE = RESET = TERMINATE = ""  # ... of the lifecycle calls
     SLAVE: Any = None
 
-    def __init__(self, md: Any) -> None:
+    def __init__(self, md: Any, source: str = "the FMU") -> None:
         self.md = md
+        self.source = source  # the FMU file, for messages
         self.by_name = {v.name: v for v in md.modelVariables}
         self.slave: Any = None
+        self.log = InstanceLog("")
         self._set = self._get = self._step = None
 
     @property
@@ -70,21 +118,49 @@ class _Adapter:
     def component(self) -> Any:
         return self.slave.component
 
-    def instantiate(self, unzipdir: str, instance_name: str) -> None:
+    def call(self, name: str, fn: Callable[..., Any], *args: Any, setup: bool = False,
+             **kwargs: Any) -> Any:
+        """fn(*args, **kwargs), an fmpy call of the FMI function `name`; when it fails, an
+        FMUError quoting what the FMU logged about it."""
+        self.log.clear()
+        try:
+            return fn(*args, **kwargs)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exception on instantiate
+            raise FMUError(self.log.explain(name, str(exc)), setup=setup) from None
+
+    def failure(self, name: str, status: int, t: float) -> FMUError:
+        """The FMUError of a hot-path call `name` that returned `status` at time t."""
+        err = FMUError(self.log.explain(name, f"failed with status {status}") +
+                       f" (at t = {t:.6g} s)")
+        self.log.clear()
+        return err
+
+    def instantiate(self, unzipdir: str, instance_name: str, label: str | None = None
+                    ) -> None:
         """Load the binary and instantiate it; keep its raw ctypes entry points (no
-        per-call Python layer on the hot path)."""
-        self.slave = self.SLAVE(guid=self.md.guid, unzipDirectory=unzipdir,
-                                modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                instanceName=instance_name)
-        self.slave.instantiate()
-        fns = self.slave._functions
+        per-call Python layer on the hot path). The FMU's messages go to `self.log`
+        (paths in the unpacked folder shown as `label`, the FMU file)."""
+        self.log = InstanceLog(instance_name, unzipdir, label)
+        slave = self.SLAVE(guid=self.md.guid, unzipDirectory=unzipdir,
+                           modelIdentifier=self.md.coSimulation.modelIdentifier,
+                           instanceName=instance_name)
+        try:
+            self.call(self.INSTANTIATE, self._instantiate, slave, setup=True)
+        except BaseException:
+            slave.freeLibrary()  # no instance: nothing to terminate or free after this
+            raise
+        self.slave = slave
+        fns = slave._functions
         self._set, self._get, self._step = fns[self.SET], fns[self.GET], fns[self.STEP]
 
     def reset(self) -> None:
-        self.slave.reset()
+        self.call(self.RESET, self.slave.reset)
 
     def terminate(self) -> None:
-        self.slave.terminate()
+        self.call(self.TERMINATE, self.slave.terminate)
+
+    def _instantiate(self, slave: Any) -> None:
+        raise NotImplementedError
 
     def free(self) -> None:
         try:
@@ -108,11 +184,18 @@ class Fmi2Adapter(_Adapter):
 
     version = 2
     SET, GET, STEP = "fmi2SetReal", "fmi2GetReal", "fmi2DoStep"
+    INSTANTIATE, RESET, TERMINATE = "fmi2Instantiate", "fmi2Reset", "fmi2Terminate"
     SLAVE = FMU2Slave
+    # How a parameter of each type is set (FMI 2.0 has one call per base type).
+    SETTERS = {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger",
+               "Boolean": "setBoolean"}
 
-    def __init__(self, md: Any) -> None:
-        super().__init__(md)
-        self._param_values: list[tuple[int, float]] = []
+    def __init__(self, md: Any, source: str = "the FMU") -> None:
+        super().__init__(md, source)
+        self._param_values: dict[str, list[tuple[int, Any]]] = {}  # type -> (vr, value)
+
+    def _instantiate(self, slave: Any) -> None:
+        slave.instantiate(callbacks=self.log.fmi2_callbacks())
 
     @staticmethod
     def group(variables: Sequence[Any]) -> dict[str, list[Any]]:
@@ -150,19 +233,29 @@ class Fmi2Adapter(_Adapter):
             if v.causality not in ("parameter", "input"):
                 raise ValueError(f"block {block!r}: {n!r} is not a parameter "
                                  f"(causality {v.causality})")
+            if v.type not in self.SETTERS:
+                raise ValueError(f"block {block!r}: parameter {n!r} has type {v.type}, "
+                                 "not a number")
         _check_values(block, key, values, len(names))
-        self._param_values.extend(
-            (by_name[n].valueReference, float(x)) for n, x in zip(names, values, strict=True))
+        for n, x in zip(names, values, strict=True):
+            v = by_name[n]
+            _check_integer(block, n, v.type, x)
+            value = float(x) if v.type == "Real" else bool(x) if v.type == "Boolean" \
+                else int(x)
+            self._param_values.setdefault(v.type, []).append((v.valueReference, value))
 
     def initialize(self, t0: float) -> None:
-        """Start time, parameters, initialisation mode (the FMI 2.0 call sequence)."""
-        fmu = self.slave
-        fmu.setupExperiment(startTime=t0)
-        fmu.enterInitializationMode()
-        if self._param_values:
-            vrs, vals = zip(*self._param_values, strict=True)
-            fmu.setReal(list(vrs), list(vals))
-        fmu.exitInitializationMode()
+        """Start time, parameters (each with the call of its type: fmi2SetReal,
+        fmi2SetInteger, fmi2SetBoolean), initialisation mode (the FMI 2.0 call sequence)."""
+        fmu, call = self.slave, self.call
+        call("fmi2SetupExperiment", fmu.setupExperiment, startTime=t0, setup=True)
+        call("fmi2EnterInitializationMode", fmu.enterInitializationMode, setup=True)
+        for vtype, pairs in self._param_values.items():
+            method = self.SETTERS[vtype]
+            vrs, vals = zip(*pairs, strict=True)
+            call(f"fmi2S{method[1:]}", getattr(fmu, method), list(vrs), list(vals),
+                 setup=True)
+        call("fmi2ExitInitializationMode", fmu.exitInitializationMode, setup=True)
 
     def getter(self, vr: Any, nvr: int, buf: Any, nvalues: int) -> Callable[[], int]:
         """fmi2GetReal of `nvr` value references into `buf` (one value each)."""
@@ -176,10 +269,10 @@ class Fmi2Adapter(_Adapter):
         return self._step(self.slave.component, t, h, 1)
 
     def get_state(self) -> Any:
-        return self.slave.getFMUstate()
+        return self.call("fmi2GetFMUstate", self.slave.getFMUstate)
 
     def set_state(self, state: Any) -> None:
-        self.slave.setFMUstate(state)
+        self.call("fmi2SetFMUstate", self.slave.setFMUstate, state)
 
 
 class Fmi3Adapter(_Adapter):
@@ -188,14 +281,19 @@ class Fmi3Adapter(_Adapter):
 
     version = 3
     SET, GET, STEP = "fmi3SetFloat64", "fmi3GetFloat64", "fmi3DoStep"
+    INSTANTIATE, RESET, TERMINATE = "fmi3InstantiateCoSimulation", "fmi3Reset", "fmi3Terminate"
     SLAVE = FMU3Slave
 
-    def __init__(self, md: Any) -> None:
-        super().__init__(md)
+    def __init__(self, md: Any, source: str = "the FMU") -> None:
+        super().__init__(md, source)
         self._param_arrays: dict[str, np.ndarray] = {}  # variable -> all its values
 
-    def instantiate(self, unzipdir: str, instance_name: str) -> None:
-        super().instantiate(unzipdir, instance_name)
+    def _instantiate(self, slave: Any) -> None:
+        slave.instantiate(logMessage=self.log.fmi3_callback())
+
+    def instantiate(self, unzipdir: str, instance_name: str, label: str | None = None
+                    ) -> None:
+        super().instantiate(unzipdir, instance_name, label)
         # fmi3DoStep's out-arguments, passed as the same pointers at every step.
         self._step_flags = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool())
         self._last_time = ctypes.c_double()
@@ -232,14 +330,11 @@ class Fmi3Adapter(_Adapter):
             raise ValueError(f"block {block!r}: parameter {v.name!r} has type {v.type}, "
                              "not a number")
         _check_values(block, key, values, 1 if element is not None else size(v))
-        if v.type != "Float64" and not np.all(values == np.round(values)):
-            raise ValueError(f"block {block!r}: parameter {key!r} is an integer "
-                             f"({v.type}), got {values.tolist()}")
+        for x in values:
+            _check_integer(block, key, v.type, x)
         current = self._param_arrays.get(v.name)
         if current is None:  # start from the start values: an element sets only itself
-            start = v.start if v.start is not None else [0.0] * size(v)
-            start = start.split() if isinstance(start, str) else np.atleast_1d(start)
-            current = np.asarray([float(x) for x in start], dtype=float)
+            current = _start_array(v, self.source)
             self._param_arrays[v.name] = current
         if element is None:
             current[:] = values
@@ -248,17 +343,21 @@ class Fmi3Adapter(_Adapter):
 
     def initialize(self, t0: float) -> None:
         """Start time, parameters, initialisation mode (the FMI 3.0 call sequence)."""
-        fmu = self.slave
-        fmu.enterInitializationMode(startTime=t0)
+        fmu, call = self.slave, self.call
+        call("fmi3EnterInitializationMode", fmu.enterInitializationMode, startTime=t0,
+             setup=True)
         for vname, values in self._param_arrays.items():
             v = self.by_name[vname]
             if v.type == "Float64":
-                fmu.setFloat64([v.valueReference], values.tolist())
+                call("fmi3SetFloat64", fmu.setFloat64, [v.valueReference], values.tolist(),
+                     setup=True)
             elif v.type == "Int32":
-                fmu.setInt32([v.valueReference], [int(x) for x in values])
+                call("fmi3SetInt32", fmu.setInt32, [v.valueReference],
+                     [int(x) for x in values], setup=True)
             else:  # Enumeration: set as Int64
-                fmu.setInt64([v.valueReference], [int(x) for x in values])
-        fmu.exitInitializationMode()
+                call("fmi3SetInt64", fmu.setInt64, [v.valueReference],
+                     [int(x) for x in values], setup=True)
+        call("fmi3ExitInitializationMode", fmu.exitInitializationMode, setup=True)
 
     def getter(self, vr: Any, nvr: int, buf: Any, nvalues: int) -> Callable[[], int]:
         """fmi3GetFloat64 of `nvr` variables (`nvalues` values) into `buf`."""
@@ -272,18 +371,20 @@ class Fmi3Adapter(_Adapter):
         return self._step(self.slave.component, t, h, True, *self._step_out)
 
     def get_state(self) -> Any:
-        return self.slave.getFMUState()
+        return self.call("fmi3GetFMUState", self.slave.getFMUState)
 
     def set_state(self, state: Any) -> None:
-        self.slave.setFMUState(state)
+        self.call("fmi3SetFMUState", self.slave.setFMUState, state)
 
 
 Adapter = Fmi2Adapter | Fmi3Adapter
 
 
-def adapter(md: Any) -> Adapter:
-    """The adapter of a co-simulation FMU's model description, by its FMI version."""
-    return Fmi3Adapter(md) if md.fmiVersion.startswith("3.") else Fmi2Adapter(md)
+def adapter(md: Any, source: str = "the FMU") -> Adapter:
+    """The adapter of a co-simulation FMU's model description (of the file `source`), by
+    its FMI version."""
+    cls = Fmi3Adapter if md.fmiVersion.startswith("3.") else Fmi2Adapter
+    return cls(md, source)
 
 
-__all__ = ["Adapter", "Fmi2Adapter", "Fmi3Adapter", "INDEXED", "adapter", "size"]
+__all__ = ["Adapter", "FMUError", "Fmi2Adapter", "Fmi3Adapter", "INDEXED", "adapter", "size"]

@@ -18,11 +18,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import extract
 
+from fmu.check import read_description
 from fmu.description import remembered
 
-from .fmi import Adapter, adapter, size
+from .fmi import Adapter, FMUError, adapter, size
 from .protocol import Port
 
 _DESCRIPTIONS: dict[tuple[Any, ...], Any] = {}  # modelDescription.xml by file version
@@ -38,10 +39,6 @@ def _needed_to_run(name: str) -> bool:
         return name.startswith((f"binaries/{fmpy.platform}/",
                                 f"binaries/{fmpy.platform_tuple}/"))
     return not name.startswith(("sources/", "documentation/"))
-
-
-class FMUError(RuntimeError):
-    """An FMI call failed; the message names the block, the call and the time."""
 
 
 def _port_groups(md: Any, fmi: Adapter, inputs: Sequence[str] | None, name: str
@@ -120,10 +117,11 @@ class FMUBlock:
         if not self.path.exists():
             raise ValueError(f"block {name!r}: FMU file {self.path} does not exist")
         # Parsed once per process and file version (fmu.remembered): shared, read-only.
-        self.md = remembered(_DESCRIPTIONS, self.path, lambda p: read_model_description(str(p)))
+        # A malformed or invalid description: one ValueError line naming the variable.
+        self.md = remembered(_DESCRIPTIONS, self.path, read_description)
         if self.md.coSimulation is None:
             raise ValueError(f"block {name!r}: {self.path.name} has no co-simulation interface")
-        self.fmi = adapter(self.md)
+        self.fmi = adapter(self.md, str(self.path))
         bad = self.fmi.unsupported()
         if bad:
             raise ValueError(f"block {name!r}: only Float64 inputs and outputs are "
@@ -199,22 +197,20 @@ class FMUBlock:
     def _check(self, status: int, call: str) -> None:
         if status > 1:  # fmi2Warning
             self._failed = True
-            raise FMUError(f"block {self.name!r}: {call} failed with status {status} "
-                           f"at t = {self._t:.6g} s")
+            raise self.fmi.failure(call, status, self._t)
 
     def reset(self, t0: float) -> None:
         self._t = float(t0)
         self._failed = False
-        if not self.fmi.instantiated:
-            self._instantiate()
-        else:
-            self.fmi.reset()
         try:
+            if not self.fmi.instantiated:
+                self._instantiate()
+            else:
+                self.fmi.reset()
             self.fmi.initialize(float(t0))
-        except Exception as exc:  # fmpy raises on fmi2Error/fmi3Error; the FMU logged why
+        except FMUError:  # the FMU's own reason, one line; no further call but free
             self._failed = True
-            raise FMUError(f"block {self.name!r}: initialisation failed ({exc}); the FMU's "
-                           "log above names the variable") from exc
+            raise
         self._in_bound.clear()
         self._inputs_at = None
 
@@ -223,7 +219,7 @@ class FMUBlock:
         earlier one stands)."""
         self._unzipdir = extract(str(self.path), include=_needed_to_run)
         self._plans.clear()
-        self.fmi.instantiate(self._unzipdir, self.name)
+        self.fmi.instantiate(self._unzipdir, self.name, str(self.path))
 
     def close(self) -> None:
         if self.fmi.instantiated:

@@ -28,6 +28,7 @@ RuntimeError for a user's kernel (cosim.NativeBlock).
 
 from __future__ import annotations
 
+import re
 import signal
 from collections.abc import Callable
 from typing import Any
@@ -343,7 +344,8 @@ class _NativeRun:
             if exc is not None and not isinstance(exc, Exception):
                 raise exc
             if exc is None:
-                exc = _kernel_error(self.kernels[self._block_name(blk_i)], message)
+                name = self._block_name(blk_i)
+                exc = _kernel_error(self.kernels[name], message, self.plan.blocks[name])
             msg = stopped_message(t, step, exc)
             cause = exc
             # A block failed mid-instant: log what the signals hold now (the Python
@@ -369,12 +371,19 @@ class _NativeRun:
         return res
 
 
-def _kernel_error(kernel: Any, message: str) -> Exception:
+_FMU_FAILED = re.compile(r"^block '.*': (\w+) failed with status (\d+) at t = (\S+) s$")
+
+
+def _kernel_error(kernel: Any, message: str, block: Any) -> Exception:
     """A native kernel's failure as the exception its Python block raises: FMUBlock an
-    FMUError, the shipped controller blocks a ValueError (controllers/_ports.py), a user's
-    kernel (cosim.NativeBlock, kind "user:...") a RuntimeError."""
+    FMUError (quoting what the FMU logged, as the block's own call would), the shipped
+    controller blocks a ValueError (controllers/_ports.py), a user's kernel
+    (cosim.NativeBlock, kind "user:...") a RuntimeError."""
     kind = _engine_module().kernel_kind(kernel)
     if kind in ("fmu2", "fmu3"):
+        m = _FMU_FAILED.match(message)
+        if m and isinstance(block, FMUBlock):
+            return block.fmi.failure(m.group(1), int(m.group(2)), float(m.group(3)))
         return FMUError(message)
     if kind.startswith("user:"):
         return RuntimeError(message)
