@@ -87,7 +87,7 @@ class InstanceLog:
             said = said[len(prefix):]
         if not said:
             said = fallback or "failed (the FMU logged no reason)"
-        if not said.startswith(call):
+        if not said.startswith(call.split("(")[0]):  # "fmi2SetReal(tau)": the port set
             said = f"{call}: {said}"
         return f"{self.name}: {said}"
 

@@ -188,3 +188,207 @@ def test_range_warning_once_per_excursion(tmp_path: Path, policy: int) -> None:
     assert excursions >= 4
     assert len(warnings) == excursions
     assert all("q[1]" in w for w in warnings)
+
+
+# ---------------------------------------------------------------- errors that explain
+# themselves: bad start values, robot.txt values and restored states are refused with the
+# FMU's own one-line reason, through FMUBlock as through fmpy.
+
+def edited_fmu(src: Path, dst: Path, member: str, edit: Callable[[str], str]) -> Path:
+    """A copy of the FMU `src` with the text of one member changed by `edit`."""
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == member:
+                data = edit(data.decode()).encode()
+            zout.writestr(item, data)
+    return dst
+
+
+def with_start(name: str, value: str) -> Callable[[str], str]:
+    """Edit of modelDescription.xml: variable `name`'s start becomes `value` (FMI 2.0: on
+    the type element inside the ScalarVariable; FMI 3.0: on the variable)."""
+    import re
+
+    def edit(text: str) -> str:
+        head = r'(name="' + re.escape(name) + r'"[^>]*?'
+        for pattern in (head + r'\sstart=")[^"]*', head + r'>\s*<\w+\s[^>]*?start=")[^"]*'):
+            out, n = re.subn(pattern, lambda m: m.group(1) + value, text, count=1)
+            if n:
+                return out
+        raise AssertionError(name)
+    return edit
+
+
+BAD_STARTS = [  # (fmi, variable, start, words the one line must hold)
+    (2, "h_internal", "-1", ("h_internal = -1", "> 0")),
+    (3, "h_internal", "-1", ("h_internal = -1", "> 0")),
+    (2, "link[2].mass", "NaN", ("link[2].mass = nan", "not a finite")),
+    (2, "range_policy", "7", ("range_policy = 7", "0 (ignore)")),
+    (3, "range_policy", "7", ("range_policy = 7", "0 (ignore)")),
+    (3, "q0", "0 0 0", ("q0", "3 start values", "expected 6")),
+    (3, "q0", "0 0 0 0 0 0 0 0", ("q0", "8 start values", "expected 6")),
+]
+
+
+def bad_start_fmu(tmp_path: Path, fmi: int, name: str, value: str) -> Path:
+    return edited_fmu(fmu.default_fmu(fmi=fmi), tmp_path / f"bad{fmi}.fmu",
+                      "modelDescription.xml", with_start(name, value))
+
+
+def one_line(text: str, *words: str) -> None:
+    assert "\n" not in text.strip() and "Traceback" not in text, text
+    assert "failed with status" not in text, text
+    for w in words:
+        assert w in text, (w, text)
+
+
+@pytest.mark.parametrize(("fmi", "name", "value", "words"), BAD_STARTS)
+def test_bad_start_is_the_fmus_reason_through_fmublock(tmp_path: Path, fmi: int, name: str,
+                                                       value: str, words: tuple) -> None:
+    from cosim.core.fmu_block import FMUBlock, FMUError
+
+    path = bad_start_fmu(tmp_path, fmi, name, value)
+    block = FMUBlock(path)
+    block.bind_step(1e-3)
+    with pytest.raises(FMUError) as info:
+        block.reset(0.0)
+    block.close()  # no second failing call (fmi2Terminate) after the refused instance
+    text = str(info.value)
+    assert info.value.setup
+    assert text.startswith(f"plant: fmi{fmi}Instantiate"), text
+    one_line(text, f"bad{fmi}.fmu: modelDescription.xml", *words)
+
+
+def test_fmi3_parameter_of_a_wrong_length_start_names_the_variable(tmp_path: Path) -> None:
+    from cosim.core.fmu_block import FMUBlock
+
+    path = bad_start_fmu(tmp_path, 3, "q0", "0 0 0")
+    with pytest.raises(ValueError) as info:  # not a numpy broadcast message
+        FMUBlock(path, parameters={"q0[2]": 0.1})
+    one_line(str(info.value), "bad3.fmu", "'q0'", "3 start values")
+
+
+def _free_fall(path: Path, parameters: dict, seconds: float) -> str:
+    """FMUBlock at zero torque from the start values for `seconds`: "" or the error."""
+    from cosim.core.fmu_block import FMUBlock, FMUError
+
+    block = FMUBlock(path, parameters=parameters)
+    block.bind_step(1e-3)
+    zeros = {p.name: np.zeros(p.width) for p in block.input_ports}
+    try:
+        block.reset(0.0)
+        for k in range(int(round(seconds / 1e-3))):
+            block.outputs(k * 1e-3, zeros)
+            block.update(k * 1e-3, zeros)
+    except FMUError as exc:
+        return str(exc)
+    finally:
+        block.close()
+    return ""
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_integer_parameters_through_fmublock(fmi: int) -> None:
+    """range_policy and max_substeps (FMI 2.0 Integer, set with fmi2SetInteger) change the
+    run as they do in FMI 3.0: the free fall leaves a speed limit at t = 0.121 s, an error
+    under range_policy 3, nothing under 0; one substep of 0.1 ms cannot cover 1 ms."""
+    path = fmu.default_fmu(fmi=fmi)
+    assert _free_fall(path, {"range_policy": 0}, 0.2) == ""
+    err = _free_fall(path, {"range_policy": 3}, 0.2)
+    one_line(err, f"plant: fmi{fmi}DoStep", "qd_max[3]", "range_policy = 3")
+    err = _free_fall(path, {"max_substeps": 1, "h_internal": 1e-4}, 0.01)
+    one_line(err, f"plant: fmi{fmi}DoStep", "max_substeps")
+    from cosim.core.fmu_block import FMUBlock
+
+    with pytest.raises(ValueError, match="'range_policy' is an integer"):
+        FMUBlock(path, parameters={"range_policy": 1.5})
+
+
+def _robot_txt_with(field: str, index: int, value: str) -> Callable[[str], str]:
+    def edit(text: str) -> str:
+        lines = text.splitlines()
+        for i, line in enumerate(lines):
+            words = line.split()
+            if words and words[0] == field:
+                words[1 + index] = value
+                lines[i] = " ".join(words)
+                return "\n".join(lines) + "\n"
+        raise AssertionError(field)
+    return edit
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_robot_txt_values_pass_the_set_real_checks(tmp_path: Path, fmi: int) -> None:
+    """A negative link mass in resources/robot.txt is refused at instantiate, naming the
+    field, as fmi2SetReal refuses it (needs the FMU binary of this change)."""
+    from cosim.core.fmu_block import FMUBlock, FMUError
+
+    path = edited_fmu(fmu.default_fmu(fmi=fmi), tmp_path / "neg.fmu", "resources/robot.txt",
+                      _robot_txt_with("mass", 1, "-50"))
+    block = FMUBlock(path)
+    with pytest.raises(FMUError) as info:
+        block.reset(0.0)
+    block.close()
+    one_line(str(info.value), "neg.fmu: resources/robot.txt", "link[2].mass = -50", ">= 0")
+
+
+def _fnv1a(data: bytes) -> int:
+    h = 1469598103934665603
+    for b in data:
+        h = ((h ^ b) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def forged(blob: bytes, field: str, index: int, value: float) -> bytes:
+    """A serialized state (fmu/cpp/model.hpp State: a 40-byte header with the time, then
+    every group's `capacity` doubles in table order, ..., the FNV-1a checksum last) with
+    one element changed and the checksum recomputed, as a forger would."""
+    import struct
+
+    offset = 40
+    for g in fmu.GROUPS:
+        if g.field == field:
+            break
+        offset += 8 * g.capacity
+    else:
+        raise AssertionError(field)
+    out = bytearray(blob)
+    out[offset + 8 * index:offset + 8 * index + 8] = struct.pack("<d", value)
+    out[-8:] = struct.pack("<Q", _fnv1a(bytes(out[:-8])))
+    return bytes(out)
+
+
+FORGERIES = [("h_internal", 0, -1.0, "h_internal = -1"),
+             ("mass", 1, -50.0, "link[2].mass = -50"),
+             ("range_policy", 0, 7.0, "range_policy = 7")]
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+@pytest.mark.parametrize(("field", "index", "value", "words"), FORGERIES)
+def test_forged_state_is_refused(fmi: int, field: str, index: int, value: float,
+                                 words: str) -> None:
+    """A state with a recomputed checksum carrying a value fmi2SetReal refuses is refused
+    by deserialize and set-state alike, naming the variable (needs the FMU binary of this
+    change)."""
+    from cosim.core.fmu_block import FMUBlock, FMUError
+
+    block = FMUBlock(fmu.default_fmu(fmi=fmi))
+    block.bind_step(1e-3)
+    block.reset(0.0)
+    slave, call = block.fmi.slave, block.fmi.call
+    try:
+        ser = slave.serializeFMUState if fmi == 3 else slave.serializeFMUstate
+        de = slave.deserializeFMUState if fmi == 3 else slave.deSerializeFMUstate
+        name = "fmi3DeserializeFMUState" if fmi == 3 else "fmi2DeSerializeFMUstate"
+        state = block.get_state()
+        blob = bytes(ser(state))
+        assert call(name, de, blob) is not None  # the genuine state is accepted
+        with pytest.raises(FMUError) as info:
+            call(name, de, forged(blob, field, index, value))
+        one_line(str(info.value), name, words)
+    finally:
+        block._failed = True  # the instance is in its error state: free it, no terminate
+        block.close()

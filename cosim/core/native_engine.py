@@ -371,7 +371,7 @@ class _NativeRun:
         return res
 
 
-_FMU_FAILED = re.compile(r"^block '.*': (\w+) failed with status (\d+) at t = (\S+) s$")
+_FMU_FAILED = re.compile(r"^block '.*': (\S+) failed with status (\d+) at t = (\S+) s$")
 
 
 def _kernel_error(kernel: Any, message: str, block: Any) -> Exception:

@@ -475,6 +475,9 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
   const State* s = static_cast<const State*>(FMUstate);
   if (!state_matches(inst, *s))
     return fail(inst, kFn, "the FMU state belongs to another FMU (GUID or dof differs)");
+  std::string why;
+  if (!inst->robot.check_state(*s, why))
+    return fail(inst, kFn, "the FMU state is refused: its " + why);
   inst->robot.s = *s;
   inst->robot.s.params_dirty = 1;  // the models are rebuilt from the restored parameters
   inst->robot.s.outputs_valid = 0;
@@ -526,6 +529,8 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serialized[],
   if (!soafmu::deserialize_state(reinterpret_cast<const unsigned char*>(serialized), size,
                                  inst->robot.s.guid_hash, inst->robot.n(), tmp, why))
     return fail(inst, kFn, why);
+  if (!inst->robot.check_state(tmp, why))
+    return fail(inst, kFn, "the serialized state is refused: its " + why);
   State* s = static_cast<State*>(*FMUstate);
   if (!s) s = new State;
   *s = tmp;

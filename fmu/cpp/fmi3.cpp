@@ -736,6 +736,9 @@ fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
       s->n != inst->robot.n())
     return fail(inst, kFn, "the FMU state belongs to another FMU (instantiationToken or dof "
                            "differs)");
+  std::string why;
+  if (!inst->robot.check_state(*s, why))
+    return fail(inst, kFn, "the FMU state is refused: its " + why);
   inst->robot.s = *s;
   inst->robot.s.params_dirty = 1;  // the models are rebuilt from the restored parameters
   inst->robot.s.outputs_valid = 0;
@@ -786,6 +789,8 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte seriali
   if (!soafmu::deserialize_state(serializedState, size, inst->robot.s.guid_hash,
                                  inst->robot.n(), tmp, why))
     return fail(inst, kFn, why);
+  if (!inst->robot.check_state(tmp, why))
+    return fail(inst, kFn, "the serialized state is refused: its " + why);
   State* s = static_cast<State*>(*FMUState);
   if (!s) s = new State;
   *s = tmp;

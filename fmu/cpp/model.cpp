@@ -302,6 +302,8 @@ Robot::Robot(const std::string& resource_location, const std::string& guid,
   d->defaults.n = n;
   d->defaults.params_dirty = 1;
   desc_ = d;
+  std::string why;
+  if (!check_state(d->defaults, why)) throw std::runtime_error(path + ": " + why);
 
   // Parameter start values from modelDescription.xml (beside resources/): a start a tool
   // edited there wins over robot.txt's copy.
@@ -431,55 +433,46 @@ std::string Robot::variable_name(int group, int index) const {
   return out;
 }
 
-Status Robot::set_real(int group, int index, double value) {
-  // The name is built only for a message: no allocation on the hot path.
-  auto name_of = [&] { return variable_name(group, index); };
+namespace {
+
+// Why `value` may not be stored in `group` (set_real's rules), nullptr when it may. The
+// same rules hold for a start value, a robot.txt default and a restored state.
+const char* value_problem(int group, double value) {
   // Limits may be infinite (no limit); everything else must be finite.
   const bool inf_ok = is_limit_group(group) &&
                       (group == kG_q_min ? value != HUGE_VAL : value != -HUGE_VAL);
-  if (std::isnan(value) || (!std::isfinite(value) && !inf_ok)) {
-    message = name_of() + " = " + fmt(value) + ": not a finite number";
-    return Status::kError;
-  }
+  if (std::isnan(value) || (!std::isfinite(value) && !inf_ok)) return "not a finite number";
   switch (group) {
     case kG_qd_max:
     case kG_tau_max:
-      if (value < 0.0) {
-        message = name_of() + " = " + fmt(value) + ": must be >= 0";
-        return Status::kError;
-      }
-      break;
-    case kG_range_policy:
-      if (value != std::floor(value) || value < 0.0 || value > 3.0) {
-        message = name_of() + " = " + fmt(value) +
-                  ": must be 0 (ignore), 1 (log), 2 (warning) or 3 (error)";
-        return Status::kError;
-      }
-      break;
-    case kG_max_substeps:
-      if (value != std::floor(value) || value < 1.0 || value > 2147483647.0) {
-        message = name_of() + " = " + fmt(value) + ": must be an integer >= 1";
-        return Status::kError;
-      }
-      break;
     case kG_mass:
     case kG_payload_mass:
     case kG_viscous:
     case kG_coulomb:
     case kG_armature:
-      if (value < 0.0) {
-        message = name_of() + " = " + fmt(value) + ": must be >= 0";
-        return Status::kError;
-      }
-      break;
+      return value < 0.0 ? "must be >= 0" : nullptr;
+    case kG_range_policy:
+      return value != std::floor(value) || value < 0.0 || value > 3.0
+                 ? "must be 0 (ignore), 1 (log), 2 (warning) or 3 (error)"
+                 : nullptr;
+    case kG_max_substeps:
+      return value != std::floor(value) || value < 1.0 || value > 2147483647.0
+                 ? "must be an integer >= 1"
+                 : nullptr;
     case kG_h_internal:
-      if (!(value > 0.0)) {
-        message = name_of() + " = " + fmt(value) + ": the internal step must be > 0";
-        return Status::kError;
-      }
-      break;
+      return !(value > 0.0) ? "the internal step must be > 0" : nullptr;
     default:
-      break;
+      return nullptr;
+  }
+}
+
+}  // namespace
+
+Status Robot::set_real(int group, int index, double value) {
+  // The name is built only for a message: no allocation on the hot path.
+  if (const char* why = value_problem(group, value)) {
+    message = variable_name(group, index) + " = " + fmt(value) + ": " + why;
+    return Status::kError;
   }
   group_ptr(s, group)[index] = value;
   if (kGroups[group].causality == kParameter && group != kG_q0 && group != kG_qd0 &&
@@ -517,21 +510,49 @@ void Robot::fill_model(soa::Model& m) const {
   m.payload_I_com = sym3(s.payload_inertia);
 }
 
+bool Robot::inertia_consistent(const State& st, std::string& why) const {
+  std::string rule;
+  for (int k = 0; k < st.n; ++k) {
+    if (!check_inertia(st.mass[k], st.inertia + 6 * k, rule)) {
+      why = "link " + std::to_string(k + 1) + " (link[" + std::to_string(k + 1) +
+            "].mass, link[" + std::to_string(k + 1) + "].Ixx..Izz): " + rule;
+      return false;
+    }
+  }
+  if (!check_inertia(st.payload_mass[0], st.payload_inertia, rule)) {
+    why = "payload (payload.mass, payload.Ixx..Izz): " + rule;
+    return false;
+  }
+  return true;
+}
+
+bool Robot::check_state(const State& st, std::string& why) const {
+  // Inputs and parameters as set_real takes them, the continuous states finite; the
+  // outputs are recomputed from these before anyone reads them.
+  for (int g = 0; g < kNumGroups; ++g) {
+    const bool state = g == kG_q || g == kG_qd;
+    if (kGroups[g].causality == kOutput && !state) continue;
+    const double* p = group_ptr(const_cast<State&>(st), g);
+    for (int i = 0; i < group_size(g, st.n); ++i) {
+      const char* rule = state ? (std::isfinite(p[i]) ? nullptr : "not a finite number")
+                               : value_problem(g, p[i]);
+      if (rule) {
+        why = variable_name(g, i) + " = " + fmt(p[i]) + ": " + rule;
+        return false;
+      }
+    }
+  }
+  if (!std::isfinite(st.time)) {
+    why = "time = " + fmt(st.time) + ": not a finite number";
+    return false;
+  }
+  return inertia_consistent(st, why);
+}
+
 Status Robot::ensure_model() {
   if (!s.params_dirty) return Status::kOk;
   const int n = desc_->n;
-  std::string why;
-  for (int k = 0; k < n; ++k) {
-    if (!check_inertia(s.mass[k], s.inertia + 6 * k, why)) {
-      message = "link " + std::to_string(k + 1) + " (link[" + std::to_string(k + 1) +
-                "].mass, link[" + std::to_string(k + 1) + "].Ixx..Izz): " + why;
-      return Status::kError;
-    }
-  }
-  if (!check_inertia(s.payload_mass[0], s.payload_inertia, why)) {
-    message = "payload (payload.mass, payload.Ixx..Izz): " + why;
-    return Status::kError;
-  }
+  if (!inertia_consistent(s, message)) return Status::kError;
   // Every scalar was checked finite and in range when set; resources are trusted
   // only after the same check.
   for (int g = 0; g < kNumGroups; ++g) {

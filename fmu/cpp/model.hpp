@@ -155,6 +155,11 @@ class Robot {
   // Integer value references: the Integer groups (range_policy, ...); false otherwise.
   bool decode_integer(unsigned vr, int& group, int& index);
   std::string variable_name(int group, int index) const;
+  // Whether every input and parameter of `st` passes set_real's checks, its states are
+  // finite and its inertias physical (as ensure_model checks them); false and `why`
+  // naming the first variable that does not. A restored state and the defaults of
+  // robot.txt pass this before they are used.
+  bool check_state(const State& st, std::string& why) const;
   // Checks the value for the variable (finite, sign) and stores it.
   Status set_real(int group, int index, double value);
   double get_real(int group, int index) const;
@@ -176,6 +181,7 @@ class Robot {
   // checks, into s; false when there is no such file (not unpacked as an FMU).
   bool read_start_values(const std::string& xml_path, FmiVersion version,
                          DecodeVariable numbering);
+  bool inertia_consistent(const State& st, std::string& why) const;
   void fill_model(soa::Model& m) const;
   void rhs(const double* x, double* dx);
   void eval_outputs(soa::Model& m, const double* q, const double* qd, const double* tau,
