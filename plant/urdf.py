@@ -191,10 +191,11 @@ def _origin(elem: ET.Element | None, what: str, path: Path) -> tuple[np.ndarray,
     return rotation_rpy(rpy), xyz
 
 
-def _inertial(link: ET.Element, path: Path, repair: bool, repairs: dict[str, Any]
-              ) -> tuple[float, np.ndarray, np.ndarray] | None:
+def _inertial(link: ET.Element, path: Path, repair: bool, repairs: dict[str, Any],
+              merged: bool = False) -> tuple[float, np.ndarray, np.ndarray] | None:
     """(mass, CoM, inertia about the CoM) of a link in its own frame; None without
-    <inertial>."""
+    <inertial>. A link `merged` into another body (a fixed joint) is checked on that
+    body, after merging (lock_and_merge), not here."""
     name = link.get("name")
     what = f"link '{name}'"
     inertial = link.find("inertial")
@@ -219,7 +220,9 @@ def _inertial(link: ET.Element, path: Path, repair: bool, repairs: dict[str, Any
             [v["ixz"], v["iyz"], v["izz"]],
         ]
     )
-    problem = check_link_inertia(mass, inertia, "<inertia>")
+    problem = None if merged else check_link_inertia(mass, inertia, "<inertia>")
+    if merged and mass < 0.0:
+        problem = f"mass must be >= 0, got {mass}"
     if problem is not None:
         if not repair or mass <= 0.0:
             hint = "" if mass <= 0.0 else " (or pass repair_inertia=True to use the nearest " \
@@ -577,6 +580,13 @@ class MergedChain:
     payload: Payload | None
     link_inertia_source: dict[str, str]
     repairs: dict[str, Any]
+    placeholders: list[str] = field(default_factory=list)  # merged fixed links, named
+
+
+# A fixed link whose mass and every inertia entry are at most this is an exporter's
+# placeholder (some vendors' URDFs give flanges and tool frames 1e-8 everywhere): its
+# inertia cannot be consistent on its own and does not matter in the body it joins.
+PLACEHOLDER = 1e-6
 
 
 @dataclass
@@ -708,8 +718,10 @@ def _link_inertials(doc: UrdfDocument, chain: Chain, body_of: dict[str, int],
     inertials: dict[str, tuple[float, np.ndarray, np.ndarray] | None] = {}
     for link in tree.subtree(base):
         # The base's links are fixed to the world: their inertia plays no part (unchecked).
-        inertials[link] = (None if body_of[link] < 0 else
-                           _inertial(tree.links[link], path, repair_inertia, repairs))
+        k = body_of[link]
+        inertials[link] = (None if k < 0 else
+                           _inertial(tree.links[link], path, repair_inertia, repairs,
+                                     merged=link != chain.joints[k].child))
     source = {link: "urdf" for link, v in inertials.items() if v is not None and v[0] > 0.0}
     for link in repairs:
         source[link] = "repaired"
@@ -766,6 +778,7 @@ def lock_and_merge(doc: UrdfDocument, chain: Chain, *,
             bodies[k].add(mass, com, inertia)
         else:
             bodies[k].add(mass, p_l + R_l @ com, R_l @ inertia @ R_l.T)
+    placeholders = _check_merged(path, chain, bodies, members, inertials)
     empty = [k for k in range(n) if bodies[k].mass == 0.0]
     if empty:
         listed = "; ".join(f"joint '{chain.joints[k].name}' moves link(s) "
@@ -775,7 +788,28 @@ def lock_and_merge(doc: UrdfDocument, chain: Chain, *,
                           "estimate_inertia={'total_mass': kg} (or {'density': kg/m^3}) to "
                           "estimate them from their collision/visual geometry")
     return MergedChain(body_of, pose, placement, locked, bodies, members, payload_link,
-                       payload, source, repairs)
+                       payload, source, repairs, placeholders)
+
+
+def _check_merged(path: Path, chain: Chain, bodies: list[_Body], members: list[list[str]],
+                  inertials: dict[str, Any]) -> list[str]:
+    """Each body with fixed links merged into it physically consistent as a whole (refused
+    naming the body and its links); the merged links whose inertia is a placeholder."""
+    placeholders = []
+    for k, links in enumerate(members):
+        fixed = [x for x in links if x != chain.joints[k].child and inertials[x] is not None]
+        for x in fixed:
+            mass, _com, inertia = inertials[x]
+            if mass <= PLACEHOLDER and np.all(np.abs(inertia) <= PLACEHOLDER):
+                placeholders.append(x)
+        if not fixed:
+            continue  # a single link, checked on its own
+        problem = check_link_inertia(bodies[k].mass, bodies[k].inertia, "merged inertia")
+        if problem is not None:
+            listed = ", ".join(f"'{x}'" for x in links)
+            raise _fail(path, f"the body moved by joint '{chain.joints[k].name}' (links "
+                              f"{listed} merged over fixed joints): {problem}")
+    return placeholders
 
 
 def _joint_limits_and_friction(doc: UrdfDocument, chain: Chain) -> tuple[list, ...]:
@@ -857,6 +891,11 @@ def _load_warnings(doc: UrdfDocument, chain: Chain, merged: MergedChain) -> list
                 f"inertia (second-moment Frobenius distance {r['distance']:.3g})")
         warnings.append(text)
         # Points at the caller of Robot.from_urdf: here, check_chain, read_urdf, from_urdf.
+        _warnings.warn(f"{doc.path}: {text}", UserWarning, stacklevel=5)
+    for link in merged.placeholders:
+        text = (f"link '{link}': placeholder inertia (mass and every entry <= "
+                f"{PLACEHOLDER:g}); merged into its body, which is checked instead")
+        warnings.append(text)
         _warnings.warn(f"{doc.path}: {text}", UserWarning, stacklevel=5)
     for link in sorted(x for x, v in source.items() if v.startswith("estimated")):
         warnings.append(f"link '{link}': inertia {source[link]}")
