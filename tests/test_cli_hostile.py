@@ -188,3 +188,79 @@ def test_degenerate_analysis_says_unstable(tmp_path):
     assert all(not j["sampled"]["stable"] for j in res["joints"])
     assert res["step"] is None
     assert any("UNSTABLE" in f for f in res["flags"])
+
+
+# ---------------------------------------------------------------- FMUs with bad start
+# values or a broken description: `soacosim run` and `soacosim fmu validate` print the
+# FMU's own one-line reason (or the variable a parse error is on), never a traceback.
+
+def _bad_fmu(tmp_path: Path, fmi: int, edit) -> Path:
+    from test_fmu_errors import edited_fmu
+
+    return edited_fmu(fmu.default_fmu(fmi=fmi), tmp_path / f"bad{fmi}.fmu",
+                      "modelDescription.xml", edit)
+
+
+def _start(name: str, value: str):
+    from test_fmu_errors import with_start
+
+    return with_start(name, value)
+
+
+FMU_CASES = [  # (id, fmi, edit, what the one line names, exits of run and validate)
+    ("h_internal-2", 2, _start("h_internal", "-1"), "h_internal = -1", (2, 1)),
+    ("nan-2", 2, _start("link[2].mass", "NaN"), "link[2].mass = nan", (2, 1)),
+    ("range_policy-3", 3, _start("range_policy", "7"), "range_policy = 7", (2, 1)),
+    ("q0x3-3", 3, _start("q0", "0 0 0"), "'q0' has 3 start values", (2, 1)),
+    ("q0x8-3", 3, _start("q0", "0 0 0 0 0 0 0 0"), "'q0' has 8 start values", (2, 1)),
+    ("not-a-number-2", 2, _start("link[2].mass", "abc"), "'link[2].mass'", (2, 1)),
+    ("not-a-number-3", 3, _start("h_internal", "abc"), "'h_internal'", (2, 1)),
+    ("malformed-2", 2, lambda t: t.replace("</fmiModelDescription>", ""),
+     "not well-formed XML", (2, 1)),
+]
+
+
+@pytest.mark.parametrize("case", FMU_CASES, ids=[c[0] for c in FMU_CASES])
+def test_bad_fmu_is_one_line_through_run_and_validate(tmp_path, case):
+    ident, fmi, edit, names, (rc_run, rc_validate) = case
+    path = _bad_fmu(tmp_path, fmi, edit)
+    scenario = tmp_path / "plant.toml"
+    scenario.write_text(f'name = "bad_plant"\n[robot]\nmodel = "irb6620"\n[plant]\n'
+                        f'fmu = "{path.name}"\n[trajectory]\ntype = "sines"\n'
+                        'preset = "irb6620"\n[controller]\ntype = "ctc"\n'
+                        '[master]\nstep = 0.001\nduration = 0.05\n')
+    run = subprocess.run([SOACOSIM, "run", str(scenario), "--out", str(tmp_path / "out"),
+                          "--quiet"], capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path)
+    report = run.stdout + run.stderr
+    assert "Traceback" not in report and run.returncode == rc_run, report
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], report
+    assert "failed with status" not in report, report
+    val = subprocess.run([SOACOSIM, "fmu", "validate", str(path)], capture_output=True,
+                         text=True, timeout=300, cwd=tmp_path)
+    report = val.stdout + val.stderr
+    assert "Traceback" not in report and val.returncode == rc_validate, report
+    problems = [x for x in val.stdout.splitlines() if x.startswith("problem:")]
+    assert len(problems) == 1 and names in problems[0], report
+
+
+def test_failing_run_through_a_bad_fmu_is_exit_1_with_the_fmus_reason(tmp_path):
+    """An FMU that accepts its starts but errors in a step (range_policy 3 and a 1 N.m
+    torque limit): exit 1, the FMU's reason in one line."""
+    def edit(text: str) -> str:
+        return _start("tau_max[2]", "1")(_start("range_policy", "3")(text))
+    path = _bad_fmu(tmp_path, 2, edit)
+    scenario = tmp_path / "plant.toml"
+    scenario.write_text(f'name = "limited"\n[robot]\nmodel = "irb6620"\n[plant]\n'
+                        f'fmu = "{path.name}"\n[trajectory]\ntype = "sines"\n'
+                        'preset = "irb6620"\n[controller]\ntype = "ctc"\n'
+                        '[master]\nstep = 0.001\nduration = 0.05\n')
+    run = subprocess.run([SOACOSIM, "run", str(scenario), "--out", str(tmp_path / "out"),
+                          "--quiet"], capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path)
+    report = run.stdout + run.stderr
+    assert "Traceback" not in report and run.returncode == 1, report
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1, report
+    assert "fmi2DoStep: tau[2]" in lines[0] and "tau_max[2] = 1" in lines[0], report
