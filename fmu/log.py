@@ -78,18 +78,17 @@ class InstanceLog:
         self.reasons.clear()
 
     def explain(self, call: str, fallback: str = "") -> str:
-        """One line: `name: call: what the FMU said` (its discard/error messages since the
-        last clear, joined), or the fallback when it said nothing."""
+        """One line: `name: call failed: what the FMU said` (its discard/error messages
+        since the last clear, joined), or the fallback when it said nothing."""
         lines = (line.strip() for r in self.reasons for line in r.splitlines())
         said = "; ".join(dict.fromkeys(line for line in lines if line))
         prefix = f"{self.name}: "
         if said.startswith(prefix):  # FMI 3.0 messages carry the instance name already
             said = said[len(prefix):]
-        if not said:
-            said = fallback or "failed (the FMU logged no reason)"
-        if not said.startswith(call.split("(")[0]):  # "fmi2SetReal(tau)": the port set
-            said = f"{call}: {said}"
-        return f"{self.name}: {said}"
+        base = call.split("(")[0]  # "fmi2SetReal(tau)": the call and the port it set
+        if said.startswith(base + ": "):
+            said = said[len(base) + 2:]
+        return f"{self.name}: {call} failed: {said or fallback or 'the FMU logged no reason'}"
 
 
 __all__ = ["InstanceLog"]

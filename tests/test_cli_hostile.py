@@ -207,6 +207,18 @@ def _start(name: str, value: str):
     return with_start(name, value)
 
 
+def _run_plant(tmp_path: Path, path: Path) -> subprocess.CompletedProcess:
+    """`soacosim run` of a 50 ms CTC scenario whose [plant] is the FMU at `path`."""
+    scenario = tmp_path / "plant.toml"
+    scenario.write_text(f'name = "plant_fmu"\n[robot]\nmodel = "irb6620"\n[plant]\n'
+                        f'fmu = "{path.name}"\n[trajectory]\ntype = "sines"\n'
+                        'preset = "irb6620"\n[controller]\ntype = "ctc"\n'
+                        '[master]\nstep = 0.001\nduration = 0.05\n')
+    return subprocess.run([SOACOSIM, "run", str(scenario), "--out", str(tmp_path / "out"),
+                           "--quiet"], capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path)
+
+
 FMU_CASES = [  # (id, fmi, edit, what the one line names, exits of run and validate)
     ("h_internal-2", 2, _start("h_internal", "-1"), "h_internal = -1", (2, 1)),
     ("nan-2", 2, _start("link[2].mass", "NaN"), "link[2].mass = nan", (2, 1)),
@@ -224,14 +236,7 @@ FMU_CASES = [  # (id, fmi, edit, what the one line names, exits of run and valid
 def test_bad_fmu_is_one_line_through_run_and_validate(tmp_path, case):
     ident, fmi, edit, names, (rc_run, rc_validate) = case
     path = _bad_fmu(tmp_path, fmi, edit)
-    scenario = tmp_path / "plant.toml"
-    scenario.write_text(f'name = "bad_plant"\n[robot]\nmodel = "irb6620"\n[plant]\n'
-                        f'fmu = "{path.name}"\n[trajectory]\ntype = "sines"\n'
-                        'preset = "irb6620"\n[controller]\ntype = "ctc"\n'
-                        '[master]\nstep = 0.001\nduration = 0.05\n')
-    run = subprocess.run([SOACOSIM, "run", str(scenario), "--out", str(tmp_path / "out"),
-                          "--quiet"], capture_output=True, text=True, timeout=300,
-                         cwd=tmp_path)
+    run = _run_plant(tmp_path, path)
     report = run.stdout + run.stderr
     assert "Traceback" not in report and run.returncode == rc_run, report
     lines = run.stderr.strip().splitlines()
@@ -251,16 +256,9 @@ def test_failing_run_through_a_bad_fmu_is_exit_1_with_the_fmus_reason(tmp_path):
     def edit(text: str) -> str:
         return _start("tau_max[2]", "1")(_start("range_policy", "3")(text))
     path = _bad_fmu(tmp_path, 2, edit)
-    scenario = tmp_path / "plant.toml"
-    scenario.write_text(f'name = "limited"\n[robot]\nmodel = "irb6620"\n[plant]\n'
-                        f'fmu = "{path.name}"\n[trajectory]\ntype = "sines"\n'
-                        'preset = "irb6620"\n[controller]\ntype = "ctc"\n'
-                        '[master]\nstep = 0.001\nduration = 0.05\n')
-    run = subprocess.run([SOACOSIM, "run", str(scenario), "--out", str(tmp_path / "out"),
-                          "--quiet"], capture_output=True, text=True, timeout=300,
-                         cwd=tmp_path)
+    run = _run_plant(tmp_path, path)
     report = run.stdout + run.stderr
     assert "Traceback" not in report and run.returncode == 1, report
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1, report
-    assert "fmi2DoStep: tau[2]" in lines[0] and "tau_max[2] = 1" in lines[0], report
+    assert "fmi2DoStep failed: tau[2]" in lines[0] and "tau_max[2] = 1" in lines[0], report

@@ -135,7 +135,9 @@ def build_fmu(name: str, out: Path, subprocess_cli: bool, h: float = 1e-3) -> Pa
 def test_fmu_free_fall_equals_rk4(robots, name, tmp_path):
     robot = robots[name]
     h = FMU_ROBOTS[name]
-    repaired = corpus.CORPUS[name][1].get("repair_inertia", False)
+    # A fixed link is checked on the body it merges into: only the links whose merged body
+    # is inconsistent are repaired (pr2's fixed links are not).
+    repaired = bool(robot.inertia_repairs)
     with (pytest.warns(UserWarning, match="replaced by the nearest consistent inertia")
           if repaired else contextlib.nullcontext()):
         path = build_fmu(name, tmp_path / f"{name}.fmu", subprocess_cli=name == "panda", h=h)
