@@ -260,3 +260,77 @@ def test_meshes_outside_the_robot_folder_are_not_embedded(tmp_path, capsys):
     data = json.loads(re.search(r'id="soacosim-data">(.*?)</script>', page, re.S).group(1))
     assert [m["faces"] for m in data["meshes"]] == [12]  # the inside box only
     assert len(outside.faces) != 12
+
+
+# ---------------------------------------------------------------- FMUs with bad start
+# values or a broken description: `soacosim run` and `soacosim fmu validate` print the
+# FMU's own one-line reason (or the variable a parse error is on), never a traceback.
+
+def _bad_fmu(tmp_path: Path, fmi: int, edit) -> Path:
+    from test_fmu_errors import edited_fmu
+
+    return edited_fmu(fmu.default_fmu(fmi=fmi), tmp_path / f"bad{fmi}.fmu",
+                      "modelDescription.xml", edit)
+
+
+def _start(name: str, value: str):
+    from test_fmu_errors import with_start
+
+    return with_start(name, value)
+
+
+def _run_plant(tmp_path: Path, path: Path) -> subprocess.CompletedProcess:
+    """`soacosim run` of a 50 ms CTC scenario whose [plant] is the FMU at `path`."""
+    scenario = tmp_path / "plant.toml"
+    scenario.write_text(f'name = "plant_fmu"\n[robot]\nmodel = "irb6620"\n[plant]\n'
+                        f'fmu = "{path.name}"\n[trajectory]\ntype = "sines"\n'
+                        'preset = "irb6620"\n[controller]\ntype = "ctc"\n'
+                        '[master]\nstep = 0.001\nduration = 0.05\n')
+    return subprocess.run([SOACOSIM, "run", str(scenario), "--out", str(tmp_path / "out"),
+                           "--quiet"], capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path)
+
+
+FMU_CASES = [  # (id, fmi, edit, what the one line names, exits of run and validate)
+    ("h_internal-2", 2, _start("h_internal", "-1"), "h_internal = -1", (2, 1)),
+    ("nan-2", 2, _start("link[2].mass", "NaN"), "link[2].mass = nan", (2, 1)),
+    ("range_policy-3", 3, _start("range_policy", "7"), "range_policy = 7", (2, 1)),
+    ("q0x3-3", 3, _start("q0", "0 0 0"), "'q0' has 3 start values", (2, 1)),
+    ("q0x8-3", 3, _start("q0", "0 0 0 0 0 0 0 0"), "'q0' has 8 start values", (2, 1)),
+    ("not-a-number-2", 2, _start("link[2].mass", "abc"), "'link[2].mass'", (2, 1)),
+    ("not-a-number-3", 3, _start("h_internal", "abc"), "'h_internal'", (2, 1)),
+    ("malformed-2", 2, lambda t: t.replace("</fmiModelDescription>", ""),
+     "not well-formed XML", (2, 1)),
+]
+
+
+@pytest.mark.parametrize("case", FMU_CASES, ids=[c[0] for c in FMU_CASES])
+def test_bad_fmu_is_one_line_through_run_and_validate(tmp_path, case):
+    ident, fmi, edit, names, (rc_run, rc_validate) = case
+    path = _bad_fmu(tmp_path, fmi, edit)
+    run = _run_plant(tmp_path, path)
+    report = run.stdout + run.stderr
+    assert "Traceback" not in report and run.returncode == rc_run, report
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and names in lines[0], report
+    assert "failed with status" not in report, report
+    val = subprocess.run([SOACOSIM, "fmu", "validate", str(path)], capture_output=True,
+                         text=True, timeout=300, cwd=tmp_path)
+    report = val.stdout + val.stderr
+    assert "Traceback" not in report and val.returncode == rc_validate, report
+    problems = [x for x in val.stdout.splitlines() if x.startswith("problem:")]
+    assert len(problems) == 1 and names in problems[0], report
+
+
+def test_failing_run_through_a_bad_fmu_is_exit_1_with_the_fmus_reason(tmp_path):
+    """An FMU that accepts its starts but errors in a step (range_policy 3 and a 1 N.m
+    torque limit): exit 1, the FMU's reason in one line."""
+    def edit(text: str) -> str:
+        return _start("tau_max[2]", "1")(_start("range_policy", "3")(text))
+    path = _bad_fmu(tmp_path, 2, edit)
+    run = _run_plant(tmp_path, path)
+    report = run.stdout + run.stderr
+    assert "Traceback" not in report and run.returncode == 1, report
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1, report
+    assert "fmi2DoStep failed: tau[2]" in lines[0] and "tau_max[2] = 1" in lines[0], report
