@@ -33,6 +33,7 @@ from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from ..core.run import tqdm_bar
 from ..results.outputs import (
     MANIFEST,
     ManifestError,
@@ -44,6 +45,8 @@ from ..results.outputs import (
     remove_aside,
     sha256_file,
 )
+
+log = logging.getLogger(__name__)
 
 # ------------------------------------------------------------------ content hashes
 
@@ -294,7 +297,7 @@ class _Session:
 
 
 def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | None = None,
-            dashboard_address: str = ":8787", echo: Callable[[str], Any] = print,
+            dashboard_address: str = ":8787", echo: Callable[[str], Any] = log.info,
             progress: bool = False, label: str = "runs",
             on_result: Callable[[Task, dict[str, Any] | None, str | None], Any] | None = None,
             on_ready: Callable[[], Any] | None = None, stop: StopSignals | None = None,
@@ -305,7 +308,8 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
     came first), before any task: a caller writes its output folder there, so that a
     cluster that cannot be started or reached (PoolError) leaves the folder as it was.
     SIGINT/SIGTERM (recorded in `stop`, or in one of its own) stop it: running tasks are
-    cancelled and `Execution.signum` says which signal."""
+    cancelled and `Execution.signum` says which signal. `echo` takes each line about the
+    cluster and lost workers (default: this module's logger at INFO)."""
     ex = Execution()
     t0 = time.perf_counter()
     address = scheduler_address(scheduler)
@@ -323,11 +327,8 @@ def execute(tasks: list[Task], *, workers: int | None = None, scheduler: str | N
                 _announce(s, ex, f"{len(tasks)} {label}", echo)
                 _submit(s, tasks)
             if tasks and stop.signum is None:
-                if progress:
-                    from tqdm import tqdm
-
-                    s.bar = tqdm(total=len(tasks), unit="run", file=sys.stderr,
-                                 dynamic_ncols=True, desc=label)
+                if progress and sys.stderr.isatty():  # no bar in a log file or a pipe
+                    s.bar = tqdm_bar(len(tasks), label, "run")
                 _collect(s, ex, echo, on_result, stop)
         finally:
             _close(s, stopped=stop.signum is not None)
