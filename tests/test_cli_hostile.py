@@ -531,7 +531,7 @@ def damaged(tmp_path_factory) -> dict[str, str]:
                 f.joinpath("result.parquet").read_bytes()[:500])),
             ("truncated_metadata", lambda f: f.joinpath("metadata.json").write_text(
                 f.joinpath("metadata.json").read_text()[:20])),
-            ("list_metadata", lambda f: f.joinpath("metadata.json").write_text("[1, 2]\n"))):
+            ("listmeta", lambda f: f.joinpath("metadata.json").write_text("[1, 2]\n"))):
         shutil.copytree(d / "run", d / name)
         damage(d / name)
     (d / "binary.toml").write_bytes(b"name = \"x\"\n" + bytes(range(128, 256)) * 4)
@@ -546,12 +546,18 @@ def damaged(tmp_path_factory) -> dict[str, str]:
 # (id, arguments, texts the one stderr line must contain); run in the fixture's folder
 MESSAGES: list[tuple[str, str, tuple[str, ...]]] = [
     ("sweep-binary-file", "sweep binary.toml --out {out}", ("binary.toml", "UTF-8")),
+    # the manifest check names the file first; unchecked, the reader names it too
     ("animate-truncated-parquet", "animate truncated_parquet",
-     ("truncated_parquet/result.parquet", "truncated or damaged")),
+     ("truncated_parquet/result.parquet", "truncated")),
+    ("animate-truncated-parquet-unchecked", "animate truncated_parquet --no-verify",
+     ("truncated_parquet/result.parquet", "not a readable Parquet log",
+      "truncated or damaged")),
     ("animate-truncated-metadata", "animate truncated_metadata",
-     ("truncated_metadata/metadata.json", "truncated or damaged")),
-    ("animate-list-metadata", "animate list_metadata",
-     ("list_metadata/metadata.json", "list")),
+     ("truncated_metadata/metadata.json", "truncated")),
+    ("animate-truncated-metadata-unchecked", "animate truncated_metadata --no-verify",
+     ("truncated_metadata/metadata.json", "not valid JSON", "truncated or damaged")),
+    ("animate-list-metadata-unchecked", "animate listmeta --no-verify",
+     ("listmeta/metadata.json", "holds a JSON list")),
     ("sweep-unknown-plot-metric", "sweep plot_metric.toml --out {out} --quiet",
      ("plot_metric.toml", "[plot] metric", "rms_eror_rad", "did you mean 'rms_error_rad'")),
     ("sweep-grid-kp-length", "sweep kp_length.toml --out {out} --quiet",
@@ -587,11 +593,12 @@ def test_result_load_names_the_damaged_file(damaged):
     from cosim.results.result import Result, ResultFileError
 
     root = Path(damaged["root"])
-    for folder, name in (("truncated_parquet", "result.parquet"),
-                         ("truncated_metadata", "metadata.json"),
-                         ("list_metadata", "metadata.json")):
-        with pytest.raises(ResultFileError, match=re.escape(str(root / folder / name))):
-            Result.load(root / folder)
+    for folder, name, why in (("truncated_parquet", "result.parquet", "not a readable Parquet"),
+                              ("truncated_metadata", "metadata.json", "not valid JSON"),
+                              ("listmeta", "metadata.json", "holds a JSON list")):
+        with pytest.raises(ResultFileError, match=re.escape(str(root / folder / name))
+                           + ".*" + why):
+            Result.load(root / folder, verify=False)
 
 
 def test_overwrite_of_a_symlink_out_leaves_no_stale_file(damaged, tmp_path):
