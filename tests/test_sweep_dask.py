@@ -161,7 +161,8 @@ def test_local_and_external_cluster_same_rows_killed_worker_and_failed_rows(
         def workers() -> set[str]:
             text = journal.read_text() if journal.exists() else ""
             # complete lines only: the sweep may be writing the last one
-            return {json.loads(ln).get("worker") for ln in text.split("\n")[:-1] if ln.strip()}
+            return {json.loads(ln)["row"].get("worker") for ln in text.split("\n")[:-1]
+                    if ln.strip()}
 
         # Killed once it has finished a run: that row stays its own, the rest go elsewhere.
         wait_until(lambda: victim in workers(), 120, "a run done by the worker to kill", p)
