@@ -334,3 +334,292 @@ def test_failing_run_through_a_bad_fmu_is_exit_1_with_the_fmus_reason(tmp_path):
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1, report
     assert "fmi2DoStep failed: tau[2]" in lines[0] and "tau_max[2] = 1" in lines[0], report
+
+
+# ------------------------------------------------------------------ no stale state, no hang
+# A cluster that cannot be started or reached leaves --out as it found it; a scheduler
+# address that is not a Dask scheduler gives one line within a timeout; SIGINT at any moment
+# of a study gives exit 130, a manifest marked interrupted and a folder --resume continues.
+
+import contextlib  # noqa: E402
+import http.server  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+
+from dask_helpers import soacosim, spawned_workers, wait_until  # noqa: E402
+
+from cosim.results.outputs import read_manifest, verify  # noqa: E402
+
+STUDY = ("--jobs", "2", "--duration", "0.2", "--thesis-only", "--no-plots")
+N_STUDY = 14
+
+
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([SOACOSIM, *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "MPLBACKEND": "Agg"})
+
+
+def _one_line_rc_2(proc: subprocess.CompletedProcess, *names: str) -> str:
+    report = proc.stdout + proc.stderr
+    assert "Traceback" not in report, report
+    assert proc.returncode == 2, report
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, report
+    for n in names:
+        assert n in lines[0], report
+    return lines[0]
+
+
+@pytest.mark.parametrize("flags,names", [
+    (("--scheduler", "tcp://127.0.0.1:1"), ("--scheduler", "127.0.0.1:1", "refused")),
+    (("--dashboard-address", "bogus"), ("--dashboard-address", "bogus")),
+], ids=["closed-port", "bogus-dashboard"])
+def test_failed_cluster_start_leaves_the_folder_as_found(tmp_path, flags, names):
+    new = tmp_path / "new"
+    _one_line_rc_2(_cli("thesis", "--out", str(new), *STUDY, *flags), *names)
+    assert not new.exists()  # so a plain rerun is not refused
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "keep.txt").write_text("mine\n")
+    _one_line_rc_2(_cli("thesis", "--out", str(old), *STUDY, *flags, "--overwrite"), *names)
+    assert sorted(p.name for p in old.iterdir()) == ["keep.txt"]
+    sweep = tmp_path / "sweep"
+    _one_line_rc_2(_cli("sweep", "robustness_mass", "--out", str(sweep), "--no-plots",
+                        "--quiet", *flags), *names)
+    assert not sweep.exists()  # no journal.jsonl, sweep.toml or manifest.json left
+
+
+def _garbage_server(port_box: list[int]) -> socket.socket:
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    port_box.append(srv.getsockname()[1])
+
+    def serve() -> None:
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            with contextlib.suppress(OSError):
+                conn.sendall(os.urandom(4096))
+                time.sleep(0.5)
+                conn.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    return srv
+
+
+def test_scheduler_that_is_an_http_server_or_answers_garbage_is_one_line(tmp_path):
+    class Quiet(http.server.BaseHTTPRequestHandler):
+        def log_message(self, *args) -> None:
+            pass
+
+    http_srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=http_srv.serve_forever, daemon=True).start()
+    port: list[int] = []
+    garbage = _garbage_server(port)
+    try:
+        for addr in (f"tcp://127.0.0.1:{http_srv.server_address[1]}",
+                     f"tcp://127.0.0.1:{port[0]}"):
+            out = tmp_path / addr.rsplit(":", 1)[1]
+            t0 = time.monotonic()
+            line = _one_line_rc_2(_cli("thesis", "--out", str(out), *STUDY, "--scheduler",
+                                       addr, timeout=60), "--scheduler", addr)
+            assert time.monotonic() - t0 < 45, "the connection has a timeout"
+            assert "EiB" not in line and "allocate" not in line, line
+            assert not out.exists()
+    finally:
+        http_srv.shutdown()
+        garbage.close()
+
+
+def _runs(out: Path) -> list[dict]:
+    man = read_manifest(out)
+    return [] if man is None else man.get("runs", [])
+
+
+def _n_complete(out: Path) -> int:
+    return sum(r["status"] == "complete" for r in _runs(out))
+
+
+# (id, the moment to send SIGINT at: a predicate of the process and its --out)
+MOMENTS = [
+    ("cluster-start", lambda p, out: bool(spawned_workers(p.pid)) and not out.exists()),
+    ("first-run", lambda p, out: _n_complete(out) >= 1),
+    ("mid-run", lambda p, out: _n_complete(out) >= N_STUDY // 2),
+    ("last-run-running", lambda p, out: _n_complete(out) >= N_STUDY - 1),
+    ("all-complete-not-exited", lambda p, out: _n_complete(out) == N_STUDY
+     and (read_manifest(out) or {}).get("status") == "running"),
+]
+
+
+@pytest.mark.parametrize("moment", MOMENTS, ids=[m[0] for m in MOMENTS])
+def test_sigint_at_any_moment_of_a_study_is_130_interrupted_and_resumable(tmp_path, moment):
+    ident, when = moment
+    out = tmp_path / "study"
+    p = soacosim("thesis", "--out", str(out), *STUDY, "--dashboard-address", ":0",
+                 env={**os.environ, "MPLBACKEND": "Agg"})
+    wait_until(lambda: when(p, out), 180, f"the moment {ident}", p)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=120)
+    report = f"rc {p.returncode}\n{stdout}\n{stderr}"
+    assert p.returncode == 130, report
+    assert "Traceback" not in stdout + stderr, report
+    assert "continue with --resume" in stderr.strip().splitlines()[-1], report
+    man = read_manifest(out)
+    assert man is not None and man["status"] == "interrupted", report
+    runs = man["runs"]
+    assert len(runs) == N_STUDY
+    # a run is listed complete exactly when its folder finished (also during the shutdown)
+    for r in runs:
+        assert (r["status"] == "complete") == verify(out / r["name"]), (r, report)
+    done = sum(r["status"] == "complete" for r in runs)
+    assert len(json.loads((out / "summary.json").read_text())) == done
+    assert f"{done} runs complete" in stderr, report
+    again = _cli("thesis", "--out", str(out), *STUDY, "--dashboard-address", ":0",
+                 "--resume", timeout=240)
+    assert "Traceback" not in again.stdout + again.stderr, again.stderr
+    assert f"computed {N_STUDY - done}, reused {done}" in again.stdout, again.stdout
+    assert read_manifest(out)["status"] == "complete"
+
+
+# ------------------------------------------------------------------ messages that name the file
+# Damaged or hostile inputs to the later commands: one line on stderr naming the file or
+# field (and what to do), exit code 2, nothing created.
+
+import re  # noqa: E402
+import shutil  # noqa: E402
+
+SHORT = '[controller]\ntype = "ctc"\n[master]\nduration = 0.05\n'
+
+
+def _arm_urdf(n: int) -> str:
+    """A serial arm of `n` revolute joints (z, then y axes), 0.3 m apart."""
+    links = "".join(
+        f'<link name="l{i}"><inertial><origin xyz="0 0 0.1"/><mass value="{2.0 + i}"/>'
+        f'<inertia ixx="0.05" iyy="0.05" izz="0.02" ixy="0" ixz="0" iyz="0"/></inertial>'
+        f'</link>' for i in range(1, n + 1))
+    joints = "".join(
+        f'<joint name="j{i}" type="revolute"><parent link="l{i - 1}"/><child link="l{i}"/>'
+        f'<origin xyz="0 0 0.3"/><axis xyz="{"0 0 1" if i == 1 else "0 1 0"}"/>'
+        f'<limit lower="-3" upper="3" effort="100" velocity="3"/></joint>'
+        for i in range(1, n + 1))
+    return f'<robot name="arm{n}"><link name="l0"/>{links}{joints}</robot>\n'
+
+
+@pytest.fixture(scope="module")
+def damaged(tmp_path_factory) -> dict[str, str]:
+    """A real run folder and damaged copies of it, a URDF run whose URDF then lost a joint,
+    and hostile sweep files."""
+    d = tmp_path_factory.mktemp("damaged")
+    (d / "short.toml").write_text(SHORT)
+    (d / "arm.urdf").write_text(_arm_urdf(3))
+    (d / "arm.toml").write_text(
+        'name = "arm"\n[plant]\nurdf = "arm.urdf"\n[trajectory]\ntype = "sines"\n'
+        'preset = "none"\namplitude = 0.1\nfrequency_hz = 0.5\n[limits]\ntorque = false\n'
+        '[master]\nduration = 0.05\n')
+    for scen, folder in (("short.toml", "run"), ("arm.toml", "arm")):
+        r = subprocess.run([SOACOSIM, "run", scen, "--out", folder, "--quiet"], cwd=d,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+    (d / "arm.urdf").write_text(_arm_urdf(2))  # the robot file replaced since the run
+    for name, damage in (
+            ("truncated_parquet", lambda f: f.joinpath("result.parquet").write_bytes(
+                f.joinpath("result.parquet").read_bytes()[:500])),
+            ("truncated_metadata", lambda f: f.joinpath("metadata.json").write_text(
+                f.joinpath("metadata.json").read_text()[:20])),
+            ("listmeta", lambda f: f.joinpath("metadata.json").write_text("[1, 2]\n"))):
+        shutil.copytree(d / "run", d / name)
+        damage(d / name)
+    (d / "binary.toml").write_bytes(b"name = \"x\"\n" + bytes(range(128, 256)) * 4)
+    (d / "plot_metric.toml").write_text('name = "p"\nbase = "short.toml"\n[grid]\n'
+                                        '"controller.kp" = [100.0, 200.0]\n'
+                                        '[plot]\nmetric = "rms_eror_rad"\n')
+    (d / "kp_length.toml").write_text('name = "k"\nbase = "short.toml"\n[grid]\n'
+                                      '"controller.kp" = [[1.0, 2.0], 100.0]\n')
+    return {"root": str(d)}
+
+
+# (id, arguments, texts the one stderr line must contain); run in the fixture's folder
+MESSAGES: list[tuple[str, str, tuple[str, ...]]] = [
+    ("sweep-binary-file", "sweep binary.toml --out {out}", ("binary.toml", "UTF-8")),
+    # the manifest check names the file first; unchecked, the reader names it too
+    ("animate-truncated-parquet", "animate truncated_parquet",
+     ("truncated_parquet/result.parquet", "truncated")),
+    ("animate-truncated-parquet-unchecked", "animate truncated_parquet --no-verify",
+     ("truncated_parquet/result.parquet", "not a readable Parquet log",
+      "truncated or damaged")),
+    ("animate-truncated-metadata", "animate truncated_metadata",
+     ("truncated_metadata/metadata.json", "truncated")),
+    ("animate-truncated-metadata-unchecked", "animate truncated_metadata --no-verify",
+     ("truncated_metadata/metadata.json", "not valid JSON", "truncated or damaged")),
+    ("animate-list-metadata-unchecked", "animate listmeta --no-verify",
+     ("listmeta/metadata.json", "holds a JSON list")),
+    ("sweep-unknown-plot-metric", "sweep plot_metric.toml --out {out} --quiet",
+     ("plot_metric.toml", "[plot] metric", "rms_eror_rad", "did you mean 'rms_error_rad'")),
+    ("sweep-grid-kp-length", "sweep kp_length.toml --out {out} --quiet",
+     ("kp_length.toml", "[controller].kp needs 1 or 6 values, got 2")),
+    ("animate-urdf-changed", "animate arm", ("arm.urdf", "changed since the run")),
+    ("run-out-dot", "run short.toml --out . --overwrite", ("--out .", "current directory")),
+    ("run-out-proc", "run short.toml --out /proc/x", ("--out /proc/x", "cannot create")),
+    ("thesis-out-proc", "thesis --out /proc/x --thesis-only", ("--out /proc/x",
+                                                                "cannot create")),
+]
+
+
+@pytest.mark.parametrize("case", MESSAGES, ids=[c[0] for c in MESSAGES])
+def test_damaged_input_is_one_line_naming_the_file(case, damaged):
+    ident, args, names = case
+    root = Path(damaged["root"])
+    out = root / "out" / ident
+    argv = [a.format(out=out) for a in args.split()]
+    r = subprocess.run([SOACOSIM, *argv], capture_output=True, text=True, timeout=300,
+                       cwd=root, env={**os.environ, "MPLBACKEND": "Agg"})
+    line = _one_line_rc_2(r, *names)
+    assert "Traceback" not in line and not out.exists(), line
+
+
+def test_out_dot_in_an_empty_folder_is_refused_clearly(damaged, tmp_path):
+    r = subprocess.run([SOACOSIM, "run", str(Path(damaged["root"]) / "short.toml"), "--out",
+                        "."], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    _one_line_rc_2(r, "--out .", "current directory")
+    assert not any(tmp_path.iterdir()) and not any(tmp_path.parent.glob(".*tmp-*"))
+
+
+def test_result_load_names_the_damaged_file(damaged):
+    from cosim.results.result import Result, ResultFileError
+
+    root = Path(damaged["root"])
+    for folder, name, why in (("truncated_parquet", "result.parquet", "not a readable Parquet"),
+                              ("truncated_metadata", "metadata.json", "not valid JSON"),
+                              ("listmeta", "metadata.json", "holds a JSON list")):
+        with pytest.raises(ResultFileError, match=re.escape(str(root / folder / name))
+                           + ".*" + why):
+            Result.load(root / folder, verify=False)
+
+
+def test_overwrite_of_a_symlink_out_leaves_no_stale_file(damaged, tmp_path):
+    from cosim.studies.pool import make_study_target
+
+    root = Path(damaged["root"])
+    for how in ("run", "study"):
+        target = tmp_path / f"target-{how}"
+        target.mkdir()
+        (target / "keep.txt").write_text("not ours\n")
+        link = tmp_path / f"outlink-{how}"
+        link.symlink_to(target)
+        if how == "run":
+            r = subprocess.run([SOACOSIM, "run", str(root / "short.toml"), "--out", str(link),
+                                "--overwrite", "--quiet"], capture_output=True, text=True,
+                               timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+            assert r.returncode == 0, r.stderr
+            assert (link / "result.parquet").is_file()
+        else:
+            make_study_target(link, overwrite=True)
+        assert link.is_dir() and not link.is_symlink()
+        assert sorted(p.name for p in target.iterdir()) == ["keep.txt"]  # never followed
+        stale = [p.name for p in tmp_path.iterdir() if ".old-" in p.name]
+        assert not stale, stale

@@ -71,6 +71,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"soacosim: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # outside a command's own handling of signals
+        print(f"\nsoacosim {args.command}: interrupted by SIGINT", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -312,6 +312,12 @@ def run_animation_data(run_dir: str | Path, *, fps: float = DEFAULT_FPS,
     for sig in (Q_SIGNAL, Q_DESIRED_SIGNAL):
         if sig not in res:
             raise ValueError(f"run folder {d}: the log has no {sig}")
+    logged = res.widths()[Q_SIGNAL]
+    if logged != robot.dof:
+        urdf = (res.metadata.get(URDF_RECORD) or {}).get("path") or "its robot file"
+        raise ValueError(f"run folder {d}: the log has {logged} joints, the run's robot "
+                         f"{urdf} has {robot.dof} now: the URDF changed since the run; put "
+                         f"the run's URDF back to animate it")
     sc = res.metadata["scenario"]
     return result_animation_data(res, robot, limits, name=sc.get("name", d.name),
                                  description=sc.get("description", ""), where=str(d), fps=fps,

@@ -194,6 +194,27 @@ class ParquetLog:
             self._file = None
 
 
+class ResultFileError(ValueError):
+    """A result file (result.parquet, metadata.json, ...) that cannot be read as one: the
+    message names the file and what is wrong with it."""
+
+
+def _read_metadata(path: Path) -> dict[str, Any]:
+    """metadata.json: a JSON object, else ResultFileError naming the file."""
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ResultFileError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except ValueError as exc:  # not UTF-8, not JSON
+        raise ResultFileError(f"{path}: not valid JSON (truncated or damaged: {exc}); run the "
+                              f"scenario again to write it") from None
+    if not isinstance(meta, dict):
+        raise ResultFileError(f"{path}: holds a JSON {type(meta).__name__}, not the object "
+                              f"(scenario, versions, ...) a run writes; damaged or not a "
+                              f"run's metadata") from None
+    return meta
+
+
 @dataclass
 class Result:
     """`time` (N,) and `signals` {"block.port": (N, width)}; `error` is set when the run
@@ -406,16 +427,21 @@ class Result:
         import pyarrow.parquet as pq
 
         path = Path(path)
-        pf = pq.ParquetFile(path)
-        names = pf.schema_arrow.names
-        # Row group by row group into one array: the whole column as an Arrow table and
-        # its copy would hold the time of a long run twice.
-        time = np.empty(pf.metadata.num_rows)
-        r0 = 0
-        for g in range(pf.num_row_groups):
-            part = pf.read_row_group(g, columns=["time"], use_threads=False).column("time")
-            time[r0:r0 + len(part)] = part.to_numpy()
-            r0 += len(part)
+        try:
+            pf = pq.ParquetFile(path)
+            names = pf.schema_arrow.names
+            # Row group by row group into one array: the whole column as an Arrow table and
+            # its copy would hold the time of a long run twice.
+            time = np.empty(pf.metadata.num_rows)
+            r0 = 0
+            for g in range(pf.num_row_groups):
+                part = pf.read_row_group(g, columns=["time"], use_threads=False).column("time")
+                time[r0:r0 + len(part)] = part.to_numpy()
+                r0 += len(part)
+        except (OSError, ValueError, KeyError) as exc:  # pyarrow's ArrowInvalid, ...
+            raise ResultFileError(f"{path}: not a readable Parquet log (truncated or damaged: "
+                                  f"{' '.join(str(exc).split())[:200]}); run the scenario "
+                                  f"again to write it") from None
         return cls(time, ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
 
     @classmethod
@@ -451,17 +477,6 @@ class Result:
             signals.setdefault(base, []).append(j)
         return cls(np.ascontiguousarray(table[:, 0]),
                    {k: np.ascontiguousarray(table[:, v]) for k, v in signals.items()})
-
-
-def _read_metadata(path: Path) -> dict[str, Any]:
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: cannot be read ({exc})") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{path}: not a metadata object (a JSON object of fields), got "
-                         f"{type(meta).__name__}")
-    return meta
 
 
 class _Decimated(Mapping[str, np.ndarray]):

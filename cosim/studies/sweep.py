@@ -47,14 +47,17 @@ from ..results.outputs import (
 from ..scenario import SCHEMA, Scenario, ScenarioError, check, load
 from ..scenario.schema import _explicit
 from .pool import (
+    StopSignals,
     StudyInterrupted,
     Task,
+    check_study_target,
     content_hash,
     execute,
-    prepare_target,
+    make_study_target,
     remove_stale_temporaries,
     run_to_folder,
     scenario_hash,
+    stop_signals,
     worker_identity,
 )
 
@@ -280,7 +283,10 @@ def load_sweep(path: str | Path, *, max_runs: int = MAX_RUNS) -> Sweep:
     if not p.is_file():
         raise SweepError(f"no sweep file {path}")
     try:
-        raw = tomllib.loads(p.read_text())
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise SweepError(f"{where}: not a sweep file: not UTF-8 text (byte {exc.start}); "
+                         f"a sweep is a TOML file (docs/sweeps.md)") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{where}: not valid TOML: {exc}") from None
     return parse_sweep(raw, p, max_runs=max_runs)
@@ -387,15 +393,23 @@ def parse_sweep(raw: dict[str, Any], path: Path | None = None, *,
                samples or 1, seed, metrics, tables["plot"], bases=bases)
     _check_plot(sw, where)
     sw.runs = _expand(sw, where)
-    if metrics is not None:
+    if metrics is not None or sw.plot.get("metric") is not None:
         known = set(_metric_names(sw))
-        for m in metrics:
-            if m not in known:
-                close = difflib.get_close_matches(m, sorted(known), n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise SweepError(f"{where}: metrics: unknown metric {m!r}{hint}; the run "
-                                 f"summary has: {', '.join(sorted(known))}")
+        for m in metrics or []:
+            _known_metric(m, known, f"{where}: metrics")
+        m = sw.plot.get("metric")
+        if m is not None:
+            # the figures draw a column of results.parquet: a kept metric
+            _known_metric(m, set(metrics) if metrics else known, f"{where}: [plot] metric")
     return sw
+
+
+def _known_metric(m: Any, known: set[str], what: str) -> None:
+    if isinstance(m, str) and m in known:
+        return
+    close = difflib.get_close_matches(str(m), sorted(known), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise SweepError(f"{what}: unknown metric {m!r}{hint}; allowed: {', '.join(sorted(known))}")
 
 
 def _check_plot(sw: Sweep, where: str) -> None:
@@ -426,6 +440,7 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
     rng = np.random.default_rng(sw.seed)
     draws = [{f.path: _draw(rng, f, dof) for f in sw.random} for _ in range(sw.samples)]
     runs = []
+    built: set[str] = set()
     combos = itertools.product(*[a.values for a in sw.axes])
     for combo in combos:
         for s, drawn in enumerate(draws):
@@ -435,6 +450,8 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
             i = len(runs)
             try:
                 sc = check(_apply(_given(base_sc), changes), base_sc.path)
+                _built_once(sc, dict(zip([a.path for a in sw.axes], combo, strict=True)),
+                            built)
             except ScenarioError as exc:
                 show = ", ".join(f"{k} = {v!r}" for k, v in changes.items())
                 raise SweepError(f"{where}: run {i} ({show}): {exc}") from None
@@ -444,6 +461,21 @@ def _expand(sw: Sweep, where: str) -> list[Run]:
             runs.append(Run(i, f"r{i:05d}", values, s if sw.random else None, sc.data,
                             scenario_hash(sc.data, base_sc.path), base_sc.path))
     return runs
+
+
+def _built_once(sc: Scenario, changes: dict[str, Any], built: set[str]) -> None:
+    """The checks `soacosim run` makes when it builds the diagram (a per-joint list of the
+    robot's length, ...), once for each list value of the grid (a number always fits): a
+    wrong one is refused before any run, not a failed row."""
+    fresh = [f"{k}={json.dumps(v)}" for k, v in changes.items()
+             if isinstance(v, list) and f"{k}={json.dumps(v)}" not in built]
+    if not fresh:
+        return
+    from ..scenario import build_diagram
+
+    diagram, _ = build_diagram(sc)
+    diagram.blocks["plant"].close()
+    built.update(fresh)
 
 
 def _get(data: dict[str, Any], path: str) -> Any:
@@ -595,11 +627,28 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     scenario's `[master] engine`) is every run's master engine (not part of a run's hash).
     A sweep of more than `max_runs` runs is refused (SweepError) before `out` is touched.
     `echo` takes each progress line (default: this module's logger at INFO).
+    Nothing in `out` changes until the cluster is up: one that cannot be started or
+    reached (PoolError) leaves the folder as it was.
     SIGINT/SIGTERM: the finished rows are written, then StudyInterrupted is raised."""
     sw = sweep if isinstance(sweep, Sweep) else load_sweep(sweep, max_runs=max_runs)
     _check_size(sw.axes, sw.samples, max_runs, _where(sw.path))
-    out = Path(out)
-    old = prepare_target(out, overwrite=overwrite, resume=resume)
+    with stop_signals() as stop:
+        outcome = _run_sweep(sw, Path(out), stop, workers=workers, scheduler=scheduler,
+                             overwrite=overwrite, resume=resume, keep_logs=keep_logs,
+                             plot=plot, progress=progress,
+                             dashboard_address=dashboard_address, echo=echo, engine=engine)
+    if stop.signum is not None:
+        raise StudyInterrupted(stop.signum, outcome)
+    return outcome
+
+
+def _run_sweep(sw: Sweep, out: Path, stop: StopSignals, *, workers: int | None,
+               scheduler: str | None, overwrite: bool, resume: bool, keep_logs: bool,
+               plot: bool, progress: bool, dashboard_address: str, echo: Any,
+               engine: str | None) -> dict[str, Any]:
+    """run_sweep's stages, with SIGINT/SIGTERM recorded in `stop`: nothing in `out` is
+    changed until the cluster is up (or a signal came first)."""
+    old = check_study_target(out, overwrite=overwrite, resume=resume)
     if old is not None and old.get("kind") not in (None, "sweep"):
         raise OutputError(f"--out {out}: holds a {old.get('kind')}, not a sweep")
     started = now()
@@ -610,38 +659,46 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     if old is not None:
         echo(f"resume: {len(reused)} of {len(sw.runs)} runs complete, "
              f"{len(sw.runs) - len(reused)} to compute")
-    if sw.path is not None:
-        atomic_write_text(out / "sweep.toml", sw.path.read_text())
-    # The journal holds the rows finished in this session until results.parquet does, and
-    # is removed only once the manifest vouches for that file.
-    if reused:
-        write_results(out, sw, list(rows.values()))
-    else:
-        (out / RESULTS).unlink(missing_ok=True)
     status = {run.name: ("complete" if run.name in rows else "interrupted")
               for run in sw.runs}
-    _write_sweep_manifest(out, sw, status, started, "running")
-    (out / JOURNAL).unlink(missing_ok=True)
     runs_dir = out / "runs"
-    if keep_logs:
-        runs_dir.mkdir(exist_ok=True)
     todo = [run for run in sw.runs if run.name not in rows]
     tasks = [Task(run.name, (f"soacosim-sweep-{sw.name}", run.index), _task_entry,
                   (run.data, str(run.path.resolve()) if run.path else None,
                    str((runs_dir / run.name).resolve()) if keep_logs else None, sw.metrics,
                    engine, run.index))
              for run in todo]
-    with open(out / JOURNAL, "a") as journal:
+    with contextlib.ExitStack() as files:
+        journal: list[Any] = []
+
+        def on_ready() -> None:
+            make_study_target(out, overwrite=overwrite)
+            if sw.path is not None:
+                atomic_write_text(out / "sweep.toml", sw.path.read_text())
+            # The journal holds the rows finished in this session until results.parquet
+            # does, and is removed only once the manifest vouches for that file.
+            if reused:
+                write_results(out, sw, list(rows.values()))
+            else:
+                (out / RESULTS).unlink(missing_ok=True)
+            _write_sweep_manifest(out, sw, status, started, "running")
+            (out / JOURNAL).unlink(missing_ok=True)
+            if keep_logs:
+                runs_dir.mkdir(exist_ok=True)
+            journal.append(files.enter_context(open(out / JOURNAL, "a")))
+
         ex = execute(tasks, workers=workers, scheduler=scheduler,
                      dashboard_address=dashboard_address, echo=echo, progress=progress,
-                     label=f"sweep {sw.name}",
+                     label=f"sweep {sw.name}", on_ready=on_ready, stop=stop,
                      on_result=_journal_rows(sw, journal, rows, status))
+        if not journal:  # stopped before the cluster was up
+            on_ready()
     if keep_logs:
         remove_stale_temporaries(runs_dir)
     write_results(out, sw, list(rows.values()))
     _write_sweep_manifest(out, sw, status, started, "running")
     (out / JOURNAL).unlink(missing_ok=True)
-    interrupted = ex.signum is not None
+    interrupted = stop.signum is not None
     figures: list[str] = []
     if plot and not interrupted:
         figures = [p.name for p in sweep_figures(sw, list(rows.values()), out)]
@@ -650,15 +707,12 @@ def run_sweep(sweep: Sweep | str | Path, out: str | Path, *, workers: int | None
     atomic_write_text(out / "report.md", sweep_report(sw, list(rows.values()), figures,
                                                       counts, interrupted))
     _write_sweep_manifest(out, sw, status, started,
-                          "interrupted" if interrupted else "complete", counts=counts)
-    outcome = {"runs": len(sw.runs), "computed": len(ex.results) + len(ex.errors),
-               "reused": len(reused), "counts": counts, "dashboard": ex.dashboard,
-               "worker_deaths": ex.deaths, "wall_time_s": time.perf_counter() - t0,
-               "results": str(out / RESULTS), "figures": figures}
-    if interrupted:
-        assert ex.signum is not None
-        raise StudyInterrupted(ex.signum, outcome)
-    return outcome
+                          "interrupted" if stop.signum is not None else "complete",
+                          counts=counts)
+    return {"runs": len(sw.runs), "computed": len(ex.results) + len(ex.errors),
+            "reused": len(reused), "counts": counts, "dashboard": ex.dashboard,
+            "worker_deaths": ex.deaths, "wall_time_s": time.perf_counter() - t0,
+            "results": str(out / RESULTS), "figures": figures}
 
 
 def _reusable_rows(sw: Sweep, out: Path, old: dict[str, Any] | None, keep_logs: bool,
@@ -706,7 +760,7 @@ def _write_sweep_manifest(out: Path, sw: Sweep, status: dict[str, str], started:
                    **extra)
 
 
-def _journal_rows(sw: Sweep, journal: Any, rows: dict[str, dict[str, Any]],
+def _journal_rows(sw: Sweep, journal: list[Any], rows: dict[str, dict[str, Any]],
                   status: dict[str, str]) -> Any:
     """execute's `on_result`: each finished run's row into `rows` and, synced, one line of
     the journal, so that a kill loses no finished run."""
@@ -719,9 +773,9 @@ def _journal_rows(sw: Sweep, journal: Any, rows: dict[str, dict[str, Any]],
                    **run.values)
         rows[run.name] = row
         status[run.name] = row["status"]
-        journal.write(_journal_line(row))
-        journal.flush()
-        os.fsync(journal.fileno())
+        journal[0].write(_journal_line(row))
+        journal[0].flush()
+        os.fsync(journal[0].fileno())
 
     return on_result
 
