@@ -7,6 +7,9 @@ docs_dir: docs
 site_dir: site
 use_directory_urls: false
 strict: true
+# the build's own code, not a page or a file of the site
+exclude_docs: |
+  hooks/
 
 theme:
   name: material
@@ -65,6 +68,9 @@ nav:
       - Your robot: tutorials/your-robot.md
       - Your controller: tutorials/your-controller.md
       - Your loop's margins: tutorials/your-margins.md
+      - Your study: tutorials/your-study.md
+      - The thesis, chapter 6: tutorials/thesis.md
+  - Gallery: gallery/index.md
   - Guides:
       - Using the API: api-guide.md
       - Real robots (URDF): robots.md
@@ -91,3 +97,7 @@ nav:
       - cosim.report: api/cosim.report.md
       - cosim.analysis: api/cosim.analysis.md
       - cosim.studies: api/cosim.studies.md
+
+# the gallery's runs, figures and animations, made when the site is built (docs/hooks/gallery.py)
+hooks:
+  - docs/hooks/gallery.py
