@@ -120,16 +120,23 @@ def mkdocs_or_skip() -> list[str]:
     return [sys.executable, "-m", "mkdocs", "build", "--strict"]
 
 
-def build(repo: Path, out: Path) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+@pytest.fixture(scope="module")
+def gallery_cache(tmp_path_factory) -> Path:
+    """One cache of the gallery's runs (docs/hooks/gallery.py) for this module's builds: the
+    first build makes them, as on a machine that never built the site."""
+    return tmp_path_factory.mktemp("gallery-cache")
+
+
+def build(repo: Path, out: Path, cache: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1", "SOACOSIM_DOCS_CACHE": str(cache)}
     env.pop("PYTHONPATH", None)  # the copy's sources, as a clone would have them
     return subprocess.run([*mkdocs_or_skip(), "--site-dir", str(out)], cwd=repo, env=env,
                           capture_output=True, text=True, timeout=600)
 
 
-def test_site_builds_strict_and_opens_offline(tmp_path):
+def test_site_builds_strict_and_opens_offline(tmp_path, gallery_cache):
     repo = fresh_copy(tmp_path / "clone")
-    proc = build(repo, tmp_path / "site")
+    proc = build(repo, tmp_path / "site", gallery_cache)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     site = tmp_path / "site"
     for page in ["index.html", "tutorials/your-robot.html", "api/cosim.core.html",
@@ -143,7 +150,7 @@ def test_site_builds_strict_and_opens_offline(tmp_path):
 
 
 @pytest.mark.parametrize("breakage", ["link", "page"])
-def test_a_broken_link_or_a_missing_page_fails_the_build(tmp_path, breakage):
+def test_a_broken_link_or_a_missing_page_fails_the_build(tmp_path, breakage, gallery_cache):
     repo = fresh_copy(tmp_path / "clone")
     if breakage == "link":
         index = repo / "docs" / "index.md"
@@ -152,9 +159,73 @@ def test_a_broken_link_or_a_missing_page_fails_the_build(tmp_path, breakage):
     else:
         (repo / "docs" / "api" / "cosim.studies.md").unlink()
         expected = "cosim.studies.md"
-    proc = build(repo, tmp_path / "site")
+    proc = build(repo, tmp_path / "site", gallery_cache)
     assert proc.returncode != 0, f"the build passed with a broken {breakage}"
     assert expected in proc.stdout + proc.stderr
+
+
+# ---------------------------------------------------------------- the gallery
+def test_gallery_is_built_from_runs_and_cached(tmp_path, gallery_cache):
+    """The build made the gallery's runs (none is checked in), cached them under the
+    package version and a hash of their inputs with a manifest that verifies, and a second
+    build reuses them."""
+    from cosim.results.outputs import verify
+
+    assert not list((ROOT / "docs" / "gallery").glob("*.png")), "gallery images checked in"
+    repo = fresh_copy(tmp_path / "clone")
+    proc = build(repo, tmp_path / "site", gallery_cache)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (folder,) = [p for p in gallery_cache.iterdir() if not p.name.startswith(".")]
+    assert verify(folder) and verify(folder / "ur5") and verify(folder / "study")
+    again = build(repo, tmp_path / "site2", gallery_cache)
+    assert again.returncode == 0 and "reusing the runs" in again.stderr, again.stderr
+    for name in ("summary.png", "tracking.png", "irb6620.html", "ur5.html",
+                 "study/report.html"):
+        assert (tmp_path / "site" / "gallery" / name).stat().st_size > 1000, name
+
+
+def test_gallery_opens_without_errors_and_its_animations_move(tmp_path, gallery_cache,
+                                                                browser):
+    from browser_helpers import console_errors, open_page
+    from selenium.webdriver.common.by import By
+
+    repo = fresh_copy(tmp_path / "clone")
+    proc = build(repo, tmp_path / "site", gallery_cache)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    open_page(browser, tmp_path / "site" / "gallery" / "index.html")
+    for img in browser.find_elements(By.CSS_SELECTOR, "article img"):
+        wait_for(browser, "return arguments[0].complete", img)
+        assert browser.execute_script("return arguments[0].naturalWidth", img) > 0
+    frames = browser.find_elements(By.CSS_SELECTOR, "iframe.gallery-animation")
+    assert [f.get_attribute("src").rsplit("/", 1)[-1] for f in frames] == [
+        "irb6620.html", "ur5.html"]
+    for frame in frames:
+        # centred: below the site's sticky header, which would take the click
+        browser.execute_script("arguments[0].scrollIntoView(); window.scrollBy(0, -100)", frame)
+        before, src = frame.screenshot_as_png, frame.get_attribute("src")
+        browser.switch_to.frame(frame)
+        wait_for(browser, "return !!(window.soacosim && window.soacosim.times)")
+        if src.endswith("ur5.html"):
+            assert browser.execute_script("return window.soacosim.meshes") > 0
+        t0 = browser.execute_script("return window.soacosim.time()")
+        browser.find_element(By.ID, "play").click()
+        wait_for(browser, f"return window.soacosim.time() > {t0} + 0.2")  # time runs on
+        browser.find_element(By.ID, "play").click()
+        browser.switch_to.default_content()
+        assert frame.screenshot_as_png != before, "the arm did not move on the page"
+    # Material's offline plugin points its search-worker shim at unpkg.com on every page of
+    # the site (not the gallery's): offline, that one request fails; any other error counts.
+    errors = [e for e in console_errors(browser) if "unpkg.com/iframe-worker" not in e]
+    assert errors == []
+
+
+def wait_for(driver, script: str, *args, timeout: float = 20.0) -> None:
+    import time
+
+    end = time.monotonic() + timeout
+    while not driver.execute_script(script, *args):
+        assert time.monotonic() < end, f"timed out waiting for: {script}"
+        time.sleep(0.1)
 
 
 # ---------------------------------------------------------------- tutorials
