@@ -169,7 +169,10 @@ def test_local_and_external_cluster_same_rows_killed_worker_and_failed_rows(
         kill9(victims[0])
         stdout, stderr = p.communicate(timeout=240)
     assert p.returncode == 0, stderr
-    assert "died" in stderr and f"pid {victims[0].pid}" in stderr
+    # the death is reported as a progress line: on stdout without a terminal (no progress
+    # bar to write beside), on stderr beside the bar in a terminal
+    report = stdout + stderr
+    assert "died" in report and f"pid {victims[0].pid}" in report
     assert "Traceback" not in stderr
     assert _rows(out) == _rows(out_local)
     ext = pq.read_table(out / "results.parquet").column("worker").to_pylist()
