@@ -20,8 +20,6 @@ import sysconfig
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from plant._version import __version__ as __version__
-
 from .description import (
     MODEL_IDENTIFIER,
     PLATFORM_SUFFIX,
@@ -195,3 +193,13 @@ def match_robot(path: str | os.PathLike[str], robot: Robot) -> str:
 def robot_fingerprint(robot: Robot) -> dict[str, Any]:
     """The fingerprint an FMU built from `robot` carries (see fmu.description.fingerprint)."""
     return fingerprint(spec_from_robot(robot))
+
+
+def __getattr__(name: str) -> Any:
+    """`fmu.__version__`, read on first use: importing plant (for its version record) at
+    import time would load the compiled core, which the FMU generator at build time lacks."""
+    if name == "__version__":
+        from plant._version import __version__
+
+        return __version__
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -16,8 +16,11 @@ name, which is what the user knows.
 
 from __future__ import annotations
 
+import logging
 import os
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 LEVELS = ("OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING")
 DISCARD = 2  # fmi2Discard / fmi3Discard: the first status whose message is a reason
@@ -52,8 +55,9 @@ class InstanceLog:
         self.messages.append((level, (category or b"").decode("utf-8", "replace"), text))
         if status >= DISCARD:
             self.reasons.append(text)
-        elif self.echo:
-            print(f"[{level}] {text}")
+        elif self.echo:  # the FMU's notes (a limit left, a step clamped) through logging
+            log.log(logging.WARNING if level == "WARNING" else logging.INFO, "[%s] %s", level,
+                    text)
 
     def fmi2_callbacks(self) -> Any:
         """fmi2CallbackFunctions with this logger (kept alive by this object). The FMU
