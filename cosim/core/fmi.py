@@ -187,7 +187,7 @@ class Fmi2Adapter(_Adapter):
     INSTANTIATE, RESET, TERMINATE = "fmi2Instantiate", "fmi2Reset", "fmi2Terminate"
     SLAVE = FMU2Slave
     # How a parameter of each type is set (FMI 2.0 has one call per base type).
-    SETTERS = {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger",
+    _SETTERS = {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger",
                "Boolean": "setBoolean"}
 
     def __init__(self, md: Any, source: str = "the FMU") -> None:
@@ -233,7 +233,7 @@ class Fmi2Adapter(_Adapter):
             if v.causality not in ("parameter", "input"):
                 raise ValueError(f"block {block!r}: {n!r} is not a parameter "
                                  f"(causality {v.causality})")
-            if v.type not in self.SETTERS:
+            if v.type not in self._SETTERS:
                 raise ValueError(f"block {block!r}: parameter {n!r} has type {v.type}, "
                                  "not a number")
         _check_values(block, key, values, len(names))
@@ -251,7 +251,7 @@ class Fmi2Adapter(_Adapter):
         call("fmi2SetupExperiment", fmu.setupExperiment, startTime=t0, setup=True)
         call("fmi2EnterInitializationMode", fmu.enterInitializationMode, setup=True)
         for vtype, pairs in self._param_values.items():
-            method = self.SETTERS[vtype]
+            method = self._SETTERS[vtype]
             vrs, vals = zip(*pairs, strict=True)
             call(f"fmi2S{method[1:]}", getattr(fmu, method), list(vrs), list(vals),
                  setup=True)
