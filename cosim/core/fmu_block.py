@@ -160,6 +160,10 @@ class FMUBlock:
         self._depends = {p.name: set(p.depends_on) for p in self.output_ports}
         self._all_ports = tuple(p.name for p in self.output_ports)
         self._inputs_at: float | None = None
+        # The mapping those inputs were read from: a step on another mapping (the Jacobi
+        # master steps on new inputs after reading the outputs on the held ones) sends its
+        # own, even at the same instant.
+        self._inputs_from: Any = None
 
     @property
     def fmi3(self) -> bool:
@@ -212,7 +216,7 @@ class FMUBlock:
             self._failed = True
             raise
         self._in_bound.clear()
-        self._inputs_at = None
+        self._inputs_at = self._inputs_from = None
 
     def _instantiate(self) -> None:
         """Unpack the FMU and instantiate it (a new instance: no call prepared for an
@@ -317,7 +321,7 @@ class FMUBlock:
         if sets:
             self._set_inputs(inputs)
             if current:
-                self._inputs_at = t
+                self._inputs_at, self._inputs_from = t, inputs
         if get() > 1:
             self._check(2, self.fmi.GET)
         return self._out
@@ -338,7 +342,7 @@ class FMUBlock:
             if sets:
                 self._set_inputs(inputs)
                 if current:
-                    self._inputs_at = t
+                    self._inputs_at, self._inputs_from = t, inputs
             if get() > 1:
                 self._check(2, call)
             return out
@@ -347,7 +351,8 @@ class FMUBlock:
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
         self._t = t
-        if self._inputs_at != t:  # not yet sent at this instant by a feedthrough read
+        # Not yet sent at this instant by a feedthrough read of these inputs.
+        if self._inputs_at != t or self._inputs_from is not inputs:
             self._set_inputs(inputs)
         self._inputs_at = None
         if self.fmi.do_step(t, self._step) > 1:

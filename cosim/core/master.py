@@ -11,6 +11,13 @@ held in between (zero-order hold), and it samples its inputs at its hits.
 Signals are passed by reference: a consumer's input *is* the driver's output array, so
 the loop copies nothing but the log row (docs/references.md §7; no per-step allocation).
 
+That is the "ordered" algorithm (the default). `algorithm="jacobi"` is the one of FMI
+masters such as libcosim's fixed-step algorithm and `fmpy.ssp.simulate_ssp`: every block
+steps on the outputs of the previous communication point, so a block's outputs at t_k read
+its inputs as they were at t_{k-1} (see `Master`). Both run the same loop; only the wiring
+differs (`Master._calls`): under jacobi each block reads its outputs from a held copy of its
+inputs, refreshed after every block's outputs at an instant are settled.
+
 `Master._run` is that loop in plain Python, written to be read in one sitting: it is the
 reference the native engine (native_engine.py) is tested against; the native engine
 carries the speed. Both run the same `Plan` (plan.py) with the same run vocabulary
@@ -30,7 +37,7 @@ import numpy as np
 from ..results.outputs import OutputError
 from ..results.result import Result
 from .diagram import Diagram
-from .plan import Plan
+from .plan import ALGORITHMS, Plan
 from .run import (
     LogBuffer,
     LogSink,
@@ -75,11 +82,36 @@ class Master:
     when the compiled module is missing, or when `run` gets an `on_step` callback (it may
     read the Python blocks' state, which natively run blocks do not keep up to date). The
     two engines give the same log (tests/test_native_engine.py); `Result.engine` says which
-    ran ("native", "mixed" or "python"). `plan` is the compiled diagram both engines run."""
+    ran ("native", "mixed" or "python"). `plan` is the compiled diagram both engines run.
+
+    `algorithm`: how the blocks exchange signals within a step.
+
+    - "ordered" (the default, Simulink-like): at t_k the outputs are evaluated in the
+      diagram's feedthrough order, so a block with direct feedthrough sees its drivers'
+      outputs of the same instant t_k; an algebraic loop is a DiagramError.
+    - "jacobi" (libcosim's fixed-step algorithm, `fmpy.ssp.simulate_ssp`): every block's
+      outputs at t_k are computed from the inputs it held since the previous communication
+      point t_{k-1} (its drivers' outputs of t_{k-1}); then every input takes its driver's
+      output of t_k, and every block steps from t_k on those (an FMU: set inputs, doStep).
+      An output without direct feedthrough (a plant's q) is the same under both; an output
+      with it sees its inputs one communication step late, so each block-to-block
+      connection into a feedthrough port adds one step of delay around a loop, and an
+      algebraic loop is no error. A block with period r H holds, between its hits, the
+      inputs of its previous hit. At t0 there is no previous point: the outputs are
+      evaluated in passes (each on the inputs the one before left) until the inputs repeat
+      bit for bit, at most one pass per output port plus one, which for a diagram without
+      an algebraic loop is the ordered algorithm's t0 (as libcosim's initialisation
+      iterations give); with a loop the run starts from the last pass. Only the Python
+      master runs it: engine="auto" runs jacobi there (`Result.engine` "python"),
+      engine="native" refuses it (cosim.engine.EngineUnavailable)."""
 
     def __init__(self, diagram: Diagram, step: float, *, log_every: int = 1,
                  log: str | Sequence[str] = "all", progress: bool | None = None,
-                 engine: str = "auto") -> None:
+                 engine: str = "auto", algorithm: str = "ordered") -> None:
+        if not isinstance(algorithm, str) or algorithm not in ALGORITHMS:
+            raise ValueError(f"Master: algorithm must be 'ordered' or 'jacobi', got "
+                             f"{algorithm!r}")
+        self.algorithm = algorithm
         if not isinstance(engine, str):
             raise TypeError(f"Master: engine must be 'auto', 'native' or 'python', got "
                             f"{engine!r} ({type(engine).__name__})")
@@ -104,7 +136,8 @@ class Master:
         self.step = step
         self.log_every = int(log_every)
         self.progress = progress
-        self.plan = Plan(diagram, step, log_every=self.log_every, log=log)
+        self.plan = Plan(diagram, step, log_every=self.log_every, log=log,
+                         algorithm=algorithm)
 
     def log_columns(self) -> list[str]:
         """Flat names of the logged columns, "time" first (`block.port[i]`, 1-based)."""
@@ -149,11 +182,13 @@ class Master:
         n_steps = check_span(H, t_end, t0)
         self.plan.reset_blocks(t0)
         log = _Log(self.plan, n_steps, t0, sink)
-        calls, updates = self._calls()
+        calls, updates, start = self._calls()
         bar = progress_bar(self.progress, n_steps)
         k, t = 0, t0
         interrupted = False
         try:
+            if start is not None:
+                start(t0)
             for k in range(n_steps + 1):
                 if stop.signum:  # SIGINT/SIGTERM: stop at this step boundary
                     interrupted = True
@@ -197,10 +232,14 @@ class Master:
             raise interruption(stop, result, t0, k, n_steps, bar)
         return result
 
-    def _calls(self) -> tuple[list[_Call], list[tuple[Callable[..., Any], dict[str, Any], int]]]:
-        """The schedule as `_Call`s, and the (update, inputs, period) of every block whose
-        update does something. Each block has one input mapping; it holds zeros until the
-        driver of each input first runs, then the driver's output array itself."""
+    def _calls(self) -> tuple[list[_Call], list[tuple[Callable[..., Any], dict[str, Any], int]],
+                              Callable[[float], None] | None]:
+        """The schedule as `_Call`s, the (update, inputs, period) of every block whose
+        update does something, and what runs once before the first instant (None, or the
+        jacobi start). Each block has one input mapping; it holds zeros until the driver of
+        each input first runs, then the driver's output array itself. Under jacobi the
+        outputs read a second, held mapping instead, copied from the first at the block's
+        hits after all outputs of the instant (the copies are the first `updates`)."""
         plan = self.plan
         blocks = plan.blocks
         inputs: dict[str, dict[str, np.ndarray]] = {
@@ -210,13 +249,56 @@ class Master:
         readers: dict[tuple[str, str], list[tuple[dict[str, np.ndarray], str]]] = {}
         for (db, dp), driver in plan.drivers.items():
             readers.setdefault(driver, []).append((inputs[db], dp))
+        held = inputs
+        if plan.algorithm == "jacobi":
+            held = {name: {p: np.zeros(a.size) for p, a in ins.items()}
+                    for name, ins in inputs.items()}
         calls = [_Call(c.block, c.ports, plan.period[c.block], plan.evaluator(c),
-                       inputs[c.block], [plan.widths[(c.block, p)] for p in c.ports],
+                       held[c.block], [plan.widths[(c.block, p)] for p in c.ports],
                        [readers.get((c.block, p), []) for p in c.ports])
                  for c in plan.schedule]
         updates = [(blk.update, inputs[name], plan.period[name])
                    for name, blk in blocks.items() if not is_noop(blk.update)]
-        return calls, updates
+        if held is inputs:
+            return calls, updates, None
+        copies = [(_hold, (held[name], inputs[name]), plan.period[name])
+                  for name in blocks if inputs[name]]
+        return calls, copies + updates, _JacobiStart(calls, copies)
+
+
+def _hold(t: float, pair: tuple[dict[str, np.ndarray], dict[str, np.ndarray]]) -> None:
+    """Jacobi: a block's held inputs take its drivers' outputs of this instant."""
+    held, current = pair
+    for name, arr in held.items():
+        np.copyto(arr, current[name])
+
+
+class _JacobiStart:
+    """The jacobi run's t0: passes of every block's outputs on the held inputs, each
+    followed by the copy of the drivers' outputs into them, until a pass changes no held
+    input (bit for bit) or after one pass per output port plus one (the longest chain of
+    feedthrough ports of a diagram without an algebraic loop settles by then)."""
+
+    def __init__(self, calls: list[_Call],
+                 copies: list[tuple[Callable[..., Any], Any, int]]) -> None:
+        self.calls, self.pairs = calls, [pair for _, pair, _ in copies]
+        self.passes = sum(len(c.ports) for c in calls) + 1
+
+    def _snapshot(self) -> np.ndarray:
+        arrays = [a for held, _ in self.pairs for a in held.values()]
+        return np.concatenate(arrays) if arrays else np.empty(0)
+
+    def __call__(self, t0: float) -> None:
+        before = self._snapshot()
+        for _ in range(self.passes):
+            for call in self.calls:
+                call.evaluate(t0)
+            for pair in self.pairs:
+                _hold(t0, pair)
+            after = self._snapshot()
+            if np.array_equal(before, after):
+                return
+            before = after
 
 
 class _Call:
@@ -322,7 +404,7 @@ def simulate(diagram: Diagram, t_end: float, step: float, *, t0: float = 0.0,
              log_every: int = 1, log: str | Sequence[str] = "all",
              progress: bool | None = None,
              on_step: Callable[[int, float], None] | None = None,
-             engine: str = "auto") -> Result:
+             engine: str = "auto", algorithm: str = "ordered") -> Result:
     """Run `diagram` from t0 to `t_end` with base step `step` (a one-call Master)."""
     return Master(diagram, step, log_every=log_every, log=log, progress=progress,
-                  engine=engine).run(t_end, t0, on_step)
+                  engine=engine, algorithm=algorithm).run(t_end, t0, on_step)

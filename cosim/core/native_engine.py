@@ -115,9 +115,16 @@ def run_native(plan: Plan, t_end: float, t0: float,
     "native" or "mixed". Raises EngineUnavailable when the engine cannot run it: the
     compiled module is missing; with engine="auto", an `on_step` callback is given (it may
     read the Python blocks' state, which natively run blocks do not keep up to date, so
-    auto leaves such runs to the Python master); or a kernel has another ABI version (found
+    auto leaves such runs to the Python master); the plan's algorithm is not "ordered"; or
+    a kernel has another ABI version (found
     after the blocks' reset, so the Python master resets them again). `progress`: the
     Master's setting for the progress bar."""
+    if plan.algorithm != "ordered":
+        # The compiled engine knows one exchange of signals, the ordered schedule's by
+        # reference; jacobi's held inputs exist in the Python master only.
+        raise EngineUnavailable(f"the native engine runs the 'ordered' algorithm only, not "
+                                f"algorithm={plan.algorithm!r}; use engine='auto' or "
+                                f"'python' (the Python master runs it)")
     mod = _engine_module()
     if on_step is not None and engine == "auto":
         raise EngineUnavailable("on_step is given (it may read the Python blocks' state)")

@@ -1,11 +1,14 @@
 """A diagram compiled for a run at one base step: what both engines execute.
 
-`Plan(diagram, step, log_every=..., log=...)` checks the sample times against the step and
-fixes, before the first step, everything that does not change during a run: the schedule
-(the diagram's per-port order, without the ports nobody reads or logs of a block that
-settles its ports one by one), each block's period in base steps, the driver of every input,
-and the log (its ports, their widths and their columns in a log row). The Python master
-(master.py) and the native engine (native_engine.py) both run a Plan.
+`Plan(diagram, step, log_every=..., log=..., algorithm=...)` checks the sample times against
+the step and fixes, before the first step, everything that does not change during a run: the
+schedule (without the ports nobody reads or logs of a block that settles its ports one by
+one), each block's period in base steps, the driver of every input, and the log (its ports,
+their widths and their columns in a log row). The schedule of the "ordered" algorithm is the
+diagram's per-port feedthrough order; under "jacobi" every block reads the previous
+communication point's outputs, so the order does not matter and is the blocks' declaration
+order, one call per block (no algebraic loop can arise). The Python master (master.py) and
+the native engine (native_engine.py) both run a Plan.
 """
 
 from __future__ import annotations
@@ -19,10 +22,14 @@ from .diagram import Call, Diagram
 from .protocol import has, member
 from .run import reset_error
 
+ALGORITHMS = ("ordered", "jacobi")
+"""The co-simulation algorithms of a Plan (cosim.Master's `algorithm`)."""
+
 
 class Plan:
     """The compiled run of `diagram` at base step `step` (the caller has checked both).
 
+    - `algorithm`: "ordered" or "jacobi" (checked by the caller).
     - `schedule`: the `Call`s in evaluation order; `period[block]`: base steps between the
       block's sample hits; `drivers[(block, input)]`: the (block, output) it reads.
     - `log_ports`: the logged (block, output) pairs in schedule order; `widths[key]`: every
@@ -31,8 +38,9 @@ class Plan:
     """
 
     def __init__(self, diagram: Diagram, step: float, *, log_every: int = 1,
-                 log: str | Sequence[str] = "all") -> None:
+                 log: str | Sequence[str] = "all", algorithm: str = "ordered") -> None:
         self.diagram, self.step, self.log_every = diagram, step, log_every
+        self.algorithm = algorithm
         if not diagram.blocks:
             raise ValueError("the diagram has no blocks")
         self.drivers = diagram.drivers()
@@ -40,7 +48,7 @@ class Plan:
         # Ports nobody reads and nobody logs are not evaluated, where a block can settle
         # ports one by one (an FMU's feedthrough outputs cost a dynamics evaluation).
         self.schedule: list[Call] = []
-        for c in diagram.schedule():
+        for c in self._order():
             ports = c.ports
             if has(diagram.blocks[c.block], "partial_outputs"):
                 ports = tuple(p for p in ports if (c.block, p) in self.logged)
@@ -63,6 +71,14 @@ class Plan:
             self.offsets[key] = (total, total + self.widths[key])
             total += self.widths[key]
         self.log_width = total
+
+    def _order(self) -> list[Call]:
+        """The calls of one instant before the unread ports are dropped: the feedthrough
+        order (ordered), or every block once with all its ports (jacobi)."""
+        if self.algorithm == "ordered":
+            return self.diagram.schedule()
+        return [Call(name, tuple(p.name for p in blk.output_ports))
+                for name, blk in self.diagram.blocks.items() if blk.output_ports]
 
     @property
     def blocks(self) -> dict[str, Any]:

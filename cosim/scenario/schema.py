@@ -115,6 +115,9 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
         "delay": (0, "int", None),
         "formats": (["parquet"], "any", None),  # result files: parquet, csv, mat
         "engine": ("auto", "str", ("auto", "native", "python")),  # cosim.Master's engine
+        # cosim.Master's algorithm: the feedthrough order within a step, or every block on
+        # the previous communication point's outputs (libcosim, fmpy.ssp)
+        "algorithm": ("ordered", "str", ("ordered", "jacobi")),
     },
 }
 

@@ -99,7 +99,7 @@ def _formats(sc: Scenario, formats: str | Iterable[str] | None) -> tuple[str, ..
 def _master(sc: Scenario, diagram: Any, ctx: dict[str, Any], progress: bool | None) -> Master:
     m = sc["master"]
     return Master(diagram, m["step"], log_every=m["log_every"], log=ctx["log"],
-                  progress=progress, engine=m["engine"])
+                  progress=progress, engine=m["engine"], algorithm=m["algorithm"])
 
 
 def _check_room(sc: Scenario, master: Master, target: Path, fmts: tuple[str, ...]) -> None:
