@@ -9,6 +9,7 @@ import shutil
 
 import numpy as np
 import pytest
+from test_cosim_diagram import Clock, Gain, Integrator
 
 import fmu
 from cosim import Diagram, Master
@@ -18,32 +19,10 @@ from cosim.core.protocol import Port
 from cosim.fmu_block import FMUBlock
 
 
-class Ramp:
-    """y(t) = t: no input, so the same under both algorithms."""
+class Affine:
+    """y = k u + b, direct feedthrough (test_cosim_diagram's Gain has no offset)."""
 
-    def __init__(self, name: str = "ramp") -> None:
-        self.name = name
-        self.input_ports: tuple[Port, ...] = ()
-        self.output_ports = (Port("y", 1),)
-        self.sample_time = 0.0
-        self.parameters: dict = {}
-        self._out = {"y": np.zeros(1)}
-
-    def reset(self, t0: float) -> None:
-        pass
-
-    def outputs(self, t, inputs):
-        self._out["y"][0] = t
-        return self._out
-
-    def update(self, t, inputs):
-        pass
-
-
-class Gain:
-    """y = k u + b, direct feedthrough."""
-
-    def __init__(self, name: str, k: float, b: float = 0.0) -> None:
+    def __init__(self, name: str, k: float, b: float) -> None:
         self.name, self.k, self.b = name, k, b
         self.input_ports = (Port("u", 1),)
         self.output_ports = (Port("y", 1, depends_on=("u",)),)
@@ -62,36 +41,13 @@ class Gain:
         pass
 
 
-class Integrator:
-    """y = x (no feedthrough); x_{k+1} = x_k + h u_k, x_0 = x0."""
-
-    def __init__(self, name: str, h: float, x0: float) -> None:
-        self.name, self.h, self.x0 = name, h, x0
-        self.input_ports = (Port("u", 1),)
-        self.output_ports = (Port("y", 1),)
-        self.sample_time = 0.0
-        self.parameters = {"x0": x0}
-        self.x = x0
-        self._out = {"y": np.zeros(1)}
-
-    def reset(self, t0: float) -> None:
-        self.x = self.x0
-
-    def outputs(self, t, inputs):
-        self._out["y"][0] = self.x
-        return self._out
-
-    def update(self, t, inputs):
-        self.x += self.h * inputs["u"][0]
-
-
 def _chain() -> Diagram:
-    d = Diagram().add(Ramp(), Gain("g1", 2.0), Gain("g2", 3.0))
-    return d.connect("ramp.y", "g1.u").connect("g1.y", "g2.u")
+    d = Diagram().add(Clock(), Gain("g1", 2.0), Gain("g2", 3.0))
+    return d.connect("clock.y", "g1.u").connect("g1.y", "g2.u")
 
 
 def test_gain_chain_each_connection_one_step_late():
-    # ramp -> x2 -> x3: ordered g2(t_k) = 6 t_k; jacobi delays each feedthrough connection
+    # clock -> x2 -> x3: ordered g2(t_k) = 6 t_k; jacobi delays each feedthrough connection
     # by one step: g1(t_k) = 2 t_{k-1}, g2(t_k) = 6 t_{k-2}; t0 is the consistent point
     # (the ordered values), so the index stops at 0.
     h, t0, n = 0.1, 0.5, 10
@@ -101,13 +57,13 @@ def test_gain_chain_each_connection_one_step_late():
     assert jacobi.engine == "python"
     late = lambda lag: t[np.maximum(np.arange(n + 1) - lag, 0)]  # noqa: E731
     np.testing.assert_allclose(ordered["g2.y"][:, 0], 6.0 * t, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(jacobi["ramp.y"][:, 0], t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jacobi["clock.y"][:, 0], t, rtol=0, atol=1e-12)
     np.testing.assert_allclose(jacobi["g1.y"][:, 0], 2.0 * late(1), rtol=0, atol=1e-12)
     np.testing.assert_allclose(jacobi["g2.y"][:, 0], 6.0 * late(2), rtol=0, atol=1e-12)
 
 
-def _feedback(h: float, gain: float, x0: float) -> Diagram:
-    d = Diagram().add(Integrator("plant", h, x0), Gain("ctl", -gain))
+def _feedback(gain: float, x0: float) -> Diagram:
+    d = Diagram().add(Integrator("plant", x0), Gain("ctl", -gain))
     return d.connect("plant.y", "ctl.u").connect("ctl.y", "plant.u")
 
 
@@ -117,9 +73,9 @@ def test_cross_coupled_first_order_closed_form():
     # h g x_{k-1} (x_{-1} = x_0 from the consistent t0): roots of r^2 - r + h g = 0.
     h, g, x0, n = 0.01, 20.0, 1.0, 200
     k = np.arange(n + 1)
-    ordered = Master(_feedback(h, g, x0), h, engine="python").run(n * h)
+    ordered = Master(_feedback(g, x0), h, engine="python").run(n * h)
     np.testing.assert_allclose(ordered["plant.y"][:, 0], x0 * (1 - h * g) ** k, rtol=1e-12)
-    jacobi = Master(_feedback(h, g, x0), h, algorithm="jacobi").run(n * h)
+    jacobi = Master(_feedback(g, x0), h, algorithm="jacobi").run(n * h)
     disc = np.sqrt(1 - 4 * h * g)
     r1, r2 = (1 + disc) / 2, (1 - disc) / 2
     # x_0 = x0, x_1 = x0 (1 - h g): c1 + c2 = x0, c1 r1 + c2 r2 = x0 (1 - h g)
@@ -133,7 +89,7 @@ def test_algebraic_loop_runs_under_jacobi_only():
     # y1 = 0.5 y2 + 1, y2 = y1: an algebraic loop for the ordered master; under jacobi
     # each connection is a step late, y1_k = 0.5 y1_{k-2} + 1, which tends to 2.
     def loop() -> Diagram:
-        d = Diagram().add(Gain("a", 0.5, 1.0), Gain("b", 1.0))
+        d = Diagram().add(Affine("a", 0.5, 1.0), Gain("b", 1.0))
         return d.connect("a.y", "b.u").connect("b.y", "a.u")
 
     with pytest.raises(DiagramError, match="algebraic loop"):
@@ -264,3 +220,18 @@ def test_ctc_loop_under_jacobi(capsys):
               f" rad, jacobi {rms['jacobi']:.4e} rad; max |q_o - q_j| {diff:.3e} rad")
     assert 1e-9 < diff < 0.05
     assert np.isfinite(rms["jacobi"]) and rms["jacobi"] < 0.1
+
+
+def test_scenario_master_algorithm_field():
+    from cosim.scenario import SCENARIO_DIR, ScenarioError, load
+    from cosim.studies.runner import run_scenario
+
+    sc = load(SCENARIO_DIR / "joint_ctc_x1.5.toml")
+    assert sc["master"]["algorithm"] == "ordered"
+    with pytest.raises(ScenarioError, match=r"algorithm.*'gs'|'gs'.*algorithm"):
+        sc.with_changes(master={"algorithm": "gs"})
+    short = sc.with_changes(master={"duration": 0.05})
+    res_o, _ = run_scenario(short, progress=False)
+    res_j, _ = run_scenario(short.with_changes(master={"algorithm": "jacobi"}), progress=False)
+    assert res_j.engine == "python"
+    assert not np.array_equal(res_o["plant.q"], res_j["plant.q"])
