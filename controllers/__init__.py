@@ -29,9 +29,11 @@ from .adaptive import (
     slotine_li_regressor,
 )
 from .ctc import InverseDynamicsInnerLoop, PDOuterLoop
+from .drive import TorqueDrive
 from .excitation import Excitation, optimise_excitation, regressor_condition
 from .limits import TorqueLimit
 from .pd import PDGravity
+from .sensors import JointSensors, encoder_resolution
 from .trajectory import (
     EllipseTrajectory,
     FourierTrajectory,
@@ -48,6 +50,7 @@ __all__ = [
     "Excitation",
     "FourierTrajectory",
     "InverseDynamicsInnerLoop",
+    "JointSensors",
     "JointSines",
     "PDGravity",
     "PDOuterLoop",
@@ -55,9 +58,11 @@ __all__ = [
     "Port",
     "QuinticWaypoints",
     "SlotineLi",
+    "TorqueDrive",
     "TorqueLimit",
     "Trajectory",
     "TrajectoryError",
+    "encoder_resolution",
     "lyapunov_P",
     "optimise_excitation",
     "pseudo_inertia",

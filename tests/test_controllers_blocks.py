@@ -9,12 +9,14 @@ import pytest
 from controllers import (
     AdaptiveCTC,
     InverseDynamicsInnerLoop,
+    JointSensors,
     JointSines,
     PDGravity,
     PDOuterLoop,
     Port,
     QuinticWaypoints,
     SlotineLi,
+    TorqueDrive,
     TorqueLimit,
 )
 from cosim.block import Block
@@ -40,6 +42,11 @@ def _blocks(robot):
         SlotineLi(robot.scaled(1.5), 10.0, 500.0, AdaptiveCTC.gamma_scaled(m), 0.1 * m, 3 * m),
         TorqueLimit.for_robot(robot),
         PDGravity(robot, 1e4, 1e3),
+        JointSensors(N),
+        JointSensors(N, delay_steps=0, name="sensors0"),
+        JointSensors(N, delay_steps=0, velocity="measured", noise_std=1e-3, name="sensors_m"),
+        TorqueDrive(N),
+        TorqueDrive(N, 50.0, order=2, name="drive2"),
     ]
 
 
