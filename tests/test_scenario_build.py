@@ -117,3 +117,83 @@ def test_a_run_checks_its_scenario_once(monkeypatch):
     monkeypatch.setattr(schema, "check", lambda *a, **k: checks.append(a))
     res, _ = runner.run_scenario(sc, progress=False, engine="python")
     assert checks == [] and res.engine == "python"
+
+
+# ------------------------------------------------------------------ [sensors] and [drive]
+def test_sensors_and_drive_sit_in_the_loop_when_their_sections_are_given():
+    sc = load("joint_ctc_x1").with_changes(master={"delay": 1}, sensors={}, drive={})
+    assert sc["sensors"]["enabled"] and sc["drive"]["enabled"]
+    d, _ = build_diagram(sc)
+    try:
+        assert _fed(d, "sensors") == {"q": "plant.q", "qd": "plant.qd"}
+        for b in ("outer", "inner"):
+            fed = _fed(d, b)
+            assert fed["q"] == "sensors.q_meas" and fed["qd"] == "sensors.qd_meas"
+        assert _fed(d, "delay1") == {"u": "inner.tau"}
+        assert _fed(d, "drive") == {"tau_cmd": "delay1.y"}
+        assert _fed(d, "limit") == {"tau_in": "drive.tau"}
+        assert d.blocks["sensors"].sample_time == d.blocks["drive"].sample_time == 1e-3
+    finally:
+        d.blocks["plant"].close()
+    off = load("joint_ctc_x1").with_changes(sensors={"enabled": False, "noise_std": 1.0})
+    d, _ = build_diagram(off)
+    try:
+        assert "sensors" not in d.blocks and "drive" not in d.blocks
+    finally:
+        d.blocks["plant"].close()
+
+
+def test_a_shipped_loop_with_default_sensors_differs_and_without_them_is_unchanged():
+    from cosim.studies.pool import scenario_hash
+    from cosim.studies.runner import run_scenario
+
+    base = load("joint_actc-recommended_x1.5").with_changes(master={"duration": 0.5})
+    ideal, rec = run_scenario(base, progress=False)
+    off, _ = run_scenario(base.with_changes(sensors={"enabled": False},
+                                            drive={"enabled": False}), progress=False)
+    assert np.array_equal(ideal.columns()[1], off.columns()[1])
+    assert ideal.columns()[0] == off.columns()[0]
+    # a disabled section does not change the run, nor its content hash
+    assert scenario_hash(base.with_changes(sensors={"enabled": False}).data) == \
+        scenario_hash(base.data)
+    assert scenario_hash(base.with_changes(sensors={}).data) != scenario_hash(base.data)
+    real, rec_real = run_scenario(base.with_changes(sensors={}, drive={}), progress=False)
+    assert not rec_real["diverged"]
+    assert rec_real["rms_error_settled_rad"] > 2 * rec["rms_error_settled_rad"]
+    # the controller read the sensors' outputs: the quantised plant positions, one sample late
+    q, qm = real["plant.q"], real["sensors.q_meas"]
+    r = 2 * np.pi / (2 ** 20 * 100)
+    assert np.max(np.abs(qm[1:] - q[:-1])) <= r / 2 * (1 + 1e-6)
+    counts = qm / r
+    assert np.max(np.abs(counts - np.rint(counts))) < 1e-6
+
+
+def test_sensor_and_drive_sections_are_strict():
+    base = load("joint_ctc_x1")
+    cases = [
+        ({"sensors": {"noise_sd": 1e-5}}, r"unknown field \[sensors\]\.noise_sd \(did you mean "
+                                          r"'noise_std'\?\)"),
+        ({"drive": {"bandwith_hz": 100.0}}, r"did you mean 'bandwidth_hz'"),
+        ({"sensors": {"cutoff_hz": 100.0}}, r"\[sensors\]\.cutoff_hz is not used: "
+                                            r"\[sensors\]\.velocity is not 'filtered'"),
+        ({"sensors": {"velocity": "filtered"}}, r"needs \[sensors\]\.cutoff_hz"),
+        ({"drive": {"damping": 0.5}}, r"\[drive\]\.damping is not used: \[drive\]\.order is 1"),
+        ({"sensors": {"enabled": 1}}, r"\[sensors\]\.enabled must be true or false"),
+        ({"sensors": {"velocity": "observer"}}, r"\[sensors\]\.velocity = 'observer'; allowed"),
+        ({"sensors": {"resolution": 1e-6, "gear_ratio": 50.0}}, r"not both"),
+        ({"sensors": {"noise_std": -1.0}}, r"\[sensors\]\.noise_std must be >= 0"),
+        ({"sensors": {"delay_steps": -1}}, r"\[sensors\]\.delay_steps must be >= 0"),
+        ({"drive": {"order": 3}}, r"\[drive\]\.order must be 1 or 2"),
+        ({"drive": {"bandwidth_hz": 0.0}}, r"\[drive\]\.bandwidth_hz must be > 0"),
+    ]
+    for changes, pattern in cases:
+        with pytest.raises(schema.ScenarioError, match=pattern):
+            base.with_changes(**changes)
+    sc = base.with_changes(sensors={"noise_std": [1e-5, 1e-5]})
+    with pytest.raises(schema.ScenarioError, match=r"\[sensors\]: sensors: noise_std"):
+        build_diagram(sc)
+    # the checked data round-trips with each section on or off (metadata.json's scenario)
+    on = base.with_changes(sensors={}, drive={"order": 2, "damping": 0.9})
+    assert schema.recheck(on.data).data == on.data
+    assert schema.recheck(base.data).data == base.data
+    assert not schema.recheck(base.data)["sensors"]["enabled"]

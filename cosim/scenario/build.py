@@ -3,14 +3,19 @@ plant FMU block (with the torque limit and any computational delay before it), t
 controller blocks of the scenario's kind (scenario/controllers.py), and one wiring for every
 kind, as thesis Fig. 4.1 (CTC) and Fig. 6.13 (ACTC) draw it:
 
-    traj -> controller -> delay1 .. delayN -> limit -> plant
-              ^                                          |
-              +----------- q, qd (qdd) ------------------+
+    traj -> controller -> delay1 .. delayN -> [drive] -> limit -> plant
+              ^                                                    |
+              +------- q, qd ------ [sensors] <--------------------+
+              +------- qdd (measured ideally) ---------------------+
+
+The sensors (`[sensors]`) and the drive (`[drive]`) are there only when their sections are.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +24,7 @@ import numpy as np
 from plant import Robot
 
 from ..core.diagram import Diagram
-from .controllers import ControllerBlocks, Parts, controller_blocks
+from .controllers import ControllerBlocks, Parts, controller_blocks, controller_sample_time
 from .robots import per_joint, plant_robot, robot_of
 from .schema import Scenario, ScenarioError, _where
 from .trajectory import make_trajectory
@@ -56,7 +61,8 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
     limit = _torque_limit(sc, robot, where)
     delays = _delays(sc, model, q0)
     ctrl = controller_blocks(sc, Parts(model, plant, traj, q0, kp, kv, where))
-    d = wire(traj, plant_block, ctrl, limit, delays)
+    sensors, drive = _effects(sc, model, q0, qd0, where)
+    d = wire(traj, plant_block, ctrl, limit, delays, sensors=sensors, drive=drive)
     context = {"robot": robot, "plant": plant, "model": model, "trajectory": traj,
                "fmu": str(fmu_path), "fmu_note": fmu_note, "q0": q0, "log": _logged(d),
                "estimate_bounds": ctrl.estimate_bounds, "gain_margin": ctrl.gain_margin,
@@ -66,11 +72,12 @@ def build_diagram(sc: Scenario, fmu_path: str | Path | None = None) -> tuple[Dia
 
 
 def wire(traj: Any, plant: Any, controller: ControllerBlocks, limit: Any = None,
-         delays: list[Any] | tuple[Any, ...] = ()) -> Diagram:
+         delays: list[Any] | tuple[Any, ...] = (), *, sensors: Any = None,
+         drive: Any = None) -> Diagram:
     """The diagram of every kind of controller: the trajectory and the plant's measurements
-    into the controller, its torque through the delays and the torque limit (each optional)
-    into the plant. Connections are made from the plant backwards, so that each stage's
-    input is known when the stage before it is connected."""
+    (through the sensors) into the controller, its torque through the delays, the drive and
+    the torque limit (each optional) into the plant. Connections are made from the plant
+    backwards, so that each stage's input is known when the stage before it is connected."""
     d = Diagram()
     d.add(traj, plant)
     sink = f"{plant.name}.tau"
@@ -78,6 +85,16 @@ def wire(traj: Any, plant: Any, controller: ControllerBlocks, limit: Any = None,
         d.add(limit)
         d.connect(f"{limit.name}.tau", sink)
         sink = f"{limit.name}.tau_in"
+    if drive is not None:
+        d.add(drive)
+        d.connect(f"{drive.name}.tau", sink)
+        sink = f"{drive.name}.tau_cmd"
+    measured = {}
+    if sensors is not None:
+        d.add(sensors)
+        d.connect(f"{plant.name}.q", f"{sensors.name}.q")
+        d.connect(f"{plant.name}.qd", f"{sensors.name}.qd")
+        measured = {"q": f"{sensors.name}.q_meas", "qd": f"{sensors.name}.qd_meas"}
     if delays:
         d.add(*delays)
         for a, b in zip(delays, delays[1:], strict=False):
@@ -90,7 +107,8 @@ def wire(traj: Any, plant: Any, controller: ControllerBlocks, limit: Any = None,
             inputs = [f"{b.name}.{s}" for b in controller.blocks
                       if s in {p.name for p in b.input_ports}]
             if inputs:
-                d.connect(f"{source.name}.{s}", *inputs)
+                d.connect(measured.get(s, f"{source.name}.{s}") if source is plant
+                          else f"{source.name}.{s}", *inputs)
     for a, b in controller.links:
         d.connect(a, b)
     d.connect(controller.tau, sink)
@@ -168,6 +186,43 @@ def _delays(sc: Scenario, model: Robot, q0: np.ndarray) -> list[Any]:
 
     return [UnitDelay(model.dof, name=f"delay{i + 1}", initial=model.gravity_torques(q0))
             for i in range(sc["master"]["delay"])]
+
+
+def _effects(sc: Scenario, model: Robot, q0: np.ndarray, qd0: Any,
+             where: str) -> tuple[Any, Any]:
+    """The sensor block "sensors" of `[sensors]` and the drive block "drive" of `[drive]`
+    (None where the section is off), at the controller's sample time. The sensors start
+    on the plant's start state; the drive starts at the model's gravity torque there, as
+    the computational delays do (_delays)."""
+    import controllers as ctl
+
+    n, ts = model.dof, controller_sample_time(sc)
+    s, dr = sc["sensors"], sc["drive"]
+    sensors = drive = None
+    if s["enabled"]:
+        with _section_error("sensors", where):
+            sensors = ctl.JointSensors(
+                n, resolution=s["resolution"], counts_per_rev=s["counts_per_rev"],
+                gear_ratio=s["gear_ratio"], noise_std=s["noise_std"],
+                velocity_noise_std=s["velocity_noise_std"], delay_steps=s["delay_steps"],
+                velocity=s["velocity"], cutoff_hz=s["cutoff_hz"], seed=s["seed"],
+                sample_time=ts, q0=q0, qd0=np.asarray(qd0, dtype=float))
+    if dr["enabled"]:
+        with _section_error("drive", where):
+            drive = ctl.TorqueDrive(n, dr["bandwidth_hz"], order=dr["order"],
+                                    damping=dr["damping"], sample_time=ts,
+                                    tau0=model.gravity_torques(q0))
+    return sensors, drive
+
+
+@contextlib.contextmanager
+def _section_error(section: str, where: str) -> Iterator[None]:
+    """A block's ValueError (a per-joint list of the wrong length, mostly) as the
+    scenario's error, naming the section."""
+    try:
+        yield
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: [{section}]: {exc}") from None
 
 
 def _logged(d: Diagram) -> list[str]:

@@ -54,7 +54,7 @@ class ControllerBlocks:
     gain_margin: float | None = None
 
 
-def _sample_time(sc: Scenario) -> float:
+def controller_sample_time(sc: Scenario) -> float:
     """The adaptive laws' Euler update runs at [controller].sample_time, by default at every
     master step (check() made it a whole multiple of the step)."""
     c = sc["controller"]
@@ -104,7 +104,7 @@ def actc(sc: Scenario, parts: Parts) -> ControllerBlocks:
     block = ctl.AdaptiveCTC(parts.model, parts.kp, parts.kv, gamma, m_min=bounds and bounds[0],
                             m_max=bounds and bounds[1], sigma=c["sigma"],
                             adaptation=c["adaptation"], forgetting=c["forgetting"],
-                            ls_prior=c["ls_prior"], sample_time=_sample_time(sc),
+                            ls_prior=c["ls_prior"], sample_time=controller_sample_time(sc),
                             estimate=c["estimate"], name="actc")
     # The guard's bound is the masses law's (controllers.sampled_gain_limit); the natural
     # law of estimate = "inertial" has another, not derived: no guard.
@@ -146,7 +146,7 @@ def slotine_li(sc: Scenario, parts: Parts) -> ControllerBlocks:
               "ls_prior": c["ls_prior"]} if composite else {})
     block = ctl.SlotineLi(parts.model, lam, kd, gamma, m_min=bounds and bounds[0],
                           m_max=bounds and bounds[1], sigma=c["sigma"],
-                          sample_time=_sample_time(sc), estimate=c["estimate"],
+                          sample_time=controller_sample_time(sc), estimate=c["estimate"],
                           name="slotine", **extra)
     return ControllerBlocks((block,), "slotine.tau", estimate_bounds=bounds)
 

@@ -35,7 +35,7 @@ class ScenarioError(ValueError):
 
 _ANY_NUMBERS = "a number or a list of numbers"
 
-# field -> (default, kind, allowed); kind: str | float | int | bool | vec | any
+# field -> (default, kind, allowed); kind: str | float | int | bool | vec | list | any
 SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
     "": {
         "name": ("", "str", None),
@@ -108,6 +108,27 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, tuple[Any, ...] | None]]] = {
     "limits": {
         "torque": (True, "any", None),
     },
+    # Optional blocks between the plant and the controller (controllers.JointSensors,
+    # controllers.TorqueDrive): on when the section is given (`enabled` defaults to true
+    # then), off otherwise, so a scenario without them runs the ideal loop unchanged.
+    "sensors": {
+        "enabled": (False, "bool", None),
+        "resolution": (None, "vec", None),
+        "counts_per_rev": (None, "vec", None),
+        "gear_ratio": (None, "vec", None),
+        "noise_std": (0.0, "vec", None),
+        "velocity_noise_std": (0.0, "vec", None),
+        "delay_steps": (1, "int", None),
+        "velocity": ("difference", "str", ("difference", "filtered", "measured")),
+        "cutoff_hz": (None, "float", None),
+        "seed": (0, "int", None),
+    },
+    "drive": {
+        "enabled": (False, "bool", None),
+        "bandwidth_hz": (1000.0, "vec", None),
+        "order": (1, "int", None),
+        "damping": (0.7071067811865476, "float", None),
+    },
     "master": {
         "step": (1e-3, "float", None),
         "duration": (10.0, "float", None),
@@ -161,7 +182,14 @@ USED_IF: dict[tuple[str, str], tuple[Any, str]] = {
                              "[controller].estimate is 'inertial' (physical consistency "
                              "replaces the mass bounds and the leak)")
        for key in ("m_min_factor", "m_max_factor", "sigma")},
+    ("sensors", "cutoff_hz"): (lambda d: d["sensors"]["velocity"] == "filtered",
+                               "[sensors].velocity is not 'filtered' (no velocity filter)"),
+    ("drive", "damping"): (lambda d: d["drive"]["order"] == 2,
+                           "[drive].order is 1 (a first-order lag has no damping)"),
 }
+
+OPTIONAL_SECTIONS = ("sensors", "drive")
+"""Sections that add blocks to the loop when given (their `enabled` then defaults to true)."""
 
 
 def _check_used(data: dict[str, Any], given: dict[str, Any], where: str) -> None:
@@ -241,7 +269,9 @@ def _explicit(data: dict[str, Any]) -> dict[str, Any]:
     without its `given` fields)."""
     out: dict[str, Any] = {k: data[k] for k in SCHEMA[""] if data[k] != SCHEMA[""][k][0]}
     for sec in (s for s in SCHEMA if s):
-        out[sec] = {k: v for k, v in data[sec].items() if v != SCHEMA[sec][k][0]}
+        fields = {k: v for k, v in data[sec].items() if v != SCHEMA[sec][k][0]}
+        if fields or sec not in OPTIONAL_SECTIONS:  # an optional section given turns it on
+            out[sec] = fields
     return out
 
 
@@ -271,6 +301,7 @@ def check(raw: dict[str, Any], path: Path | None = None) -> Scenario:
     _check_robot(data["robot"], where)
     _check_limits(data["limits"], where)
     _check_start(data["plant"], where)
+    _check_effects(data, raw, where)
     _check_steps(data, where)
     _check_used(data, raw, where)
     _check_fmu_file(data["plant"], path, where)
@@ -400,6 +431,36 @@ def _check_limits(limits: dict[str, Any], where: str) -> None:
             raise ScenarioError(f"{where}: [limits].torque must be > 0, got {lim}")
 
 
+def _check_effects(data: dict[str, Any], raw: dict[str, Any], where: str) -> None:
+    """`[sensors]` and `[drive]`: on when given; their values in range (the blocks' own
+    checks, reported against the scenario's fields)."""
+    for sec in OPTIONAL_SECTIONS:
+        if sec in raw and "enabled" not in raw[sec]:
+            data[sec]["enabled"] = True
+    s, dr = data["sensors"], data["drive"]
+    if s["resolution"] is not None and (s["counts_per_rev"] is not None
+                                        or s["gear_ratio"] is not None):
+        raise ScenarioError(f"{where}: give [sensors].resolution (rad per count at the joint) "
+                            f"or [sensors].counts_per_rev and gear_ratio, not both")
+    for key in ("counts_per_rev", "gear_ratio", "cutoff_hz"):
+        if s[key] is not None and np.any(np.asarray(s[key], dtype=float) <= 0):
+            raise ScenarioError(f"{where}: [sensors].{key} must be > 0, got {s[key]}")
+    for key in ("resolution", "noise_std", "velocity_noise_std"):
+        if s[key] is not None and np.any(np.asarray(s[key], dtype=float) < 0):
+            raise ScenarioError(f"{where}: [sensors].{key} must be >= 0, got {s[key]}")
+    if s["delay_steps"] < 0 or s["seed"] < 0:
+        key = "delay_steps" if s["delay_steps"] < 0 else "seed"
+        raise ScenarioError(f"{where}: [sensors].{key} must be >= 0, got {s[key]}")
+    if s["velocity"] == "filtered" and s["cutoff_hz"] is None:
+        raise ScenarioError(f"{where}: [sensors].velocity = 'filtered' needs "
+                            f"[sensors].cutoff_hz (the low-pass's corner in Hz, e.g. 100)")
+    if dr["order"] not in (1, 2):
+        raise ScenarioError(f"{where}: [drive].order must be 1 or 2, got {dr['order']}")
+    if np.any(np.asarray(dr["bandwidth_hz"], dtype=float) <= 0) or dr["damping"] <= 0:
+        key = "damping" if dr["damping"] <= 0 else "bandwidth_hz"
+        raise ScenarioError(f"{where}: [drive].{key} must be > 0, got {dr[key]}")
+
+
 def _check_start(p: dict[str, Any], where: str) -> None:
     start = p["start"]
     if not (start == "trajectory" or isinstance(start, list)):
@@ -481,6 +542,10 @@ def _value(value: Any, spec: tuple[Any, str, tuple[Any, ...] | None], field: str
         if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
             raise ScenarioError(f"{where}: {field} must be a finite number, got {value!r}")
         return float(value)
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: {field} must be true or false, got {value!r}")
+        return value
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise ScenarioError(f"{where}: {field} must be an integer, got {value!r}")

@@ -43,6 +43,7 @@ from ..results.outputs import (
     package_version,
     sha256_file,
 )
+from ..scenario.schema import OPTIONAL_SECTIONS
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +65,11 @@ def scenario_hash(data: dict[str, Any], path: Path | None = None) -> str:
     estimated from the geometry (`[plant] estimate_inertia`), the mesh files it names, and
     an FMU named by `[plant] fmu`; and the package's version (the default FMU, the
     controllers and the metrics come with it)."""
-    fields = {k: v for k, v in data.items() if k not in ("name", "description")}
+    # A section that adds blocks only when enabled (`[sensors]`, `[drive]`) is left out
+    # while off: it does not change the run, and the hashes of runs without it stay those
+    # of the ideal loop's earlier runs.
+    fields = {k: v for k, v in data.items() if k not in ("name", "description")
+              and not (k in OPTIONAL_SECTIONS and not v.get("enabled"))}
     if data["trajectory"]["type"] == "excitation":
         from ..scenario.trajectory_files import resolve
 
