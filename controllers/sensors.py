@@ -143,6 +143,7 @@ class JointSensors(BlockBase):
             "velocity_noise_std": sig[n:].tolist(), "delay_steps": self.delay_steps,
             "velocity": velocity, "cutoff_hz": cutoff_hz, "seed": int(seed)})
         self._sig = sig
+        self._noisy = bool(np.any(sig > 0.0))
         self._quantise = bool(np.any(self.resolution > 0.0))
         self._inv_T = 1.0 / self.sample_time
         self._qm, self._qdm = self._out["q_meas"], self._out["qd_meas"]
@@ -181,7 +182,10 @@ class JointSensors(BlockBase):
             row[n:] = self.qd0
 
     def _draw(self) -> None:
-        """The next sample's noise (positions, velocities), scaled by the deviations."""
+        """The next sample's noise (positions, velocities), scaled by the deviations (none
+        drawn while both are zero: the noise is then zero whatever the stream)."""
+        if not self._noisy:
+            return
         self._rng.standard_normal(out=self._z)
         self._z *= self._sig
 
