@@ -76,42 +76,51 @@ class TorqueDrive(BlockBase):
         self._init_block(name, ins, outs, T, params)
         self.dof, self.order, self.bandwidth_hz, self.damping = n, order, f, zeta
         self.tau0 = as_vector(tau0, n, f"{name}: tau0")
-        # One matrix M maps s = [state, u] to the next state; the state holds tau first.
-        ns = order * n
-        M = np.zeros((ns, ns + n))
+        # Per joint, each new state component is a sum of elementwise products (no matrix
+        # product: its summation order would depend on the BLAS, a native kernel's would not).
+        # First order: tau' = a tau + b u; second order: row r of [Ad Bd] is c[r] below.
         if order == 1:
-            a = np.exp(-2.0 * np.pi * f * T)
-            self.a = a
-            M[:, :n] = np.diag(a)
-            M[:, n:] = np.diag(-np.expm1(-2.0 * np.pi * f * T))
+            self.a = np.exp(-2.0 * np.pi * f * T)
+            self._b = -np.expm1(-2.0 * np.pi * f * T)  # 1 - a without the cancellation
         else:
+            c = np.empty((2, 3, n))
             for j in range(n):
                 Ad, Bd = zoh_second_order(2.0 * math.pi * f[j], zeta, T)
-                for r in range(2):
-                    M[r * n + j, j], M[r * n + j, n + j] = Ad[r, 0], Ad[r, 1]
-                    M[r * n + j, 2 * n + j] = Bd[r]
-        self._M = M
-        self._s = np.zeros(ns + n)
-        self._next = np.zeros(ns)
-        self._ns = ns
+                c[:, :2, j], c[:, 2, j] = Ad, Bd
+            self._c = c
+        self._x = np.zeros((order, n))  # tau (then tau_dot)
+        self._new = np.zeros((order, n))
+        self._tmp = np.zeros(n)
         self._tau = self._out["tau"]
         self.reset(0.0)
 
     def reset(self, t0: float) -> None:
-        self._s[:] = 0.0
-        self._s[:self.dof] = self.tau0
+        self._x[:] = 0.0
+        self._x[0] = self.tau0
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
-        np.copyto(self._tau, self._s[:self.dof])
+        np.copyto(self._tau, self._x[0])
         return self._out
 
     def update(self, t: float, inputs: Mapping[str, np.ndarray]) -> None:
         try:
             self._check_shapes(inputs)
-            np.copyto(self._s[self._ns:], inputs["tau_cmd"])
-            if self.validate_inputs and not finite(inputs["tau_cmd"]):
+            u = inputs["tau_cmd"]
+            if self.validate_inputs and not finite(u):
                 self._fail(inputs)
+            if self.order == 1:
+                np.multiply(self.a, self._x[0], out=self._new[0])
+                np.multiply(self._b, u, out=self._tmp)
+                self._new[0] += self._tmp
+            else:
+                x, tmp = self._x, self._tmp
+                for r in range(2):
+                    c, new = self._c[r], self._new[r]
+                    np.multiply(c[0], x[0], out=new)
+                    np.multiply(c[1], x[1], out=tmp)
+                    new += tmp
+                    np.multiply(c[2], u, out=tmp)
+                    new += tmp
         except (KeyError, AttributeError, TypeError, ValueError) as exc:
             self._fail(inputs, exc)
-        np.dot(self._M, self._s, out=self._next)
-        np.copyto(self._s[:self._ns], self._next)
+        np.copyto(self._x, self._new)
