@@ -588,7 +588,8 @@ class MergedChain:
 
 # A fixed link whose mass and every inertia entry are at most this is an exporter's
 # placeholder (some vendors' URDFs give flanges and tool frames 1e-8 everywhere): its
-# inertia cannot be consistent on its own and does not matter in the body it joins.
+# inertia cannot be consistent on its own and does not matter in the body it joins. A link
+# whose mass and inertia are exactly zero is a massless frame, not a placeholder: no warning.
 PLACEHOLDER = 1e-6
 
 
@@ -803,7 +804,8 @@ def _check_merged(path: Path, chain: Chain, bodies: list[_Body], members: list[l
         fixed = [x for x in links if x != chain.joints[k].child and inertials[x] is not None]
         for x in fixed:
             mass, _com, inertia = inertials[x]
-            if mass <= PLACEHOLDER and np.all(np.abs(inertia) <= PLACEHOLDER):
+            massless = mass == 0.0 and not np.any(inertia)  # a frame, as URDFs mark tools
+            if not massless and mass <= PLACEHOLDER and np.all(np.abs(inertia) <= PLACEHOLDER):
                 placeholders.append(x)
         if not fixed:
             continue  # a single link, checked on its own

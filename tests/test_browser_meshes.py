@@ -26,6 +26,7 @@ from selenium.webdriver.support.ui import Select
 from cosim.cli import main
 from cosim.report.animate import load_run
 from cosim.report_html import write_report_html
+from cosim.results.outputs import refresh_manifest
 from plant import Robot
 
 _spec = importlib.util.spec_from_file_location(
@@ -290,6 +291,7 @@ def test_report_run_page_has_the_meshes(runs, browser, artifacts):
     study = runs["tmp"] / "study"
     shutil.copytree(runs["ur5"], study / "ur5")
     (study / "ur5" / "animation.html").unlink()
+    refresh_manifest(study / "ur5")  # the folder without its page still verifies
     rec = json.loads((study / "ur5" / "summary.json").read_text()) | {"scenario": "ur5"}
     write_report_html(study, [rec], {"a check": True})
     page = study / "ur5" / "animation.html"

@@ -40,7 +40,10 @@ def test_a_source_checkout_without_metadata_reads_pyproject(monkeypatch, tmp_pat
 
     installed = metadata.version("soacosim")
     monkeypatch.setattr(_version.metadata, "version", missing)
-    assert _version.version() == _version.version_from_pyproject() == installed
+    # without metadata the version is the pyproject.toml's beside the package (a checkout's)
+    assert _version.version() == _version.version_from_pyproject()
+    repo = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    assert _version.version_from_pyproject(repo) == installed
     other = tmp_path / "pyproject.toml"
     other.write_text('[tool.x]\nversion = "9"\n[project]\nname = "soacosim"\n'
                      'version = "1.2.3"\n[tool.y]\nversion = "8"\n')
