@@ -66,7 +66,7 @@ class _MovedLoader(importlib.abc.Loader):
 
     def create_module(self, spec):  # noqa: ANN001, ANN201 - importlib's signature
         module = importlib.import_module(self.target)
-        self.spec = module.__spec__  # importlib sets __spec__ to the old name's next
+        self.spec = module.__spec__  # importlib then sets __spec__ to the old name's spec
         return module
 
     def exec_module(self, module) -> None:  # noqa: ANN001 - already executed under its name
