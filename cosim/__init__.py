@@ -93,7 +93,7 @@ if not any(isinstance(f, _MovedFinder) for f in sys.meta_path):
 from plant._version import __version__ as __version__
 
 from .core.diagram import Diagram, DiagramError
-from .core.library import Constant, UnitDelay
+from .core.library import Cast, Constant, UnitDelay
 from .core.master import Master, SimulationError, SimulationInterrupted, simulate
 from .core.native_block import NativeBlock
 from .core.protocol import Block, Port
@@ -109,6 +109,6 @@ def animate(source: Any, **options: Any) -> Any:
     return _animate(source, **options)
 
 
-__all__ = ["Block", "Constant", "Diagram", "DiagramError", "Master", "NativeBlock", "Port",
+__all__ = ["Block", "Cast", "Constant", "Diagram", "DiagramError", "Master", "NativeBlock", "Port",
            "Result", "SimulationError", "SimulationInterrupted", "UnitDelay", "animate",
            "simulate"]

@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from .protocol import Block, not_a_block
+from .protocol import Block, dtype_of, not_a_block
 
 
 class DiagramError(ValueError):
@@ -105,6 +105,13 @@ class Diagram:
                 raise DiagramError(
                     f"{c}: width mismatch, {c.src_block}.{c.src_port} has {sp.width}, "
                     f"{c.dst_block}.{c.dst_port} has {dp.width}"
+                )
+            if dtype_of(sp) != dtype_of(dp):
+                raise DiagramError(
+                    f"{c}: type mismatch, {c.src_block}.{c.src_port} is {dtype_of(sp)}, "
+                    f"{c.dst_block}.{c.dst_port} is {dtype_of(dp)} (put a "
+                    f"cosim.Cast(name, {dp.width}, '{dtype_of(dp)}', source='{dtype_of(sp)}') "
+                    "block between them)"
                 )
             key = (c.dst_block, c.dst_port)
             if key in driven:

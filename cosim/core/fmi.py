@@ -177,6 +177,17 @@ class _Adapter:
         """Names of input and output variables of a type the block cannot exchange."""
         return []
 
+    def dtype(self, v: Any) -> np.dtype:
+        """The numpy type of a port of variable `v`."""
+        return np.dtype(np.float64)
+
+    def getter_of(self, vtype: str, vr: Any, buf: Any) -> Callable[[], int]:
+        """The get call of a non-float type (FMI 2.0 only)."""
+        raise ValueError(f"{self.source}: {vtype} variables are not exchanged with FMI "
+                         f"{self.version}.0 FMUs yet")
+
+    setter_of = getter_of
+
 
 class Fmi2Adapter(_Adapter):
     """FMI 2.0: fmi2SetReal / fmi2GetReal / fmi2DoStep; scalar variables `base[i]`
@@ -189,13 +200,39 @@ class Fmi2Adapter(_Adapter):
     # How a parameter of each type is set (FMI 2.0 has one call per base type).
     _SETTERS = {"Real": "setReal", "Integer": "setInteger", "Enumeration": "setInteger",
                "Boolean": "setBoolean"}
+    # A port's numpy type and the C base of its get / set calls, per FMI 2.0 type (an
+    # Enumeration goes through the Integer calls; fmi2Boolean is a C int).
+    DTYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32,
+              "Boolean": np.bool_}
+    _BASE = {"Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
 
     def __init__(self, md: Any, source: str = "the FMU") -> None:
         super().__init__(md, source)
-        self._param_values: dict[str, list[tuple[int, Any]]] = {}  # type -> (vr, value)
+        # type -> (value reference, value, variable name)
+        self._param_values: dict[str, list[tuple[int, Any, str]]] = {}
 
     def _instantiate(self, slave: Any) -> None:
         slave.instantiate(callbacks=self.log.fmi2_callbacks())
+
+    def dtype(self, v: Any) -> np.dtype:
+        return np.dtype(self.DTYPES[v.type])
+
+    def getter_of(self, vtype: str, vr: Any, buf: Any) -> Callable[[], int]:
+        """fmi2GetInteger / fmi2GetBoolean of the value references `vr` into the C int
+        buffer `buf`."""
+        fn = self.slave._functions[f"fmi2Get{self._BASE[vtype]}"]
+        return partial(fn, self.component, vr, len(vr), buf)
+
+    def setter_of(self, vtype: str, vr: Any, values: Any) -> Callable[[], int]:
+        """fmi2SetInteger / fmi2SetBoolean of the value references `vr` from the C int
+        pointer `values`."""
+        fn = self.slave._functions[f"fmi2Set{self._BASE[vtype]}"]
+        return partial(fn, self.component, vr, len(vr), values)
+
+    def call_name(self, vtype: str, get: bool) -> str:
+        """The C name of the get or set call of FMI type `vtype`."""
+        base = "Real" if vtype == "Real" else self._BASE[vtype]
+        return f"fmi2{'Get' if get else 'Set'}{base}"
 
     @staticmethod
     def group(variables: Sequence[Any]) -> dict[str, list[Any]]:
@@ -242,7 +279,7 @@ class Fmi2Adapter(_Adapter):
             _check_integer(block, n, v.type, x)
             value = float(x) if v.type == "Real" else bool(x) if v.type == "Boolean" \
                 else int(x)
-            self._param_values.setdefault(v.type, []).append((v.valueReference, value))
+            self._param_values.setdefault(v.type, []).append((v.valueReference, value, n))
 
     def initialize(self, t0: float) -> None:
         """Start time, parameters (each with the call of its type: fmi2SetReal,
@@ -252,9 +289,9 @@ class Fmi2Adapter(_Adapter):
         call("fmi2EnterInitializationMode", fmu.enterInitializationMode, setup=True)
         for vtype, pairs in self._param_values.items():
             method = self._SETTERS[vtype]
-            vrs, vals = zip(*pairs, strict=True)
-            call(f"fmi2S{method[1:]}", getattr(fmu, method), list(vrs), list(vals),
-                 setup=True)
+            vrs, vals, names = zip(*pairs, strict=True)
+            call(f"fmi2S{method[1:]}({', '.join(names)}: {vtype})", getattr(fmu, method),
+                 list(vrs), list(vals), setup=True)
         call("fmi2ExitInitializationMode", fmu.exitInitializationMode, setup=True)
 
     def getter(self, vr: Any, nvr: int, buf: Any, nvalues: int) -> Callable[[], int]:
@@ -304,6 +341,9 @@ class Fmi3Adapter(_Adapter):
         return [v.name for v in self.md.modelVariables if v.causality in ("input", "output")
                 and v.type != "Float64"]
 
+    def call_name(self, vtype: str, get: bool) -> str:
+        return self.GET if get else self.SET
+
     @staticmethod
     def group(variables: Sequence[Any]) -> dict[str, list[Any]]:
         return {v.name: [v] for v in variables}
@@ -349,13 +389,13 @@ class Fmi3Adapter(_Adapter):
         for vname, values in self._param_arrays.items():
             v = self.by_name[vname]
             if v.type == "Float64":
-                call("fmi3SetFloat64", fmu.setFloat64, [v.valueReference], values.tolist(),
-                     setup=True)
+                call(f"fmi3SetFloat64({vname}: Float64)", fmu.setFloat64, [v.valueReference],
+                     values.tolist(), setup=True)
             elif v.type == "Int32":
-                call("fmi3SetInt32", fmu.setInt32, [v.valueReference],
+                call(f"fmi3SetInt32({vname}: Int32)", fmu.setInt32, [v.valueReference],
                      [int(x) for x in values], setup=True)
             else:  # Enumeration: set as Int64
-                call("fmi3SetInt64", fmu.setInt64, [v.valueReference],
+                call(f"fmi3SetInt64({vname}: Enumeration)", fmu.setInt64, [v.valueReference],
                      [int(x) for x in values], setup=True)
         call("fmi3ExitInitializationMode", fmu.exitInitializationMode, setup=True)
 

@@ -23,7 +23,7 @@ from fmpy import extract
 from fmu.check import read_description
 from fmu.description import remembered, unit_of
 
-from .fmi import Adapter, FMUError, adapter, size
+from .fmi import INDEXED, Adapter, FMUError, adapter, size
 from .protocol import Port
 
 _DESCRIPTIONS: dict[tuple[Any, ...], Any] = {}  # modelDescription.xml by file version
@@ -41,12 +41,34 @@ def _needed_to_run(name: str) -> bool:
     return not name.startswith(("sources/", "documentation/"))
 
 
-def _port_groups(md: Any, fmi: Adapter, inputs: Sequence[str] | None, name: str
+def _left_out(v: Any, unconnected: set[str]) -> bool:
+    """Whether the user left variable `v` out of the ports (by its name or its port's)."""
+    return v.name in unconnected or INDEXED.sub(r"\1", v.name) in unconnected
+
+
+def _check_types(groups: dict[str, list[Any]], fmi: Adapter, name: str, kind: str) -> None:
+    """One line for a port the block cannot exchange: a String variable, or a vector port
+    whose elements have different types."""
+    for base, vs in groups.items():
+        for v in vs:
+            if v.type == "String":
+                raise ValueError(
+                    f"block {name!r}: {kind} {v.name!r} is an FMI {fmi.version}.0 String, "
+                    f"which cannot be a port (leave it out: unconnected=({v.name!r},))")
+        types = sorted({v.type for v in vs})
+        if len(types) > 1:
+            raise ValueError(f"block {name!r}: {kind} port {base!r} mixes the FMI types "
+                             f"{', '.join(types)} in its elements {base}[1..{len(vs)}]")
+
+
+def _port_groups(md: Any, fmi: Adapter, inputs: Sequence[str] | None, name: str,
+                 unconnected: set[str] = frozenset()  # type: ignore[assignment]
                  ) -> tuple[dict[str, list[Any]], dict[str, list[Any]], dict[str, set[str]]]:
     """(input groups, output groups, feedthrough): the variables of each exposed input and
     each output port, and the inputs each output depends on directly. Old names kept as
     local aliases of an input or output (f_tip of moment_tip and force_tip, v_tip of
-    omega_tip and velocity_tip) are ports too."""
+    omega_tip and velocity_tip) are ports too. Variables named in `unconnected` are no
+    ports (an input keeps its start value)."""
     primary = {(v.type, v.valueReference): v for v in md.modelVariables
                if v.causality in ("input", "output")}
     alias_of = {id(v): primary[(v.type, v.valueReference)]
@@ -56,8 +78,10 @@ def _port_groups(md: Any, fmi: Adapter, inputs: Sequence[str] | None, name: str
     def causality(v: Any) -> str:
         return alias_of[id(v)].causality if id(v) in alias_of else v.causality
 
-    in_groups = fmi.group([v for v in md.modelVariables if causality(v) == "input"])
-    out_groups = fmi.group([v for v in md.modelVariables if causality(v) == "output"])
+    in_groups = fmi.group([v for v in md.modelVariables if causality(v) == "input"
+                           and not _left_out(v, unconnected)])
+    out_groups = fmi.group([v for v in md.modelVariables if causality(v) == "output"
+                            and not _left_out(v, unconnected)])
     if isinstance(inputs, str):
         inputs = (inputs,)
     if inputs is not None:
@@ -91,6 +115,8 @@ def _port_groups(md: Any, fmi: Adapter, inputs: Sequence[str] | None, name: str
                 feed[base] |= {input_of[id(d)] for d in u.dependencies if id(d) in input_of}
                 for d in u.dependencies:
                     feed[base] |= input_of.get(("alias", id(d)), set())
+    _check_types(in_groups, fmi, name, "input")
+    _check_types(out_groups, fmi, name, "output")
     return in_groups, out_groups, feed
 
 
@@ -98,8 +124,11 @@ class FMUBlock:
     """A co-simulation FMU in a diagram.
 
     `inputs`: the input ports to expose (default: all); the others keep their start
-    values. `parameters`: name -> value; a vector value for a base name `x` sets
-    `x[1]`, `x[2]`, ... Unknown names raise ValueError with the closest matches.
+    values. `unconnected`: input or output variables (or ports) that are no ports, e.g.
+    String variables, which cannot be. FMI 2.0 Integer and Enumeration ports are int32,
+    Boolean ports bool, Real ports float64 (`Port.dtype`). `parameters`: name -> value;
+    a vector value for a base name `x` sets `x[1]`, `x[2]`, ... Unknown names raise
+    ValueError with the closest matches.
     `fmi` is the instance's adapter (its `version`, 2 or 3).
     """
 
@@ -111,6 +140,7 @@ class FMUBlock:
         inputs: Sequence[str] | None = None,
         parameters: Mapping[str, Any] | None = None,
         sample_time: float = 0.0,
+        unconnected: Sequence[str] = (),
     ) -> None:
         self.name = name
         self.path = Path(path)
@@ -127,25 +157,37 @@ class FMUBlock:
             raise ValueError(f"block {name!r}: only Float64 inputs and outputs are "
                              f"supported, not {', '.join(bad)}")
         self.sample_time = float(sample_time)
-        in_groups, out_groups, feed = _port_groups(self.md, self.fmi, inputs, name)
+        if isinstance(unconnected, str):
+            unconnected = (unconnected,)
+        in_groups, out_groups, feed = _port_groups(self.md, self.fmi, inputs, name,
+                                                   set(unconnected))
         self._in_groups = in_groups
+        self._vtype = {b: vs[0].type for b, vs in {**in_groups, **out_groups}.items()}
+        self._dtype = {b: self.fmi.dtype(vs[0])
+                       for b, vs in {**in_groups, **out_groups}.items()}
+        self._label = {b: vs[0].name if len(vs) == 1 else f"{b}[1..{len(vs)}]"
+                       for b, vs in {**in_groups, **out_groups}.items()}
         # State-only outputs first so each schedule call reads one contiguous range.
         order = sorted(out_groups, key=lambda b: bool(feed[b]))
         width = {b: sum(size(v) for v in vs) for b, vs in {**in_groups, **out_groups}.items()}
         self.input_ports = tuple(
-            Port(b, width[b], unit=unit_of(vs[0]) or "", description=vs[0].description or "")
+            Port(b, width[b], unit=unit_of(vs[0]) or "", description=vs[0].description or "",
+                 dtype=self._dtype[b])
             for b, vs in in_groups.items()
         )
         self.output_ports = tuple(
             Port(b, width[b], tuple(sorted(feed[b])), unit_of(out_groups[b][0]) or "",
-                 out_groups[b][0].description or "")
+                 out_groups[b][0].description or "", self._dtype[b])
             for b in order
         )
         self._feed_ports = {b for b in order if feed[b]}
         self.parameters: dict[str, Any] = {}
         for key, value in (parameters or {}).items():
             self._add_parameter(key, value)
-        self._output_buffer([(b, out_groups[b], width[b]) for b in order])
+        self._output_buffer([(b, out_groups[b], width[b]) for b in order
+                             if self._dtype[b] == np.float64])
+        self._typed_buffers([(b, out_groups[b]) for b in order
+                             if self._dtype[b] != np.float64])
         self._in_vr = {
             b: (ctypes.c_uint * len(vs))(*[v.valueReference for v in vs])
             for b, vs in in_groups.items()
@@ -188,6 +230,42 @@ class FMUBlock:
             self._vr_range[b] = (j, j + len(vs))
             i += w
             j += len(vs)
+
+    def _typed_buffers(self, ports: list[tuple[str, list[Any]]]) -> None:
+        """Each Integer or Boolean output port its own C int buffer, read by its own call
+        (fmi2GetInteger / fmi2GetBoolean): an Integer port is a numpy view of the buffer,
+        a Boolean port a bool array converted from it after each read."""
+        self._typed: dict[str, tuple[Any, Any, np.ndarray, np.ndarray]] = {}
+        for b, vs in ports:
+            vr = (ctypes.c_uint * len(vs))(*[v.valueReference for v in vs])
+            buf = (ctypes.c_int * len(vs))()
+            raw = np.ctypeslib.as_array(buf)
+            out = raw if self._dtype[b] == np.int32 else np.zeros(len(vs), dtype=bool)
+            self._typed[b] = (vr, buf, raw, out)
+            self._out[b] = out
+
+    def _typed_get(self, port: str) -> Any:
+        vr, buf, raw, out = self._typed[port]
+        get = self.fmi.getter_of(self._vtype[port], vr, buf)
+        if out is raw:
+            return get
+
+        def get_bool() -> int:
+            status = get()
+            np.not_equal(raw, 0, out=out)
+            return status
+
+        return get_bool
+
+    def _call_label(self, ports: Sequence[str], get: bool) -> str:
+        """The failing call as the error names it: `fmi2GetInteger(count: Integer)`.
+        Real ports keep the native engine's names (fmi2GetReal, fmi2SetReal(port)), so
+        both engines fail with one message."""
+        vtype = self._vtype[ports[0]]
+        call = self.fmi.call_name(vtype, get)
+        if self._dtype[ports[0]] == np.float64:
+            return call if get else f"{call}({ports[0]})"
+        return f"{call}({', '.join(self._label[p] for p in ports)}: {vtype})"
 
     def _add_parameter(self, key: str, value: Any) -> None:
         self.fmi.add_parameter(self.name, key, value)
@@ -245,29 +323,57 @@ class FMUBlock:
     # ------------------------------------------------------------------ stepping
     def _set_inputs(self, inputs: Mapping[str, np.ndarray]) -> None:
         bound = self._in_bound
-        for b, vr in self._in_vr.items():
+        for b in self._in_vr:
             arr = inputs[b]
             entry = bound.get(b)
             if entry is None or entry[0] is not arr:
-                if arr.dtype != np.float64 or not arr.flags.c_contiguous:
-                    raise ValueError(f"block {self.name!r}: input {b!r} must be a contiguous "
-                                     "float64 array")
-                values = arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-                entry = (arr, self.fmi.setter(vr, values, self._in_width[b]))
+                entry = (arr, self._bind_input(b, arr))
                 bound[b] = entry
             if entry[1]() > 1:
-                self._check(2, f"{self.fmi.SET}({b})")
+                self._check(2, self._call_label([b], get=False))
+
+    def _bind_input(self, b: str, arr: np.ndarray) -> Any:
+        """The prepared set call of input port `b` from the array `arr` (of the port's
+        dtype): fmi2SetReal / fmi2SetInteger straight from it, fmi2SetBoolean through a C
+        int copy."""
+        want = self._dtype[b]
+        if arr.dtype != want or not arr.flags.c_contiguous:
+            raise ValueError(f"block {self.name!r}: input {b!r} must be a contiguous "
+                             f"{want} array, got {arr.dtype}")
+        vr = self._in_vr[b]
+        if want == np.float64:
+            values = arr.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+            return self.fmi.setter(vr, values, self._in_width[b])
+        if want == np.int32:
+            return self.fmi.setter_of(self._vtype[b], vr,
+                                      arr.ctypes.data_as(ctypes.POINTER(ctypes.c_int)))
+        ints = (ctypes.c_int * len(vr))()
+        view = np.ctypeslib.as_array(ints)
+        set_ = self.fmi.setter_of(self._vtype[b], vr, ints)
+
+        def set_bool() -> int:
+            np.copyto(view, arr, casting="unsafe")
+            return set_()
+
+        return set_bool
 
     def _plan(self, ports: Sequence[str]) -> tuple[bool, bool, Any]:
-        """(sets inputs?, all inputs current?, the prepared get call) of one schedule call."""
+        """(sets inputs?, all inputs current?, the prepared get calls with the names their
+        errors give) of one schedule call: one get of the float ports' range, one of each
+        Integer or Boolean port."""
         plan = self._plans.get(tuple(ports))
         if plan is None:
             sets, current, vr_at, nvr, lo, n = self.native_call(ports)
-            vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * vr_at),
-                             ctypes.POINTER(ctypes.c_uint))
-            buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo),
-                              ctypes.POINTER(ctypes.c_double))
-            plan = (sets, current, self.fmi.getter(vr, nvr, buf, n))
+            gets = []
+            if nvr:
+                vr = ctypes.cast(ctypes.byref(self._out_vr, 4 * vr_at),
+                                 ctypes.POINTER(ctypes.c_uint))
+                buf = ctypes.cast(ctypes.byref(self._out_buf, 8 * lo),
+                                  ctypes.POINTER(ctypes.c_double))
+                gets.append((self.fmi.getter(vr, nvr, buf, n), self.fmi.GET))
+            gets += [(self._typed_get(p), self._call_label([p], get=True))
+                     for p in ports if p in self._typed]
+            plan = (sets, current, tuple(gets))
             self._plans[tuple(ports)] = plan
         return plan
 
@@ -276,10 +382,11 @@ class FMUBlock:
         value reference index, number of value references, first buffer index, number of
         values). One contiguous range of the output buffer, the ports in between included
         (the native engine, cosim/core/native_engine.py, makes the same calls from C++)."""
-        lo = min(self._range[p][0] for p in ports)
-        hi = max(self._range[p][1] for p in ports)
-        vlo = min(self._vr_range[p][0] for p in ports)
-        vhi = max(self._vr_range[p][1] for p in ports)
+        real = [p for p in ports if p in self._range]  # the float64 ports
+        lo = min((self._range[p][0] for p in real), default=0)
+        hi = max((self._range[p][1] for p in real), default=0)
+        vlo = min((self._vr_range[p][0] for p in real), default=0)
+        vhi = max((self._vr_range[p][1] for p in real), default=0)
         deps = set().union(*(self._depends[p] for p in ports))
         # The inputs count as sent for this instant only if these ports depend on all
         # of them: the others' drivers may still run later in the same instant.
@@ -317,13 +424,14 @@ class FMUBlock:
                         ports: Sequence[str]) -> Mapping[str, np.ndarray]:
         """Settle only `ports` (the master's per-port schedule)."""
         self._t = t
-        sets, current, get = self._plan(ports)
+        sets, current, gets = self._plan(ports)
         if sets:
             self._set_inputs(inputs)
             if current:
                 self._inputs_at, self._inputs_from = t, inputs
-        if get() > 1:
-            self._check(2, self.fmi.GET)
+        for get, call in gets:
+            if get() > 1:
+                self._check(2, call)
         return self._out
 
     def outputs(self, t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
@@ -334,8 +442,8 @@ class FMUBlock:
         buffer range resolved once (the master's hot path)."""
         if not self.fmi.instantiated:
             raise RuntimeError(f"block {self.name!r}: reset() before evaluator()")
-        sets, current, get = self._plan(ports)
-        out, call = self._out, self.fmi.GET
+        sets, current, gets = self._plan(ports)
+        out = self._out
 
         def evaluate(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
             self._t = t
@@ -343,8 +451,9 @@ class FMUBlock:
                 self._set_inputs(inputs)
                 if current:
                     self._inputs_at, self._inputs_from = t, inputs
-            if get() > 1:
-                self._check(2, call)
+            for get, call in gets:
+                if get() > 1:
+                    self._check(2, call)
             return out
 
         return evaluate

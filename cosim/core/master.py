@@ -38,6 +38,7 @@ from ..results.outputs import OutputError
 from ..results.result import Result
 from .diagram import Diagram
 from .plan import ALGORITHMS, Plan
+from .protocol import dtype_of
 from .run import (
     LogBuffer,
     LogSink,
@@ -243,7 +244,7 @@ class Master:
         plan = self.plan
         blocks = plan.blocks
         inputs: dict[str, dict[str, np.ndarray]] = {
-            name: {p.name: np.zeros(p.width) for p in blk.input_ports}
+            name: {p.name: np.zeros(p.width, dtype_of(p)) for p in blk.input_ports}
             for name, blk in blocks.items()
         }
         readers: dict[tuple[str, str], list[tuple[dict[str, np.ndarray], str]]] = {}
@@ -251,10 +252,11 @@ class Master:
             readers.setdefault(driver, []).append((inputs[db], dp))
         held = inputs
         if plan.algorithm == "jacobi":
-            held = {name: {p: np.zeros(a.size) for p, a in ins.items()}
+            held = {name: {p: np.zeros_like(a) for p, a in ins.items()}
                     for name, ins in inputs.items()}
         calls = [_Call(c.block, c.ports, plan.period[c.block], plan.evaluator(c),
-                       held[c.block], [plan.widths[(c.block, p)] for p in c.ports],
+                       held[c.block], [(plan.widths[(c.block, p)], plan.dtypes[(c.block, p)])
+                                       for p in c.ports],
                        [readers.get((c.block, p), []) for p in c.ports])
                  for c in plan.schedule]
         updates = [(blk.update, inputs[name], plan.period[name])
@@ -312,7 +314,7 @@ class _Call:
 
     def __init__(self, block: str, ports: tuple[str, ...], period: int,
                  fn: Callable[[float, Mapping[str, np.ndarray]], Mapping[str, Any]],
-                 inputs: dict[str, np.ndarray], widths: list[int],
+                 inputs: dict[str, np.ndarray], widths: list[tuple[int, np.dtype]],
                  readers: list[list[tuple[dict[str, np.ndarray], str]]]) -> None:
         self.block, self.ports, self.period, self.fn = block, ports, period, fn
         self.inputs, self.widths, self.readers = inputs, widths, readers
@@ -327,8 +329,9 @@ class _Call:
                 np.copyto(arr, outs[port])
 
     def _wire(self, outs: Mapping[str, Any]) -> None:
-        for port, width, readers in zip(self.ports, self.widths, self.readers, strict=True):
-            arr = np.ascontiguousarray(outs[port], dtype=float)
+        for port, (width, dtype), readers in zip(self.ports, self.widths, self.readers,
+                                                 strict=True):
+            arr = np.ascontiguousarray(outs[port], dtype=dtype)
             if arr.shape != (width,):
                 raise ValueError(f"block {self.block!r}: output {port!r} has shape "
                                  f"{arr.shape}, declared width {width}")

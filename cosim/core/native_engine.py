@@ -39,7 +39,7 @@ from ..results.outputs import OutputError
 from ..results.result import Result
 from .fmu_block import FMUBlock, FMUError
 from .plan import Plan
-from .protocol import member, replaced_on_instance
+from .protocol import dtype_of, member, replaced_on_instance
 from .run import (
     LogBuffer,
     LogSink,
@@ -119,6 +119,14 @@ def run_native(plan: Plan, t_end: float, t0: float,
     a kernel has another ABI version (found
     after the blocks' reset, so the Python master resets them again). `progress`: the
     Master's setting for the progress bar."""
+    for name, blk in plan.blocks.items():
+        for p in (*blk.input_ports, *blk.output_ports):
+            if dtype_of(p) != np.float64:
+                # The compiled engine's signals and log row are float64 arrays.
+                raise EngineUnavailable(
+                    f"block {name!r}: port {p.name!r} is {dtype_of(p)}; the native engine "
+                    "exchanges float64 signals only; use engine='auto' or 'python' (the "
+                    "Python master runs it)")
     if plan.algorithm != "ordered":
         # The compiled engine knows one exchange of signals, the ordered schedule's by
         # reference; jacobi's held inputs exist in the Python master only.

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from .diagram import Call, Diagram
-from .protocol import has, member
+from .protocol import dtype_of, has, member
 from .run import reset_error
 
 ALGORITHMS = ("ordered", "jacobi")
@@ -64,6 +64,8 @@ class Plan:
         self.log_ports = [(c.block, p) for c in self.schedule for p in c.ports
                           if (c.block, p) in self.logged]
         self.widths = {(b, p.name): p.width for b, blk in diagram.blocks.items()
+                       for p in blk.output_ports}
+        self.dtypes = {(b, p.name): dtype_of(p) for b, blk in diagram.blocks.items()
                        for p in blk.output_ports}
         self.offsets: dict[tuple[str, str], tuple[int, int]] = {}
         total = 0

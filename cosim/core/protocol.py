@@ -30,13 +30,25 @@ import numpy as np
 class Port:
     """A named vector signal. For an output, `depends_on` names the input ports that it
     depends on directly (same-instant feedthrough); an empty tuple means the output is a
-    function of the block's state alone."""
+    function of the block's state alone. `dtype`: the numpy type of the signal's array
+    (float64 unless the block says otherwise: an FMU's Integer or Boolean variable); the
+    diagram connects only ports of one dtype."""
 
     name: str
     width: int
     depends_on: tuple[str, ...] = ()
     unit: str = ""
     description: str = ""
+    dtype: Any = np.float64
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dtype", np.dtype(self.dtype))
+
+
+def dtype_of(port: Any) -> np.dtype:
+    """A port's dtype; float64 for a port of a block that declares none (a controller
+    block's own port class)."""
+    return np.dtype(getattr(port, "dtype", np.float64))
 
 
 @runtime_checkable
