@@ -128,7 +128,7 @@ def test_every_type_equals_fmpy_bit_for_bit(types_fmu: Path) -> None:
     assert np.array_equal(res.time, ref["time"])
     for name in outputs:
         got = res[f"types.{name}"][:, 0]
-        assert np.array_equal(got, ref[name].astype(float)), name
+        assert got.dtype == ref[name].dtype and np.array_equal(got, ref[name]), name
     assert np.array_equal(res["types.counter"][:, 0], np.arange(11))  # the FMU stepped
     assert set(res["types.phase"][:, 0]) == {1.0, 2.0}
 
@@ -183,3 +183,27 @@ def test_cast_rounds_toward_zero_and_refuses_nan() -> None:
     assert b.outputs(0.0, {"u": np.array([0, 5], np.int32)})["y"].tolist() == [False, True]
     with pytest.raises(ValueError, match="not a signal type"):
         Cast("x", 1, "complex128")
+
+
+def test_log_keeps_each_column_type(types_fmu: Path, tmp_path: Path) -> None:
+    """In memory, streamed to Parquet and saved then loaded: int32 and bool columns stay
+    int32 and bool, equal to the run's values."""
+    from cosim.results.result import ParquetLog, Result
+
+    res = Master(diagram(types_fmu), H).run(1.0)
+    assert res["types.counter"].dtype == np.int32
+    assert res["types.bool_out"].dtype == np.bool_
+    assert res["types.real_out"].dtype == np.float64
+    streamed = Master(diagram(types_fmu), H).run(
+        1.0, log_to=ParquetLog(tmp_path / "log.parquet", chunk_rows=4))
+    res.save(tmp_path / "saved", formats=("parquet",))
+    loaded = Result.load(tmp_path / "saved", verify=False)
+    import pyarrow.parquet as pq
+
+    schema = pq.read_schema(tmp_path / "log.parquet")
+    assert str(schema.field("types.counter[1]").type) == "int32"
+    assert str(schema.field("types.bool_out[1]").type) == "bool"
+    for other in (streamed, loaded):
+        for key in res.signals:
+            assert other[key].dtype == res[key].dtype, key
+            assert np.array_equal(other[key], res[key]), key

@@ -91,6 +91,12 @@ class Plan:
         return ["time"] + [f"{b}.{p}[{i + 1}]" for b, p in self.log_ports
                            for i in range(self.widths[(b, p)])]
 
+    def log_dtypes(self) -> dict[str, np.dtype]:
+        """The logged columns of a type other than float64 (an FMU's Integer or Boolean
+        port), by flat name: the log file stores them in their own type."""
+        return {f"{b}.{p}[{i + 1}]": self.dtypes[(b, p)] for b, p in self.log_ports
+                if self.dtypes[(b, p)] != np.float64 for i in range(self.widths[(b, p)])}
+
     def log_rows(self, t_end: float, t0: float = 0.0) -> int:
         """Samples a complete run from t0 to t_end logs."""
         return int(round((t_end - t0) / self.step)) // self.log_every + 1

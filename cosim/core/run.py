@@ -12,6 +12,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from collections.abc import Mapping
 from typing import Any, Protocol
 
 import numpy as np
@@ -52,11 +53,13 @@ class LogSink(Protocol):
     """Where the master streams its log, `chunk_rows` samples at a time (cosim.result
     .ParquetLog): `open` gets the flat column names ("time" first), `write` a chunk of
     times (n,) and rows (n, columns), `close` returns the whole log as a Result, `abort`
-    drops it after a write error."""
+    drops it after a write error. `dtypes`: the columns of another type than float64
+    (their values in the float64 rows are exact), by name."""
 
     chunk_rows: int
 
-    def open(self, columns: list[str]) -> None: ...
+    def open(self, columns: list[str], dtypes: Mapping[str, np.dtype] | None = None
+             ) -> None: ...
 
     def write(self, times: np.ndarray, rows: np.ndarray) -> None: ...
 
@@ -217,8 +220,11 @@ class LogLayout(Protocol):
     log_width: int
     log_ports: list[tuple[str, str]]
     offsets: dict[tuple[str, str], tuple[int, int]]
+    dtypes: dict[tuple[str, str], np.dtype]
 
     def log_columns(self) -> list[str]: ...
+
+    def log_dtypes(self) -> dict[str, np.dtype]: ...
 
 
 class LogBuffer:
@@ -241,7 +247,7 @@ class LogBuffer:
         self.times = t0 + dt * index
         self.flush: Flush | None = None
         if sink is not None:
-            sink.open(plan.log_columns())
+            sink.open(plan.log_columns(), plan.log_dtypes())
             self.flush = Flush(sink, self.rows, self.times, index, t0, dt)
 
     def name_bad(self, row: np.ndarray, t: float) -> str:
@@ -252,7 +258,11 @@ class LogBuffer:
         the last chunk."""
         if self.flush is None:
             times, log, offsets = self.times[:n], self.rows[:n], self.plan.offsets
-            return Result(times, {f"{b}.{p}": log[:, offsets[(b, p)][0]:offsets[(b, p)][1]]
+            dtypes = self.plan.dtypes
+            # float64 signals are views of the buffer; an Integer or Boolean port's is a
+            # copy in its own type (exact: the buffer holds its values as float64).
+            return Result(times, {f"{b}.{p}": _typed(log[:, offsets[(b, p)][0]:
+                                                         offsets[(b, p)][1]], dtypes[(b, p)])
                                   for b, p in self.plan.log_ports})
         try:
             self.flush(n)
@@ -264,6 +274,10 @@ class LogBuffer:
     def abort(self) -> None:
         if self.sink is not None:
             self.sink.abort()
+
+
+def _typed(columns: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    return columns if dtype == np.float64 else columns.astype(dtype)
 
 
 class Flush:

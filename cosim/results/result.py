@@ -70,13 +70,18 @@ class ParquetSignals(Mapping[str, np.ndarray]):
     """The signals of a Parquet log, read from disk when asked for (one signal at a time,
     row group by row group): a long run's log never has to fit in memory at once."""
 
-    def __init__(self, path: str | Path, columns: dict[str, list[str]], rows: int) -> None:
+    def __init__(self, path: str | Path, columns: dict[str, list[str]], rows: int,
+                 dtypes: Mapping[str, np.dtype] | None = None) -> None:
         self.path = Path(path)
         self.columns = columns
         self.rows = rows
+        self.dtypes = dict(dtypes or {})  # the signals not of float64, by key
+
+    def dtype(self, key: str) -> np.dtype:
+        return self.dtypes.get(key, np.dtype(np.float64))
 
     def __getitem__(self, key: str) -> np.ndarray:
-        out = np.empty((self.rows, len(self.columns[key])))
+        out = np.empty((self.rows, len(self.columns[key])), self.dtype(key))
         r0 = 0
         for block in self.blocks([key]):
             r1 = r0 + block[key].shape[0]
@@ -97,7 +102,7 @@ class ParquetSignals(Mapping[str, np.ndarray]):
             block = {}
             for k in keys:
                 cols = self.columns[k]
-                block[k] = np.empty((tab.num_rows, len(cols)))
+                block[k] = np.empty((tab.num_rows, len(cols)), self.dtype(k))
                 for j, c in enumerate(cols):
                     block[k][:, j] = tab.column(c).to_numpy()
             del tab
@@ -132,18 +137,26 @@ class ParquetLog:
         self._writer: Any = None
         self._schema: Any = None
 
-    def open(self, columns: list[str]) -> None:
+    def open(self, columns: list[str], dtypes: Mapping[str, np.dtype] | None = None
+             ) -> None:
+        """Start the file of these flat columns ("time" first); `dtypes`: the columns
+        stored in another type than float64 (int32 or bool, an FMU's Integer or Boolean
+        port), by name."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         self.names = list(columns)
-        self._schema = pa.schema([(n, pa.float64()) for n in self.names])
+        self._dtypes = [np.dtype((dtypes or {}).get(n, np.float64)) for n in self.names]
+        self._schema = pa.schema([(n, pa.from_numpy_dtype(d))
+                                  for n, d in zip(self.names, self._dtypes, strict=True)])
+        # Byte-stream split is a floating-point encoding.
+        split = [n for n, d in zip(self.names, self._dtypes, strict=True) if d.kind == "f"]
         self._file = AtomicFile(self.path)
         self._file.fh.close()  # pyarrow writes the temporary file natively (no GIL)
         try:
             self._writer = pq.ParquetWriter(
                 str(self._file.tmp), self._schema, compression="zstd", compression_level=1,
-                use_dictionary=False, use_byte_stream_split=True, write_statistics=False)
+                use_dictionary=False, use_byte_stream_split=split, write_statistics=False)
         except OSError as exc:
             self.abort()
             raise self._file.error(exc) from exc
@@ -153,7 +166,8 @@ class ParquetLog:
 
         assert self._writer is not None and self._file is not None
         cols = np.ascontiguousarray(rows.T)  # one copy per chunk: a column per array
-        arrays = [pa.array(times)] + [pa.array(c) for c in cols]
+        arrays = [pa.array(times)] + [pa.array(c if d.kind == "f" else c.astype(d))
+                                      for c, d in zip(cols, self._dtypes[1:], strict=True)]
         try:
             self._writer.write_batch(pa.RecordBatch.from_arrays(arrays, schema=self._schema),
                                      row_group_size=max(len(times), 1))
@@ -349,7 +363,10 @@ class Result:
 
     def _save_parquet(self, path: Path) -> None:
         sink = ParquetLog(path)
-        sink.open(self.column_names())
+        dtypes = {f"{key}[{i + 1}]": self.signals[key].dtype for key in self.signals
+                  if self.signals[key].dtype != np.float64
+                  for i in range(self.signals[key].shape[1])}
+        sink.open(self.column_names(), dtypes)
         try:
             for chunk in self.chunks():
                 sink.write(chunk[:, 0], chunk[:, 1:])
@@ -442,7 +459,11 @@ class Result:
             raise ResultFileError(f"{path}: not a readable Parquet log (truncated or damaged: "
                                   f"{' '.join(str(exc).split())[:200]}); run the scenario "
                                   f"again to write it") from None
-        return cls(time, ParquetSignals(path, _signal_columns(names[1:]), int(time.size)))
+        columns = _signal_columns(names[1:])
+        types = {n: pf.schema_arrow.field(n).type.to_pandas_dtype() for n in names[1:]}
+        dtypes = {k: np.dtype(types[cols[0]]) for k, cols in columns.items()
+                  if np.dtype(types[cols[0]]) != np.float64}
+        return cls(time, ParquetSignals(path, columns, int(time.size), dtypes))
 
     @classmethod
     def load_mat(cls, path: str | Path, widths: dict[str, int] | None = None) -> Result:
