@@ -202,7 +202,7 @@ class Fmi2Adapter(_Adapter):
                "Boolean": "setBoolean"}
     # A port's numpy type and the C base of its get / set calls, per FMI 2.0 type (an
     # Enumeration goes through the Integer calls; fmi2Boolean is a C int).
-    DTYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32,
+    _DTYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32,
               "Boolean": np.bool_}
     _BASE = {"Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
 
@@ -215,7 +215,7 @@ class Fmi2Adapter(_Adapter):
         slave.instantiate(callbacks=self.log.fmi2_callbacks())
 
     def dtype(self, v: Any) -> np.dtype:
-        return np.dtype(self.DTYPES[v.type])
+        return np.dtype(self._DTYPES[v.type])
 
     def getter_of(self, vtype: str, vr: Any, buf: Any) -> Callable[[], int]:
         """fmi2GetInteger / fmi2GetBoolean of the value references `vr` into the C int
