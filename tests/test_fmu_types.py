@@ -134,9 +134,10 @@ def test_every_type_equals_fmpy_bit_for_bit(types_fmu: Path) -> None:
 
 
 def test_native_engine_refused_naming_block_and_port(types_fmu: Path) -> None:
-    with pytest.raises(EngineUnavailable, match=r"block 'r'|block 'types'|block 'b'") as e:
+    with pytest.raises(EngineUnavailable) as e:
         Master(diagram(types_fmu), H, engine="native").run(0.2)
-    assert "port" in str(e.value) and "float64" in str(e.value)
+    assert str(e.value).startswith("block 'types': port 'int_in' is int32; the native "
+                                   "engine exchanges float64 signals only")
 
 
 def test_wrong_dtype_connection_is_one_line(types_fmu: Path) -> None:

@@ -444,6 +444,21 @@ class FMUBlock:
             raise RuntimeError(f"block {self.name!r}: reset() before evaluator()")
         sets, current, gets = self._plan(ports)
         out = self._out
+        if len(gets) == 1:  # one get (float ports only): the loop below costs 5 % here
+            (get, call), = gets
+
+            def evaluate_one(t: float, inputs: Mapping[str, np.ndarray]
+                             ) -> Mapping[str, np.ndarray]:
+                self._t = t
+                if sets:
+                    self._set_inputs(inputs)
+                    if current:
+                        self._inputs_at, self._inputs_from = t, inputs
+                if get() > 1:
+                    self._check(2, call)
+                return out
+
+            return evaluate_one
 
         def evaluate(t: float, inputs: Mapping[str, np.ndarray]) -> Mapping[str, np.ndarray]:
             self._t = t
