@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from .diagram import Call, Diagram
-from .protocol import has, member
+from .protocol import dtype_of, has, member
 from .run import reset_error
 
 ALGORITHMS = ("ordered", "jacobi")
@@ -65,6 +65,8 @@ class Plan:
                           if (c.block, p) in self.logged]
         self.widths = {(b, p.name): p.width for b, blk in diagram.blocks.items()
                        for p in blk.output_ports}
+        self.dtypes = {(b, p.name): dtype_of(p) for b, blk in diagram.blocks.items()
+                       for p in blk.output_ports}
         self.offsets: dict[tuple[str, str], tuple[int, int]] = {}
         total = 0
         for key in self.log_ports:
@@ -88,6 +90,12 @@ class Plan:
         """Flat names of the logged columns, "time" first (`block.port[i]`, 1-based)."""
         return ["time"] + [f"{b}.{p}[{i + 1}]" for b, p in self.log_ports
                            for i in range(self.widths[(b, p)])]
+
+    def log_dtypes(self) -> dict[str, np.dtype]:
+        """The logged columns of a type other than float64 (an FMU's Integer or Boolean
+        port), by flat name: the log file stores them in their own type."""
+        return {f"{b}.{p}[{i + 1}]": self.dtypes[(b, p)] for b, p in self.log_ports
+                if self.dtypes[(b, p)] != np.float64 for i in range(self.widths[(b, p)])}
 
     def log_rows(self, t_end: float, t0: float = 0.0) -> int:
         """Samples a complete run from t0 to t_end logs."""
