@@ -24,13 +24,18 @@ import numpy as np
 @dataclass(frozen=True)
 class Port:
     """A named vector signal; for an output, `depends_on` lists the input ports it
-    reads at the same instant (direct feedthrough)."""
+    reads at the same instant (direct feedthrough); `dtype` the numpy type of its array
+    (float64 for every controller signal)."""
 
     name: str
     width: int
     depends_on: tuple[str, ...] = ()
     unit: str = ""
     description: str = ""
+    dtype: Any = np.float64
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dtype", np.dtype(self.dtype))
 
 
 def tracking_inputs(n: int) -> tuple[Port, ...]:
