@@ -5,7 +5,6 @@ simulate_fmu at the same communication step, bit for bit for every output type."
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import zipfile
 from pathlib import Path
@@ -13,6 +12,7 @@ from pathlib import Path
 import fmpy
 import numpy as np
 import pytest
+from conftest import require_program
 
 from cosim import Cast, Constant, Diagram, DiagramError, Master
 from cosim.core.fmu_block import FMUBlock
@@ -75,9 +75,7 @@ DESCRIPTION = f"""<?xml version="1.0" encoding="UTF-8"?>
 @pytest.fixture(scope="module")
 def types_fmu(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The test FMU, compiled from its C source and packed with its description."""
-    cc = shutil.which(os.environ.get("CC", "cc"))
-    if cc is None:
-        pytest.skip("no C compiler (cc) on PATH to build the test FMU")
+    cc = require_program(os.environ.get("CC", "cc"), "gcc")
     work = tmp_path_factory.mktemp("fmu_types")
     lib = work / "types.so"
     headers = Path(fmpy.__file__).parent / "c-code"
